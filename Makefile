@@ -1,0 +1,30 @@
+# The README's two commands. Both create .venv and install everything from scratch if needed.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+
+.PHONY: demo test install lint
+
+$(BIN)/activate:
+	$(PY) -m venv $(VENV)
+
+$(VENV)/.installed: pyproject.toml | $(BIN)/activate
+	$(BIN)/pip install -q --upgrade pip
+	# The CPU wheel of torch first (pinned), so nothing pulls a multi-GB CUDA build.
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e '.[dev,bullet,warp]'
+	touch $@
+
+install: $(VENV)/.installed
+
+demo: install
+	$(BIN)/asp train --backend mujoco --preset smoke
+
+test: install
+	$(BIN)/ruff check asp tests
+	$(BIN)/python -m pytest -q tests
+
+lint: install
+	$(BIN)/ruff check asp tests

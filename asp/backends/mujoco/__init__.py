@@ -1,0 +1,1 @@
+"""CPU MuJoCo backend and the MjSpec model builder shared with the warp backend."""

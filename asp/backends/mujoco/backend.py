@@ -1,0 +1,290 @@
+"""The reference backend: N CPU MuJoCo worlds stepped across all cores, with mujoco.Renderer cameras.
+
+MuJoCo's bindings release the GIL inside mj_step, so a thread pool over chunks of worlds uses
+every core; the gripper PID runs in Python between substeps, the same law as every backend.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import mujoco
+import numpy as np
+import torch
+
+from asp.backends.base import (
+    Contacts,
+    SimState,
+    check_action,
+    check_cameras,
+    check_env_ids,
+    check_state,
+    state_subset,
+)
+from asp.backends.mujoco.model import ROBOT_GROUP, build_model, model_index
+from asp.objects import sample_placement
+from asp.robot.controller import ControlTargets, TCPController
+from asp.robot.gripper import pid_force
+from asp.scene import SceneSpec
+
+MAX_SPEED = 50.0  # m/s or rad/s: anything faster is an unstable world
+
+
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors v (..., 3) by unit quaternions q (..., 4, wxyz)."""
+    w, u = q[..., :1], q[..., 1:]
+    t = 2 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def quat_conj(q: np.ndarray) -> np.ndarray:
+    """Conjugate (inverse) of unit quaternions (..., 4, wxyz)."""
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+class MujocoBackend:
+    """N worlds of one SceneSpec in CPU MuJoCo; the numerical oracle for the other backends."""
+
+    def __init__(
+        self,
+        spec: SceneSpec,
+        num_envs: int = 1,
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+        num_threads: int | None = None,
+    ):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.spec = spec
+        self.num_envs = num_envs
+        self.device = torch.device(device)
+        if self.device.type == "cpu":
+            # The worlds are stepped on our own threads; torch's intra-op pool only fights them
+            # (measured: a 6x6 batched solve went from 0.03 ms to 7 ms with 2 intra-op threads).
+            torch.set_num_threads(1)
+        self.model = build_model(spec)
+        self.idx = model_index(self.model, spec.num_objects)
+        self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
+        self.controller = TCPController(spec, self.device)
+        self.rng = np.random.default_rng(seed)
+        self.targets = self.controller.home(num_envs)
+        self.pid_integral = np.zeros((num_envs, 2))
+        self.obj_mask = torch.ones(num_envs, spec.num_objects, dtype=torch.bool, device=self.device)
+        self._faults = np.zeros(num_envs, dtype=bool)
+        threads = num_threads or os.cpu_count() or 1
+        self.num_threads = max(1, min(threads, num_envs))
+        self._pool = ThreadPoolExecutor(self.num_threads) if self.num_threads > 1 else None
+        self._chunks = np.array_split(np.arange(num_envs), self.num_threads)
+        self._renderer: mujoco.Renderer | None = None
+        self.reset()
+
+    # -- stepping -------------------------------------------------------------------------
+
+    def step(self, action: torch.Tensor) -> None:
+        """One control step: new IK targets, then `substeps` physics steps with the gripper PID."""
+        action = check_action(action, self.num_envs, self.device)
+        self.targets = self.controller.apply(action, self.targets)
+        arm_target = self.targets.arm_target.double().cpu().numpy()
+        grip = self.targets.gripper_target.double().cpu().numpy()
+        if self._pool is None:
+            self._step_chunk(self._chunks[0], arm_target, grip)
+        else:
+            list(self._pool.map(lambda c: self._step_chunk(c, arm_target, grip), self._chunks))
+
+    def _step_chunk(self, envs: np.ndarray, arm_target: np.ndarray, grip: np.ndarray) -> None:
+        m, ix, g = self.model, self.idx, self.spec.gripper
+        dt = self.spec.timing.timestep
+        for e in envs:
+            d = self.datas[e]
+            d.ctrl[ix.arm_ctrl] = arm_target[e]
+            target = np.full(2, grip[e])
+            integral = self.pid_integral[e]
+            for _ in range(self.spec.timing.substeps):
+                force, integral = pid_force(
+                    d.qpos[ix.finger_qpos], d.qvel[ix.finger_qvel], target, integral, dt, g
+                )
+                d.ctrl[ix.finger_ctrl] = force
+                mujoco.mj_step(m, d)
+            self.pid_integral[e] = integral
+            bad = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0
+            if bad or not np.isfinite(d.qvel).all() or np.abs(d.qvel).max() > MAX_SPEED:
+                self._faults[e] = True
+
+    def faults(self) -> torch.Tensor:
+        """bool (N,): worlds that went unstable since their last reset or set_state."""
+        return torch.from_numpy(self._faults.copy()).to(self.device)
+
+    # -- state ----------------------------------------------------------------------------
+
+    def reset(self, env_ids: torch.Tensor | None = None) -> SimState:
+        """Fresh sampled initial states for env_ids (default all): home pose, objects placed apart."""
+        ids = check_env_ids(env_ids, self.num_envs, self.device)
+        home = self.controller.home(ids.numel())
+        ix, t = self.idx, self.spec.table
+        for j, e in enumerate(ids.tolist()):
+            d = self.datas[e]
+            mujoco.mj_resetData(self.model, d)
+            d.qpos[ix.arm_qpos] = home.arm_target[j].double().cpu().numpy()
+            d.ctrl[ix.arm_ctrl] = d.qpos[ix.arm_qpos]
+            xy, yaw = sample_placement(self.spec, self.rng)
+            for k, obj in enumerate(self.spec.objects):
+                a = ix.obj_qpos[k]
+                d.qpos[a : a + 3] = (xy[k, 0], xy[k, 1], t.height + obj.half_size[2])
+                d.qpos[a + 3 : a + 7] = (np.cos(yaw[k] / 2), 0.0, 0.0, np.sin(yaw[k] / 2))
+            mujoco.mj_forward(self.model, d)
+            self.pid_integral[e] = 0.0
+            self._faults[e] = False
+        self._set_targets(ids, home)
+        zero = torch.zeros(self.num_envs, 6, device=self.device)
+        for _ in range(self.spec.settle_steps):
+            self._settle(ids, zero)
+        return self.get_state()
+
+    def _settle(self, ids: torch.Tensor, zero: torch.Tensor) -> None:
+        """A zero-action step of the given envs only (the others are restored after)."""
+        if ids.numel() == self.num_envs:
+            self.step(zero)
+            return
+        keep = self.get_state()
+        self.step(zero)
+        fresh = self.get_state()
+        self.set_state(keep.replace_envs(ids, fresh.index(ids)))
+
+    def _set_targets(self, ids: torch.Tensor, new: ControlTargets) -> None:
+        old = self.targets
+        fields = {}
+        for name in ("tcp_target_pos", "tcp_target_rot", "gripper_target", "arm_target"):
+            t = getattr(old, name).clone()
+            t[ids] = getattr(new, name).to(t.device, t.dtype)
+            fields[name] = t
+        self.targets = ControlTargets(**fields)
+
+    def get_state(self) -> SimState:
+        """A float64 snapshot of every world (exact: set_state and replay reproduce it bit for bit)."""
+        ix = self.idx
+        qpos = np.stack([d.qpos for d in self.datas])
+        qvel = np.stack([d.qvel for d in self.datas])
+        oq = ix.obj_qpos[:, None] + np.arange(7)
+        ov = ix.obj_qvel[:, None] + np.arange(6)
+        obj_q, obj_v = qpos[:, oq], qvel[:, ov]
+        quat = obj_q[..., 3:7]
+        angvel = quat_rotate(quat, obj_v[..., 3:6])  # MuJoCo's free-joint angular velocity is local
+
+        def t(x: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(x)).to(self.device)
+
+        c = self.targets
+        return SimState(
+            arm_qpos=t(qpos[:, ix.arm_qpos]),
+            arm_qvel=t(qvel[:, ix.arm_qvel]),
+            finger_qpos=t(qpos[:, ix.finger_qpos]),
+            finger_qvel=t(qvel[:, ix.finger_qvel]),
+            obj_pos=t(obj_q[..., :3]),
+            obj_quat=t(quat),
+            obj_linvel=t(obj_v[..., :3]),
+            obj_angvel=t(angvel),
+            obj_mask=self.obj_mask.clone(),
+            tcp_target_pos=c.tcp_target_pos.double().clone(),
+            tcp_target_rot=c.tcp_target_rot.double().clone(),
+            gripper_target=c.gripper_target.double().clone(),
+            arm_target=c.arm_target.double().clone(),
+            pid_integral=t(self.pid_integral.copy()),
+        ).clone()
+
+    def set_state(self, state: SimState, env_ids: torch.Tensor | None = None) -> None:
+        """Restore env_ids (default all) from a full-batch state or a sub-batch of len(env_ids)."""
+        ids = check_env_ids(env_ids, self.num_envs, self.device)
+        state = state_subset(state, ids, self.num_envs)
+        check_state(state, ids.numel(), self.spec.num_objects)
+        ix = self.idx
+        s = {f: getattr(state, f).detach().double().cpu().numpy() for f in (
+            "arm_qpos", "arm_qvel", "finger_qpos", "finger_qvel", "obj_pos", "obj_quat",
+            "obj_linvel", "obj_angvel", "pid_integral")}
+        quat = s["obj_quat"] / np.linalg.norm(s["obj_quat"], axis=-1, keepdims=True)
+        local_w = quat_rotate(quat_conj(quat), s["obj_angvel"])
+        for j, e in enumerate(ids.tolist()):
+            d = self.datas[e]
+            d.qpos[ix.arm_qpos] = s["arm_qpos"][j]
+            d.qvel[ix.arm_qvel] = s["arm_qvel"][j]
+            d.qpos[ix.finger_qpos] = s["finger_qpos"][j]
+            d.qvel[ix.finger_qvel] = s["finger_qvel"][j]
+            for k in range(self.spec.num_objects):
+                a, v = ix.obj_qpos[k], ix.obj_qvel[k]
+                d.qpos[a : a + 3] = s["obj_pos"][j, k]
+                d.qpos[a + 3 : a + 7] = quat[j, k]
+                d.qvel[v : v + 3] = s["obj_linvel"][j, k]
+                d.qvel[v + 3 : v + 6] = local_w[j, k]
+            d.ctrl[ix.arm_ctrl] = state.arm_target[j].double().cpu().numpy()
+            d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number = 0
+            mujoco.mj_forward(self.model, d)
+            self.pid_integral[e] = s["pid_integral"][j]
+            self._faults[e] = False
+        self.obj_mask[ids] = state.obj_mask.to(self.device)
+        self._set_targets(ids, ControlTargets(
+            state.tcp_target_pos, state.tcp_target_rot, state.gripper_target, state.arm_target))
+
+    # -- sensing --------------------------------------------------------------------------
+
+    def contacts(self) -> Contacts:
+        """Object-finger and object-table contacts from each world's contact list."""
+        ix, k = self.idx, self.spec.num_objects
+        owner = np.full(self.model.ngeom, -1)
+        owner[ix.obj_geom] = np.arange(k)
+        side = np.full(self.model.ngeom, -1)
+        side[ix.finger_geoms[0]] = 0
+        side[ix.finger_geoms[1]] = 1
+        grip = np.zeros((self.num_envs, k, 2), dtype=bool)
+        table = np.zeros((self.num_envs, k), dtype=bool)
+        for e, d in enumerate(self.datas):
+            if d.ncon == 0:
+                continue
+            geom = d.contact.geom[: d.ncon]
+            for a, b in (geom, geom[:, ::-1]):
+                obj = owner[a]
+                hit = obj >= 0
+                fs = side[b]
+                f = hit & (fs >= 0)
+                grip[e, obj[f], fs[f]] = True
+                tb = hit & (b == ix.table_geom)
+                table[e, obj[tb]] = True
+        dev = self.device
+        return Contacts(torch.from_numpy(grip).to(dev), torch.from_numpy(table).to(dev))
+
+    def tcp_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """TCP position (N, 3) and quaternion (N, 4, wxyz) of every world."""
+        sid = self.idx.tcp_site
+        pos = np.stack([d.site_xpos[sid] for d in self.datas])
+        quat = np.zeros((self.num_envs, 4))
+        for e, d in enumerate(self.datas):
+            mujoco.mju_mat2Quat(quat[e], d.site_xmat[sid])
+        return torch.from_numpy(pos).to(self.device), torch.from_numpy(quat).to(self.device)
+
+    def render(self, cameras: tuple[str, ...]) -> dict[str, torch.Tensor]:
+        """uint8 (N, H, W, 3) per camera; 'goal' is the front camera with the robot hidden."""
+        check_cameras(cameras, self.spec.camera_names)
+        h, w = self.spec.image_size
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, height=h, width=w)
+        hide = mujoco.MjvOption()
+        hide.geomgroup[ROBOT_GROUP] = 0
+        out = {}
+        for cam in cameras:
+            name, opt = ("front", hide) if cam == "goal" else (cam, None)
+            imgs = np.empty((self.num_envs, h, w, 3), dtype=np.uint8)
+            for e, d in enumerate(self.datas):
+                if opt is None:
+                    self._renderer.update_scene(d, camera=name)
+                else:
+                    self._renderer.update_scene(d, camera=name, scene_option=opt)
+                imgs[e] = self._renderer.render()
+            out[cam] = torch.from_numpy(imgs).to(self.device)
+        return out
+
+    def close(self) -> None:
+        """Free the thread pool and renderer."""
+        if self._pool is not None:
+            self._pool.shutdown()
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,370 @@
+"""Policy and value networks: permutation-invariant object encoder, MLP, LSTM memory, heads.
+
+Observations are a dict of tensors with a leading batch axis ``B`` (or ``T, B`` in the
+sequence form used for truncated BPTT):
+
+- ``"robot"``: float32 (B, Dr), the robot's own features;
+- ``"objects"``: float32 (B, K, Do), one row per object (Bob's rows carry his goal features
+  too, Alice's do not: the networks only take the dims);
+- ``"obj_mask"``: bool (B, K), True for a real object, False for padding.
+
+Memory convention: ``done[t]`` True means an episode ended just before step t (CleanRL's
+``next_done``), so the LSTM state of that row is zeroed before step t is taken. ``mask[t]``
+False means the row is not this role's turn at step t: its LSTM state is carried through
+unchanged (it neither advances nor feeds the losses). A row with both set is zeroed and then
+held, which is the same state a later step would reset to anyway.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+from torch import Tensor, nn
+
+from asp.learn.normalizer import RunningNorm
+
+Obs = dict[str, Tensor]
+"""An observation batch: ``robot`` (..., Dr), ``objects`` (..., K, Do), ``obj_mask`` (..., K)."""
+
+LSTMState = tuple[Tensor, Tensor]
+"""An LSTM state ``(h, c)``, each (B, H) (batch first, no layer axis)."""
+
+
+def bins_to_actions(bins: Tensor, num_bins: int = 11) -> Tensor:
+    """Map bin indices to the protocol's continuous actions: bin i -> -1 + 2 i / (num_bins - 1)."""
+    return bins.to(torch.float32) * (2.0 / (num_bins - 1)) - 1.0
+
+
+def actions_to_bins(actions: Tensor, num_bins: int = 11) -> Tensor:
+    """Map continuous actions in [-1, 1] to the nearest bin index (long), clamping outside values."""
+    idx = torch.round((actions.to(torch.float32) + 1.0) * ((num_bins - 1) / 2.0))
+    return idx.clamp(0, num_bins - 1).to(torch.long)
+
+
+class MultiCategorical:
+    """Independent categorical heads (..., D, num_bins); one action is D bin indices (..., D)."""
+
+    def __init__(self, logits: Tensor) -> None:
+        """Wrap unnormalized logits of shape (..., D, num_bins)."""
+        self.logits = logits - logits.logsumexp(-1, keepdim=True)
+
+    def log_prob(self, actions: Tensor) -> Tensor:
+        """Log-probability of long actions (..., D): the sum over heads."""
+        picked = self.logits.gather(-1, actions.to(torch.long).unsqueeze(-1)).squeeze(-1)
+        return picked.sum(-1)
+
+    def entropy(self) -> Tensor:
+        """Entropy of the joint distribution: the sum of the heads' entropies."""
+        return -(self.logits.exp() * self.logits).sum(-1).sum(-1)
+
+    def sample(self, generator: torch.Generator | None = None) -> Tensor:
+        """Draw one action (..., D) by the Gumbel-max trick."""
+        u = torch.rand(
+            self.logits.shape, generator=generator, device=self.logits.device
+        ).clamp_(1e-20, 1.0)
+        return (self.logits - torch.log(-torch.log(u))).argmax(-1)
+
+    def mode(self) -> Tensor:
+        """The most likely bin of every head (..., D), for deterministic evaluation."""
+        return self.logits.argmax(-1)
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """Sizes of one policy or value network (both use the same sizes, not the same weights).
+
+    The defaults are modest so that CPU tests and small runs are quick. The paper's model
+    figure (appendix B.2) is not reproduced in its text; the RLlib reimplementation
+    ``rodrigodelazcano/Asymmetric-Self-Play`` uses an LSTM of 1024 units after a 5 x 512 MLP,
+    which is the scale to use for paper-sized runs.
+    """
+
+    embed_size: int = 256
+    """width of the per-object embedding (the max-pooled vector)"""
+    encoder_layers: int = 2
+    """number of layers of the per-object MLP"""
+    hidden_size: int = 256
+    """width of the MLP between the pooled embedding and the LSTM"""
+    mlp_layers: int = 2
+    """number of layers of that MLP"""
+    lstm_size: int = 256
+    """hidden units of the single-layer LSTM memory"""
+    num_bins: int = 11
+    """bins per action dimension (the paper's 11)"""
+    action_dims: int = 6
+    """action dimensions (TCP x, y, z, wrist yaw, pitch, gripper)"""
+
+
+def _layer(in_dim: int, out_dim: int, gain: float = 2.0**0.5) -> nn.Linear:
+    layer = nn.Linear(in_dim, out_dim)
+    nn.init.orthogonal_(layer.weight, gain)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+def _mlp(in_dim: int, width: int, num_layers: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(num_layers):
+        layers += [_layer(in_dim if i == 0 else width, width), nn.ReLU()]
+    return nn.Sequential(*layers)
+
+
+class ObjectEncoder(nn.Module):
+    """Per-object MLP over [object features, robot features], max-pooled over real objects.
+
+    The output does not depend on the order of the objects nor on padded rows; with no real
+    object the output is zeros.
+    """
+
+    def __init__(self, robot_dim: int, object_dim: int, embed_size: int = 256,
+                 num_layers: int = 2) -> None:
+        """Build the per-object MLP for the given feature dims."""
+        super().__init__()
+        if num_layers < 1:
+            raise ValueError(f"num_layers must be >= 1, got {num_layers}")
+        self.embed_size = embed_size
+        self.net = _mlp(robot_dim + object_dim, embed_size, num_layers)
+
+    def forward(self, robot: Tensor, objects: Tensor, obj_mask: Tensor) -> Tensor:
+        """Encode robot (..., Dr), objects (..., K, Do), obj_mask (..., K) into (..., embed)."""
+        k = objects.shape[-2]
+        if k == 0:
+            return robot.new_zeros(*robot.shape[:-1], self.embed_size)
+        per_object = torch.cat([objects, robot.unsqueeze(-2).expand(*objects.shape[:-1], -1)], -1)
+        emb = self.net(per_object)
+        mask = obj_mask.unsqueeze(-1)
+        lowest = torch.finfo(emb.dtype).min
+        pooled = torch.where(mask, emb, torch.full_like(emb, lowest)).amax(-2)
+        return torch.where(mask.any(-2), pooled, torch.zeros_like(pooled))
+
+
+def _check_obs(obs: Obs, lead: int) -> None:
+    for key in ("robot", "objects", "obj_mask"):
+        if key not in obs:
+            raise ValueError(f"observation dict lacks key {key!r}; has {sorted(obs)}")
+    robot, objects, obj_mask = obs["robot"], obs["objects"], obs["obj_mask"]
+    if robot.dim() != lead + 1 or objects.dim() != lead + 2 or obj_mask.dim() != lead + 1:
+        raise ValueError(
+            f"expected robot/objects/obj_mask with {lead} leading dims, got shapes "
+            f"{tuple(robot.shape)}, {tuple(objects.shape)}, {tuple(obj_mask.shape)}"
+        )
+    if objects.shape[:-1] != obj_mask.shape or robot.shape[:-1] != objects.shape[:-2]:
+        raise ValueError(
+            f"inconsistent shapes robot {tuple(robot.shape)}, objects {tuple(objects.shape)}, "
+            f"obj_mask {tuple(obj_mask.shape)}"
+        )
+    if obj_mask.dtype != torch.bool:
+        raise ValueError(f"obj_mask must be bool, got {obj_mask.dtype}")
+
+
+def run_lstm(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
+             mask: Tensor | None = None) -> tuple[Tensor, LSTMState]:
+    """Run a single-layer LSTM over x (T, B, F) with per-step resets (done) and holds (~mask).
+
+    Runs of steps with no reset and every row active go through one fused LSTM call; other
+    steps go one at a time.
+    """
+    t_len = x.shape[0]
+    h, c = state
+    if mask is None:
+        mask = torch.ones_like(done, dtype=torch.bool)
+    any_done = done.any(1).tolist()
+    all_active = mask.all(1).tolist()
+    outs: list[Tensor] = []
+    t = 0
+    while t < t_len:
+        if any_done[t]:
+            reset = done[t].unsqueeze(-1)
+            h = torch.where(reset, torch.zeros_like(h), h)
+            c = torch.where(reset, torch.zeros_like(c), c)
+        end = t + 1
+        if all_active[t]:
+            while end < t_len and all_active[end] and not any_done[end]:
+                end += 1
+            out, (h1, c1) = lstm(x[t:end], (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous()))
+            h, c = h1[0], c1[0]
+        else:
+            out, (h1, c1) = lstm(x[t:end], (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous()))
+            active = mask[t].unsqueeze(-1)
+            h = torch.where(active, h1[0], h)
+            c = torch.where(active, c1[0], c)
+        outs.append(out)
+        t = end
+    return torch.cat(outs, 0), (h, c)
+
+
+class _RecurrentNet(nn.Module):
+    """Normalizers -> object encoder -> MLP -> LSTM; the heads are added by subclasses."""
+
+    def __init__(self, robot_dim: int, object_dim: int, config: NetworkConfig) -> None:
+        super().__init__()
+        self.robot_dim = robot_dim
+        self.object_dim = object_dim
+        self.config = config
+        self.robot_norm = RunningNorm(robot_dim)
+        self.object_norm = RunningNorm(object_dim)
+        self.encoder = ObjectEncoder(robot_dim, object_dim, config.embed_size,
+                                     config.encoder_layers)
+        self.mlp = _mlp(config.embed_size + robot_dim, config.hidden_size, config.mlp_layers)
+        self.lstm = nn.LSTM(config.hidden_size, config.lstm_size)
+        for name, param in self.lstm.named_parameters():
+            if name.startswith("weight"):
+                nn.init.orthogonal_(param)
+            else:
+                nn.init.zeros_(param)
+
+    def initial_state(self, batch: int, device: torch.device | str | None = None) -> LSTMState:
+        """Zero LSTM state (h, c) for ``batch`` rows."""
+        dev = device if device is not None else self.robot_norm.mean.device
+        zeros = torch.zeros(batch, self.config.lstm_size, device=dev)
+        return zeros, zeros.clone()
+
+    @torch.no_grad()
+    def update_normalizers(self, obs: Obs, mask: Tensor | None = None) -> None:
+        """Fold obs (any leading dims) into the normalizers; mask False rows (and padded objects) are skipped."""
+        robot, objects, obj_mask = obs["robot"], obs["objects"], obs["obj_mask"]
+        row_mask = None if mask is None else mask.to(torch.bool)
+        self.robot_norm.update(robot, row_mask)
+        obj_rows = obj_mask if row_mask is None else obj_mask & row_mask.unsqueeze(-1)
+        self.object_norm.update(objects, obj_rows)
+
+    def _memory(self, obs_seq: Obs, state: LSTMState, done_seq: Tensor,
+                mask_seq: Tensor | None) -> tuple[Tensor, LSTMState]:
+        _check_obs(obs_seq, 2)
+        robot = self.robot_norm(obs_seq["robot"])
+        objects = self.object_norm(obs_seq["objects"])
+        pooled = self.encoder(robot, objects, obs_seq["obj_mask"])
+        x = self.mlp(torch.cat([pooled, robot], -1))
+        if done_seq.shape != x.shape[:2]:
+            raise ValueError(f"done shape {tuple(done_seq.shape)} != (T, B) {tuple(x.shape[:2])}")
+        return run_lstm(self.lstm, x, state, done_seq.to(torch.bool),
+                        None if mask_seq is None else mask_seq.to(torch.bool))
+
+
+def _unsqueeze_obs(obs: Obs) -> Obs:
+    return {key: value.unsqueeze(0) for key, value in obs.items()}
+
+
+class PolicyNet(_RecurrentNet):
+    """Recurrent policy network: logits of ``action_dims`` categorical heads of ``num_bins``."""
+
+    def __init__(self, robot_dim: int, object_dim: int, config: NetworkConfig | None = None) -> None:
+        """Build the policy for the given feature dims."""
+        config = config or NetworkConfig()
+        super().__init__(robot_dim, object_dim, config)
+        self.head = _layer(config.lstm_size, config.action_dims * config.num_bins, gain=0.01)
+
+    def forward_sequence(self, obs_seq: Obs, state: LSTMState, done_seq: Tensor,
+                         mask_seq: Tensor | None = None) -> tuple[Tensor, LSTMState]:
+        """Logits (T, B, D, bins) over a sequence, and the LSTM state after its last step."""
+        out, state = self._memory(obs_seq, state, done_seq, mask_seq)
+        logits = self.head(out).unflatten(-1, (self.config.action_dims, self.config.num_bins))
+        return logits, state
+
+    def forward(self, obs: Obs, state: LSTMState, done: Tensor,
+                mask: Tensor | None = None) -> tuple[Tensor, LSTMState]:
+        """Logits (B, D, bins) for one step, and the new LSTM state."""
+        logits, state = self.forward_sequence(_unsqueeze_obs(obs), state, done.unsqueeze(0),
+                                              None if mask is None else mask.unsqueeze(0))
+        return logits[0], state
+
+
+class ValueNet(_RecurrentNet):
+    """Recurrent value network with its own parameters (the paper keeps them separate)."""
+
+    def __init__(self, robot_dim: int, object_dim: int, config: NetworkConfig | None = None) -> None:
+        """Build the value network for the given feature dims."""
+        config = config or NetworkConfig()
+        super().__init__(robot_dim, object_dim, config)
+        self.head = _layer(config.lstm_size, 1, gain=1.0)
+
+    def forward_sequence(self, obs_seq: Obs, state: LSTMState, done_seq: Tensor,
+                         mask_seq: Tensor | None = None) -> tuple[Tensor, LSTMState]:
+        """Values (T, B) over a sequence, and the LSTM state after its last step."""
+        out, state = self._memory(obs_seq, state, done_seq, mask_seq)
+        return self.head(out).squeeze(-1), state
+
+    def forward(self, obs: Obs, state: LSTMState, done: Tensor,
+                mask: Tensor | None = None) -> tuple[Tensor, LSTMState]:
+        """Value (B,) for one step, and the new LSTM state."""
+        value, state = self.forward_sequence(_unsqueeze_obs(obs), state, done.unsqueeze(0),
+                                             None if mask is None else mask.unsqueeze(0))
+        return value[0], state
+
+
+class AgentState(NamedTuple):
+    """Recurrent state of one role: policy and value LSTM states, each tensor (B, H)."""
+
+    pi_h: Tensor
+    pi_c: Tensor
+    vf_h: Tensor
+    vf_c: Tensor
+
+    def index(self, idx: Tensor | slice) -> AgentState:
+        """Rows ``idx`` of every tensor (for minibatches over envs)."""
+        return AgentState(*(t[idx] for t in self))
+
+    def clone(self) -> AgentState:
+        """A detached copy (the storage keeps one per rollout)."""
+        return AgentState(*(t.detach().clone() for t in self))
+
+
+class ActorCritic(nn.Module):
+    """One role's agent (Alice or Bob): an independent PolicyNet and ValueNet."""
+
+    def __init__(self, robot_dim: int, object_dim: int, config: NetworkConfig | None = None) -> None:
+        """Build policy and value networks for the given observation dims."""
+        super().__init__()
+        self.config = config or NetworkConfig()
+        self.robot_dim = robot_dim
+        self.object_dim = object_dim
+        self.policy = PolicyNet(robot_dim, object_dim, self.config)
+        self.value = ValueNet(robot_dim, object_dim, self.config)
+
+    def initial_state(self, batch: int, device: torch.device | str | None = None) -> AgentState:
+        """Zero recurrent state for ``batch`` envs."""
+        return AgentState(*self.policy.initial_state(batch, device),
+                          *self.value.initial_state(batch, device))
+
+    @torch.no_grad()
+    def act(self, obs: Obs, state: AgentState, done: Tensor, mask: Tensor | None = None,
+            deterministic: bool = False, generator: torch.Generator | None = None
+            ) -> tuple[Tensor, Tensor, Tensor, AgentState]:
+        """Sample an action for one step: (action (B, D) long, logp (B,), value (B,), new state)."""
+        logits, (pi_h, pi_c) = self.policy(obs, (state.pi_h, state.pi_c), done, mask)
+        value, (vf_h, vf_c) = self.value(obs, (state.vf_h, state.vf_c), done, mask)
+        dist = MultiCategorical(logits)
+        action = dist.mode() if deterministic else dist.sample(generator)
+        return action, dist.log_prob(action), value, AgentState(pi_h, pi_c, vf_h, vf_c)
+
+    @torch.no_grad()
+    def predict_value(self, obs: Obs, state: AgentState, done: Tensor,
+                      mask: Tensor | None = None) -> Tensor:
+        """Value (B,) of one step without advancing the caller's state (for bootstrapping)."""
+        value, _ = self.value(obs, (state.vf_h, state.vf_c), done, mask)
+        return value
+
+    def policy_sequence(self, obs_seq: Obs, state0: AgentState, dones_seq: Tensor,
+                        actions: Tensor, mask: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Log-probability and entropy (T, B) of ``actions`` (T, B, D) along a sequence."""
+        logits, _ = self.policy.forward_sequence(obs_seq, (state0.pi_h, state0.pi_c),
+                                                 dones_seq, mask)
+        dist = MultiCategorical(logits)
+        return dist.log_prob(actions), dist.entropy()
+
+    def evaluate_sequence(self, obs_seq: Obs, state0: AgentState, dones_seq: Tensor,
+                          actions: Tensor, mask: Tensor | None = None
+                          ) -> tuple[Tensor, Tensor, Tensor]:
+        """Replay a stored sequence with gradients: logp, entropy and value, each (T, B)."""
+        logp, entropy = self.policy_sequence(obs_seq, state0, dones_seq, actions, mask)
+        value, _ = self.value.forward_sequence(obs_seq, (state0.vf_h, state0.vf_c), dones_seq,
+                                               mask)
+        return logp, entropy, value
+
+    @torch.no_grad()
+    def update_normalizers(self, obs: Obs, mask: Tensor | None = None) -> None:
+        """Fold observations into both networks' normalizers (rows with mask False are skipped)."""
+        self.policy.update_normalizers(obs, mask)
+        self.value.update_normalizers(obs, mask)

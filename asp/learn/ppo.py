@@ -1,0 +1,170 @@
+"""Recurrent PPO for one role, plus Bob's ABC loss on Alice's relabelled demonstrations.
+
+The algorithm only: the runner (rollouts, logging, checkpoints) lives elsewhere and calls
+``compute_returns`` then ``update`` once per rollout.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from asp.learn.losses import abc_loss, masked_mean, ppo_policy_loss, value_loss
+from asp.learn.networks import ActorCritic
+from asp.learn.storage import DemoStorage, RolloutStorage
+
+
+@dataclass
+class PPOConfig:
+    """PPO + ABC hyperparameters; defaults are the paper's table (appendix B) where it gives one."""
+
+    gamma: float = 0.998
+    """discount factor (paper)"""
+    gae_lambda: float = 0.95
+    """GAE lambda (paper)"""
+    ent_coef: float = 0.01
+    """entropy regularization coefficient (paper)"""
+    clip_coef: float = 0.2
+    """PPO clipping parameter epsilon_ppo (paper)"""
+    lr: float = 3e-4
+    """Adam learning rate (paper)"""
+    adam_eps: float = 1e-5
+    """Adam epsilon (CleanRL's choice; the paper gives none)"""
+    update_epochs: int = 3
+    """sample reuse: passes over each rollout (paper)"""
+    num_minibatches: int = 4
+    """minibatches per epoch, split over envs so that whole sequences stay together"""
+    vf_coef: float = 1.0
+    """value loss weight (paper)"""
+    clip_value_loss: bool = False
+    """clip the value update around the rollout's values, as PPO2 (the paper does not say)"""
+    abc_weight: float = 0.5
+    """ABC loss weight beta (paper)"""
+    abc_clip: float = 0.2
+    """ABC clipping parameter epsilon (paper)"""
+    abc_clipped: bool = True
+    """use PPO-style ABC clipping; False is the paper's "no BC clipping" ablation"""
+    max_grad_norm: float = 0.5
+    """global gradient norm clip"""
+    normalize_advantages: bool = True
+    """standardize advantages within each minibatch over its valid steps"""
+    update_normalizers: bool = True
+    """fold the rollout's observations into the normalizers after the update"""
+    seed: int = 0
+    """seed of the minibatch shuffling generator"""
+
+
+class PPO:
+    """Owns one role's ActorCritic and one Adam optimizer over its policy and value parameters."""
+
+    def __init__(self, agent: ActorCritic, config: PPOConfig | None = None) -> None:
+        """Set up the optimizer and the shuffling generator for ``agent``."""
+        self.agent = agent
+        self.config = config or PPOConfig()
+        self.optimizer = torch.optim.Adam(agent.parameters(), lr=self.config.lr,
+                                          eps=self.config.adam_eps)
+        self.generator = torch.Generator()
+        self.generator.manual_seed(self.config.seed)
+        self.num_updates = 0
+
+    def compute_returns(self, storage: RolloutStorage, last_value: Tensor) -> None:
+        """Fill the storage's advantages and returns with this config's gamma and lambda."""
+        storage.compute_returns(last_value, self.config.gamma, self.config.gae_lambda)
+
+    @torch.no_grad()
+    def behaviour_logp(self, demos: DemoStorage) -> Tensor:
+        """Record and return the current policy's log-likelihood (L, M) of the demo actions."""
+        state = self.agent.initial_state(demos.num_demos, demos.mask.device)
+        logp, _ = self.agent.policy_sequence(demos.obs, state, demos.starts, demos.actions,
+                                             demos.mask)
+        demos.logp = torch.where(demos.mask, logp, torch.zeros_like(logp))
+        return demos.logp
+
+    def update(self, storage: RolloutStorage,
+               demos: DemoStorage | None = None) -> dict[str, float]:
+        """Run epochs x minibatches of PPO (plus ABC if demos are given); return mean metrics."""
+        cfg = self.config
+        start = time.perf_counter()
+        if demos is not None and demos.logp is None:
+            self.behaviour_logp(demos)
+        sums: dict[str, float] = {}
+        steps = 0
+        for _ in range(cfg.update_epochs):
+            demo_batches = [] if demos is None else \
+                list(demos.minibatches(cfg.num_minibatches, self.generator))
+            for i, mb in enumerate(storage.minibatches(cfg.num_minibatches, self.generator)):
+                logp, entropy, value = self.agent.evaluate_sequence(
+                    mb.obs, mb.initial_state, mb.starts, mb.actions, mb.mask)
+                adv = mb.advantages
+                if cfg.normalize_advantages:
+                    mean = masked_mean(adv, mb.mask)
+                    std = masked_mean((adv - mean).square(), mb.mask).sqrt()
+                    adv = (adv - mean) / (std + 1e-8)
+                pg_loss = ppo_policy_loss(logp, mb.logp, adv, cfg.clip_coef, mb.mask)
+                v_loss = value_loss(value, mb.returns,
+                                    mb.values if cfg.clip_value_loss else None,
+                                    cfg.clip_coef if cfg.clip_value_loss else None, mb.mask)
+                ent = masked_mean(entropy, mb.mask)
+                loss = pg_loss - cfg.ent_coef * ent + cfg.vf_coef * v_loss
+                metrics = {"policy_loss": pg_loss, "value_loss": v_loss, "entropy": ent}
+                if demo_batches:
+                    db = demo_batches[i % len(demo_batches)]
+                    state = self.agent.initial_state(db.mask.shape[1], db.mask.device)
+                    demo_logp, _ = self.agent.policy_sequence(db.obs, state, db.starts,
+                                                              db.actions, db.mask)
+                    abc = abc_loss(demo_logp, db.logp, cfg.abc_clip, cfg.abc_clipped, db.mask)
+                    loss = loss + cfg.abc_weight * abc
+                    metrics["abc_loss"] = abc
+                    metrics["demo_logp"] = masked_mean(demo_logp, db.mask)
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                grad_norm = nn.utils.clip_grad_norm_(self.agent.parameters(), cfg.max_grad_norm)
+                self.optimizer.step()
+                with torch.no_grad():
+                    log_ratio = logp - mb.logp
+                    ratio = log_ratio.exp()
+                    metrics["approx_kl"] = masked_mean((ratio - 1.0) - log_ratio, mb.mask)
+                    metrics["clip_fraction"] = masked_mean(
+                        ((ratio - 1.0).abs() > cfg.clip_coef).to(ratio.dtype), mb.mask)
+                    metrics["grad_norm"] = grad_norm
+                    metrics["loss"] = loss
+                for key, val in metrics.items():
+                    sums[key] = sums.get(key, 0.0) + float(val.detach())
+                steps += 1
+        if cfg.update_normalizers:
+            self.agent.update_normalizers(storage.obs, storage.mask)
+        self.num_updates += 1
+        out = {key: val / max(steps, 1) for key, val in sums.items()}
+        out["explained_variance"] = _explained_variance(storage)
+        out["update_time_s"] = time.perf_counter() - start
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume: weights and normalizers, optimizer, counters, shuffling RNG."""
+        return {
+            "agent": self.agent.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "num_updates": self.num_updates,
+            "generator": self.generator.get_state(),
+            "config": asdict(self.config),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what ``state_dict`` saved (the config is kept as constructed)."""
+        self.agent.load_state_dict(state["agent"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.num_updates = int(state["num_updates"])
+        self.generator.set_state(state["generator"])
+
+
+def _explained_variance(storage: RolloutStorage) -> float:
+    mask = storage.mask
+    if int(mask.sum()) < 2:
+        return float("nan")
+    values, returns = storage.values[mask], storage.returns[mask]
+    var = returns.var()
+    return float("nan") if float(var) == 0.0 else float(1.0 - (returns - values).var() / var)

@@ -1,0 +1,77 @@
+"""TCP pose control: relative actions move a clipped TCP target, IK turns it into joint targets.
+
+Backend-agnostic and batched: every backend calls `TCPController.apply` once per control step
+and only servos its joints to the returned targets.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from asp.robot.kinematics import ArmKinematics, home_qpos, tcp_rotation
+from asp.scene import SceneSpec
+
+
+@dataclass(frozen=True)
+class ControlTargets:
+    """What the controller carries between steps (the controller part of SimState)."""
+
+    tcp_target_pos: torch.Tensor
+    tcp_target_rot: torch.Tensor
+    gripper_target: torch.Tensor
+    arm_target: torch.Tensor
+
+
+class TCPController:
+    """Maps (N, 6) actions in [-1, 1] to TCP, gripper and joint targets for one scene."""
+
+    def __init__(self, spec: SceneSpec, device: torch.device | str = "cpu"):
+        self.spec = spec
+        self.device = torch.device(device)
+        self.kin = ArmKinematics(spec.arm, spec.gripper, self.device)
+        t, c = spec.table, spec.control
+        m = c.workspace_margin
+        self.low = torch.tensor(
+            [t.area_low[0] - m, t.area_low[1] - m, t.height + c.min_tcp_height],
+            dtype=torch.float32,
+            device=self.device,
+        )
+        self.high = torch.tensor(
+            [t.area_high[0] + m, t.area_high[1] + m, t.height + c.max_tcp_height],
+            dtype=torch.float32,
+            device=self.device,
+        )
+        self.home_pos = (t.area_center_x, t.area_center_y, t.height + c.home_height)
+        self.home_q = home_qpos(spec.arm, spec.gripper, self.home_pos).to(self.device)
+        self.travel = spec.gripper.finger_travel
+
+    def home(self, n: int) -> ControlTargets:
+        """Targets of the home pose: TCP over the placement area, pointing down, gripper open."""
+        dev = self.device
+        return ControlTargets(
+            tcp_target_pos=torch.tensor(self.home_pos, dtype=torch.float32, device=dev).repeat(n, 1),
+            tcp_target_rot=torch.zeros(n, 2, device=dev),
+            gripper_target=torch.zeros(n, device=dev),
+            arm_target=self.home_q.to(torch.float32).repeat(n, 1),
+        )
+
+    def clip_pos(self, pos: torch.Tensor) -> torch.Tensor:
+        """TCP positions clipped to the workspace box (never into the table)."""
+        return torch.minimum(torch.maximum(pos, self.low), self.high)
+
+    def apply(self, action: torch.Tensor, prev: ControlTargets) -> ControlTargets:
+        """New targets after one relative action; the IK warm-starts from the previous targets."""
+        c = self.spec.control
+        pos = self.clip_pos(prev.tcp_target_pos + action[:, 0:3] * c.pos_step)
+        yaw = (prev.tcp_target_rot[:, 0] + action[:, 3] * c.yaw_step).clamp(-c.yaw_limit, c.yaw_limit)
+        pitch = (prev.tcp_target_rot[:, 1] + action[:, 4] * c.pitch_step).clamp(
+            -c.pitch_limit, c.pitch_limit
+        )
+        grip = (prev.gripper_target + action[:, 5] * c.gripper_step * self.travel).clamp(
+            0.0, self.travel
+        )
+        rot = tcp_rotation(yaw.double(), pitch.double())
+        q = self.kin.ik(pos, rot, prev.arm_target, c.ik_iterations, c.ik_damping)
+        return ControlTargets(pos, torch.stack([yaw, pitch], -1), grip, q.to(torch.float32))

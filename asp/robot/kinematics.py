@@ -1,0 +1,181 @@
+"""Batched torch forward kinematics, Jacobian and damped-least-squares IK of the DH arm.
+
+Every backend builds its arm from the same DH table, so these functions are the one truth of
+where the TCP is for given joint angles, on any engine and device.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from asp.scene import ArmSpec, GripperSpec
+
+# Flange orientation at which the gripper points straight down: z -> -z, x -> x, y -> -y.
+R_DOWN = ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0))
+
+
+def rot_x(angle: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) rotations about x."""
+    c, s = torch.cos(angle), torch.sin(angle)
+    o, z = torch.ones_like(c), torch.zeros_like(c)
+    return torch.stack([o, z, z, z, c, -s, z, s, c], -1).reshape(*angle.shape, 3, 3)
+
+
+def rot_y(angle: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) rotations about y."""
+    c, s = torch.cos(angle), torch.sin(angle)
+    o, z = torch.ones_like(c), torch.zeros_like(c)
+    return torch.stack([c, z, s, z, o, z, -s, z, c], -1).reshape(*angle.shape, 3, 3)
+
+
+def rot_z(angle: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) rotations about z."""
+    c, s = torch.cos(angle), torch.sin(angle)
+    o, z = torch.ones_like(c), torch.zeros_like(c)
+    return torch.stack([c, -s, z, s, c, z, z, z, o], -1).reshape(*angle.shape, 3, 3)
+
+
+def mat_to_quat(m: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) rotation matrices to (..., 4) unit quaternions (w, x, y, z), w >= 0."""
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    q = torch.stack(
+        [
+            (1 + m00 + m11 + m22),
+            (1 + m00 - m11 - m22),
+            (1 - m00 + m11 - m22),
+            (1 - m00 - m11 + m22),
+        ],
+        -1,
+    ).clamp_min(0.0).sqrt() / 2
+    signs = torch.stack(
+        [
+            torch.ones_like(m00),
+            torch.sign(m[..., 2, 1] - m[..., 1, 2]),
+            torch.sign(m[..., 0, 2] - m[..., 2, 0]),
+            torch.sign(m[..., 1, 0] - m[..., 0, 1]),
+        ],
+        -1,
+    )
+    signs = torch.where(signs == 0, torch.ones_like(signs), signs)
+    q = q * signs
+    return q / q.norm(dim=-1, keepdim=True)
+
+
+def rotation_error(r_des: torch.Tensor, r_cur: torch.Tensor) -> torch.Tensor:
+    """(..., 3) world-frame axis-angle vector that rotates r_cur onto r_des."""
+    r = r_des @ r_cur.transpose(-1, -2)
+    cos = ((r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2] - 1) / 2).clamp(-1.0, 1.0)
+    angle = torch.acos(cos)
+    axis = torch.stack(
+        [r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1
+    )
+    sin = torch.sin(angle)
+    scale = torch.where(sin.abs() > 1e-6, angle / (2 * sin), 0.5 + angle**2 / 12)
+    return axis * scale.unsqueeze(-1)
+
+
+def tcp_rotation(yaw: torch.Tensor, pitch: torch.Tensor) -> torch.Tensor:
+    """Gripper orientation for a wrist yaw (about world z) and tilt, pointing down at zero."""
+    down = torch.tensor(R_DOWN, dtype=yaw.dtype, device=yaw.device)
+    return rot_z(yaw) @ rot_y(pitch) @ down
+
+
+class ArmKinematics:
+    """The DH arm plus gripper TCP offset, evaluated on batches of joint angles."""
+
+    def __init__(self, arm: ArmSpec, gripper: GripperSpec, device: torch.device | str = "cpu"):
+        self.arm = arm
+        self.device = torch.device(device)
+        dt = torch.float64
+        self.d = torch.tensor(arm.d, dtype=dt, device=self.device)
+        self.a = torch.tensor(arm.a, dtype=dt, device=self.device)
+        self.alpha = torch.tensor(arm.alpha, dtype=dt, device=self.device)
+        self.low = torch.tensor(arm.joint_low, dtype=dt, device=self.device)
+        self.high = torch.tensor(arm.joint_high, dtype=dt, device=self.device)
+        self.base_pos = torch.tensor(arm.base_pos, dtype=dt, device=self.device)
+        self.base_rot = rot_z(torch.tensor(arm.base_yaw, dtype=dt, device=self.device))
+        self.tcp_offset = gripper.tcp_offset
+        self._static = [self._static_transform(i) for i in range(6)]
+
+    def _static_transform(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rotation and translation of Tz(d_i) Tx(a_i) Rx(alpha_i)."""
+        t = torch.stack([self.a[i], torch.zeros_like(self.a[i]), self.d[i]])
+        return rot_x(self.alpha[i]), t
+
+    def frames(self, q: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Joint-axis frames: rotations and origins before each joint, then the flange."""
+        q = q.to(torch.float64)
+        b = q.shape[0]
+        rot = self.base_rot.expand(b, 3, 3)
+        pos = self.base_pos.expand(b, 3)
+        rots, poss = [], []
+        for i in range(6):
+            rots.append(rot)
+            poss.append(pos)
+            rot = rot @ rot_z(q[:, i])
+            srot, st = self._static[i]
+            pos = pos + (rot @ st.unsqueeze(-1)).squeeze(-1)
+            rot = rot @ srot
+        rots.append(rot)
+        poss.append(pos)
+        return rots, poss
+
+    def tcp(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """TCP position (B, 3) and rotation (B, 3, 3) for joint angles (B, 6)."""
+        rots, poss = self.frames(q)
+        flange_rot, flange_pos = rots[-1], poss[-1]
+        return flange_pos + flange_rot[:, :, 2] * self.tcp_offset, flange_rot
+
+    def jacobian(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Geometric Jacobian (B, 6, 6) of the TCP, with the TCP position and rotation."""
+        rots, poss = self.frames(q)
+        tcp_rot = rots[-1]
+        tcp_pos = poss[-1] + tcp_rot[:, :, 2] * self.tcp_offset
+        cols = []
+        for i in range(6):
+            z = rots[i][:, :, 2]
+            cols.append(torch.cat([torch.linalg.cross(z, tcp_pos - poss[i]), z], -1))
+        return torch.stack(cols, -1), tcp_pos, tcp_rot
+
+    def ik(
+        self,
+        pos: torch.Tensor,
+        rot: torch.Tensor,
+        q0: torch.Tensor,
+        iterations: int = 12,
+        damping: float = 1e-3,
+    ) -> torch.Tensor:
+        """Damped-least-squares IK from q0 towards the TCP pose (pos, rot); joint limits kept."""
+        q = q0.to(torch.float64).clone()
+        pos, rot = pos.to(torch.float64), rot.to(torch.float64)
+        eye = torch.eye(6, dtype=torch.float64, device=q.device) * damping**2
+        for _ in range(iterations):
+            jac, p, r = self.jacobian(q)
+            err = torch.cat([pos - p, rotation_error(rot, r)], -1)
+            jjt = jac @ jac.transpose(1, 2) + eye
+            dq = (jac.transpose(1, 2) @ torch.linalg.solve(jjt, err.unsqueeze(-1))).squeeze(-1)
+            q = torch.minimum(torch.maximum(q + dq.clamp(-0.5, 0.5), self.low), self.high)
+        return q
+
+
+def home_qpos(arm: ArmSpec, gripper: GripperSpec, home_pos: tuple[float, float, float]) -> torch.Tensor:
+    """Joint angles (6,) that put the TCP at home_pos pointing straight down."""
+    kin = ArmKinematics(arm, gripper)
+    zero = torch.zeros(1, dtype=torch.float64)
+    rot = tcp_rotation(zero, zero)
+    pos = torch.tensor([home_pos], dtype=torch.float64)
+    q = torch.tensor([arm.seed_qpos], dtype=torch.float64)
+    for _ in range(5):
+        q = kin.ik(pos, rot, q, iterations=20, damping=1e-4)
+    p, r = kin.tcp(q)
+    err = (p - pos).norm().item()
+    if err > 1e-5 or rotation_error(rot, r).norm().item() > 1e-5:
+        raise ValueError(f"home pose {home_pos} is out of the arm's reach (error {err:.4f} m)")
+    return q[0]
+
+
+def wrap_angle(x: torch.Tensor) -> torch.Tensor:
+    """Angles wrapped to [-pi, pi)."""
+    return torch.remainder(x + math.pi, 2 * math.pi) - math.pi

@@ -1,0 +1,185 @@
+"""Networks: object encoder invariances, LSTM resets and holds, sequence/step agreement, heads."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from asp.learn.networks import (
+    ActorCritic,
+    MultiCategorical,
+    NetworkConfig,
+    ObjectEncoder,
+    PolicyNet,
+    actions_to_bins,
+    bins_to_actions,
+)
+
+
+def test_encoder_invariant_to_object_order(make_obs) -> None:
+    torch.manual_seed(0)
+    enc = ObjectEncoder(5, 4, embed_size=8)
+    obs = make_obs((6,), seed=1, num_objects=5)
+    out = enc(obs["robot"], obs["objects"], obs["obj_mask"])
+    for seed in range(3):
+        perm = torch.randperm(5, generator=torch.Generator().manual_seed(seed))
+        out_p = enc(obs["robot"], obs["objects"][:, perm], obs["obj_mask"][:, perm])
+        torch.testing.assert_close(out_p, out)
+
+
+def test_encoder_ignores_masked_objects(make_obs) -> None:
+    torch.manual_seed(0)
+    enc = ObjectEncoder(5, 4, embed_size=8)
+    obs = make_obs((6,), seed=2, num_objects=4)
+    obs["obj_mask"][:, 1] = False
+    obs["obj_mask"][:, 2] = True
+    out = enc(obs["robot"], obs["objects"], obs["obj_mask"])
+    changed = obs["objects"].clone()
+    changed[:, 1] = 1e4 * torch.randn(6, 4)
+    torch.testing.assert_close(enc(obs["robot"], changed, obs["obj_mask"]), out)
+    # a real object's features do matter (so the check above could fail)
+    changed[:, 2] = 1e4 * torch.randn(6, 4)
+    assert not torch.allclose(enc(obs["robot"], changed, obs["obj_mask"]), out)
+    none = torch.zeros_like(obs["obj_mask"])
+    assert torch.all(enc(obs["robot"], changed, none) == 0)
+    assert enc(obs["robot"], obs["objects"][:, :0], none[:, :0]).shape == (6, 8)
+
+
+def test_masked_object_gets_no_gradient(make_obs) -> None:
+    enc = ObjectEncoder(5, 4, embed_size=8)
+    obs = make_obs((3,), seed=3)
+    obs["obj_mask"][:, 2] = False
+    objects = obs["objects"].clone().requires_grad_(True)
+    enc(obs["robot"], objects, obs["obj_mask"]).sum().backward()
+    assert objects.grad is not None
+    assert torch.all(objects.grad[:, 2] == 0)
+
+
+def test_policy_invariant_to_object_order(make_obs, tiny: NetworkConfig) -> None:
+    torch.manual_seed(0)
+    net = PolicyNet(5, 4, tiny)
+    obs = make_obs((4,), seed=4)
+    state = net.initial_state(4)
+    done = torch.zeros(4, dtype=torch.bool)
+    logits, _ = net(obs, state, done)
+    perm = torch.tensor([2, 0, 1])
+    permuted = {"robot": obs["robot"], "objects": obs["objects"][:, perm],
+                "obj_mask": obs["obj_mask"][:, perm]}
+    torch.testing.assert_close(net(permuted, state, done)[0], logits)
+    assert logits.shape == (4, 6, 11)
+
+
+def _advance(agent: ActorCritic, make_obs, batch: int, steps: int):
+    state = agent.initial_state(batch)
+    done = torch.zeros(batch, dtype=torch.bool)
+    for t in range(steps):
+        _, _, _, state = agent.act(make_obs((batch,), seed=100 + t), state, done)
+    return state
+
+
+def test_done_resets_lstm_state(make_obs, tiny: NetworkConfig) -> None:
+    torch.manual_seed(0)
+    agent = ActorCritic(5, 4, tiny)
+    state = _advance(agent, make_obs, 3, 4)
+    obs = make_obs((3,), seed=7)
+    done = torch.tensor([True, False, True])
+    logits, (h, c) = agent.policy(obs, (state.pi_h, state.pi_c), done)
+    fresh_logits, (fh, fc) = agent.policy(obs, agent.policy.initial_state(3),
+                                          torch.zeros(3, dtype=torch.bool))
+    torch.testing.assert_close(logits[done], fresh_logits[done])
+    torch.testing.assert_close(h[done], fh[done])
+    assert not torch.allclose(logits[1], fresh_logits[1])
+    value, _ = agent.value(obs, (state.vf_h, state.vf_c), done)
+    fresh_value, _ = agent.value(obs, agent.value.initial_state(3),
+                                 torch.zeros(3, dtype=torch.bool))
+    torch.testing.assert_close(value[done], fresh_value[done])
+    assert not torch.allclose(value[1], fresh_value[1])
+
+
+def test_masked_rows_hold_state(make_obs, tiny: NetworkConfig) -> None:
+    torch.manual_seed(0)
+    agent = ActorCritic(5, 4, tiny)
+    state = _advance(agent, make_obs, 3, 2)
+    mask = torch.tensor([True, False, True])
+    _, _, _, new = agent.act(make_obs((3,), seed=9), state,
+                             torch.zeros(3, dtype=torch.bool), mask)
+    for old_t, new_t in zip(state, new, strict=True):
+        torch.testing.assert_close(new_t[1], old_t[1])
+        assert not torch.allclose(new_t[0], old_t[0])
+
+
+def test_sequence_form_equals_stepping(make_obs, tiny: NetworkConfig) -> None:
+    torch.manual_seed(0)
+    agent = ActorCritic(5, 4, tiny)
+    t_len, batch = 8, 4
+    obs_seq = make_obs((t_len, batch), seed=11)
+    g = torch.Generator().manual_seed(12)
+    dones = torch.rand(t_len, batch, generator=g) < 0.2
+    mask = torch.rand(t_len, batch, generator=g) < 0.7
+    mask[2:5] = True
+    dones[2:5] = False
+    dones[0, 1] = True
+    state0 = _advance(agent, make_obs, batch, 3)
+    state = state0
+    step_logp, step_value, actions = [], [], []
+    for t in range(t_len):
+        obs = {k: v[t] for k, v in obs_seq.items()}
+        a, logp, value, state = agent.act(obs, state, dones[t], mask[t])
+        actions.append(a)
+        step_logp.append(logp)
+        step_value.append(value)
+    actions_t = torch.stack(actions)
+    logp, entropy, value = agent.evaluate_sequence(obs_seq, state0, dones, actions_t, mask)
+    torch.testing.assert_close(logp[mask], torch.stack(step_logp)[mask])
+    torch.testing.assert_close(value[mask], torch.stack(step_value)[mask])
+    assert entropy.shape == (t_len, batch)
+    # the state the sequence ends in equals the stepped one
+    _, (h, c) = agent.policy.forward_sequence(obs_seq, (state0.pi_h, state0.pi_c), dones, mask)
+    torch.testing.assert_close(h, state.pi_h)
+    torch.testing.assert_close(c, state.pi_c)
+    # and it does depend on the initial state (rows never reset before their first valid step)
+    other = agent.evaluate_sequence(obs_seq, agent.initial_state(batch), dones, actions_t, mask)
+    assert not torch.allclose(other[0][mask], logp[mask])
+
+
+def test_policy_and_value_share_no_parameters(tiny: NetworkConfig) -> None:
+    agent = ActorCritic(5, 4, tiny)
+    pi = {p.data_ptr() for p in agent.policy.parameters()}
+    vf = {p.data_ptr() for p in agent.value.parameters()}
+    assert pi and vf and not pi & vf
+
+
+def test_multicategorical_matches_torch_categoricals() -> None:
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(5, 6, 11, generator=g)
+    dist = MultiCategorical(logits)
+    actions = dist.sample(g)
+    assert actions.shape == (5, 6) and actions.dtype == torch.long
+    ref = torch.distributions.Categorical(logits=logits)
+    torch.testing.assert_close(dist.log_prob(actions), ref.log_prob(actions).sum(-1))
+    torch.testing.assert_close(dist.entropy(), ref.entropy().sum(-1))
+    torch.testing.assert_close(dist.mode(), logits.argmax(-1))
+
+
+def test_multicategorical_sampling_frequencies() -> None:
+    probs = torch.tensor([0.7, 0.2, 0.1])
+    dist = MultiCategorical(probs.log().expand(4000, 1, 3))
+    counts = torch.bincount(dist.sample(torch.Generator().manual_seed(1)).flatten(), minlength=3)
+    torch.testing.assert_close(counts / 4000.0, probs, atol=0.03, rtol=0)
+
+
+def test_bins_and_actions() -> None:
+    bins = torch.arange(11)
+    torch.testing.assert_close(bins_to_actions(bins), torch.linspace(-1, 1, 11))
+    assert bins_to_actions(torch.tensor([5])).item() == 0.0
+    torch.testing.assert_close(actions_to_bins(bins_to_actions(bins)), bins)
+    torch.testing.assert_close(actions_to_bins(torch.tensor([-3.0, 0.09, 0.11, 2.0])),
+                               torch.tensor([0, 5, 6, 10]))
+
+
+def test_bad_observation_raises(make_obs, tiny: NetworkConfig) -> None:
+    agent = ActorCritic(5, 4, tiny)
+    obs = make_obs((2,), seed=0)
+    del obs["obj_mask"]
+    with pytest.raises(ValueError, match="obj_mask"):
+        agent.act(obs, agent.initial_state(2), torch.zeros(2, dtype=torch.bool))

@@ -1,0 +1,155 @@
+"""PPO + ABC: replay consistency, a bandit it must learn, ABC pulls towards demos, resume."""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+
+from asp.learn.networks import ActorCritic, NetworkConfig
+from asp.learn.ppo import PPO, PPOConfig
+from asp.learn.storage import DemoStorage, RolloutStorage
+
+
+def _target(obs: dict[str, torch.Tensor]) -> torch.Tensor:
+    """The bandit's rewarded bin per head: 10 if robot[0] > 0 else 0, for all 6 heads."""
+    return torch.where(obs["robot"][:, :1] > 0, 10, 0).expand(-1, 6)
+
+
+def _collect(agent, storage, make_obs, state, pending, seed, holes=False, episodic=True):
+    """Fill storage; reward is the fraction of heads on the target bin."""
+    g = torch.Generator().manual_seed(seed)
+    n = storage.num_envs
+    storage.start(state)
+    for t in range(storage.num_steps):
+        obs = make_obs((n,), seed=seed * 1000 + t)
+        mask = torch.rand(n, generator=g) < 0.6 if holes else torch.ones(n, dtype=torch.bool)
+        action, logp, value, state = agent.act(obs, state, pending, mask, generator=g)
+        reward = (action == _target(obs)).float().mean(-1)
+        done = torch.ones(n, dtype=torch.bool) if episodic else torch.rand(n, generator=g) < 0.2
+        storage.add(obs, action, logp, value, reward, done, pending, mask)
+        pending = torch.where(mask, done, pending)
+    return state, pending
+
+
+def _setup(make_obs, tiny: NetworkConfig, cfg: PPOConfig, n: int = 16, t_len: int = 6,
+           holes: bool = True, seed: int = 0):
+    torch.manual_seed(seed)
+    agent = ActorCritic(5, 4, tiny)
+    ppo = PPO(agent, cfg)
+    storage = RolloutStorage(t_len, n, 5, 3, 4)
+    pending = torch.zeros(n, dtype=torch.bool)
+    pending[::3] = True
+    state, pending = _collect(agent, storage, make_obs, agent.initial_state(n), pending, seed,
+                              holes=holes, episodic=False)
+    ppo.compute_returns(storage, torch.randn(n, generator=torch.Generator().manual_seed(seed)))
+    return agent, ppo, storage
+
+
+def test_first_minibatch_replays_rollout_exactly(make_obs, tiny: NetworkConfig) -> None:
+    cfg = PPOConfig(update_epochs=1, num_minibatches=1)
+    _, ppo, storage = _setup(make_obs, tiny, cfg)
+    metrics = ppo.update(storage)
+    assert abs(metrics["approx_kl"]) < 1e-6
+    assert metrics["clip_fraction"] == 0.0
+    for key in ("policy_loss", "value_loss", "entropy", "grad_norm", "explained_variance"):
+        assert key in metrics
+
+
+def test_update_changes_params_and_reports_metrics(make_obs, tiny: NetworkConfig) -> None:
+    agent, ppo, storage = _setup(make_obs, tiny, PPOConfig())
+    before = [p.detach().clone() for p in agent.parameters()]
+    metrics = ppo.update(storage)
+    assert metrics["approx_kl"] > 0
+    assert all(torch.isfinite(torch.tensor(v)) for k, v in metrics.items()
+               if k != "explained_variance")
+    assert any(not torch.equal(a, b) for a, b in zip(before, agent.parameters(), strict=True))
+    assert agent.policy.robot_norm.count.item() == storage.mask.sum().item()
+
+
+def test_ppo_learns_contextual_bandit(make_obs, tiny: NetworkConfig) -> None:
+    torch.manual_seed(0)
+    n = 32
+    agent = ActorCritic(5, 4, tiny)
+    ppo = PPO(agent, PPOConfig(lr=3e-3, num_minibatches=2, ent_coef=0.0))
+    storage = RolloutStorage(4, n, 5, 3, 4)
+    state, pending = agent.initial_state(n), torch.ones(n, dtype=torch.bool)
+    mean_rewards = []
+    for it in range(40):
+        state, pending = _collect(agent, storage, make_obs, state, pending, seed=it)
+        mean_rewards.append(storage.rewards.mean().item())
+        ppo.compute_returns(storage, torch.zeros(n))
+        ppo.update(storage)
+    first, last = sum(mean_rewards[:3]) / 3, sum(mean_rewards[-3:]) / 3
+    assert first < 0.2
+    assert last > 0.6, mean_rewards
+
+
+def _demos(make_obs, m: int = 6, length: int = 5) -> DemoStorage:
+    obs = make_obs((length, m), seed=77)
+    actions = torch.randint(0, 11, (length, m, 6), generator=torch.Generator().manual_seed(78))
+    mask = torch.ones(length, m, dtype=torch.bool)
+    mask[3:, 0] = False
+    return DemoStorage(obs, actions, mask)
+
+
+def _demo_logp(agent: ActorCritic, demos: DemoStorage) -> float:
+    with torch.no_grad():
+        logp, _ = agent.policy_sequence(demos.obs, agent.initial_state(demos.num_demos),
+                                        demos.starts, demos.actions, demos.mask)
+    return logp[demos.mask].mean().item()
+
+
+def test_abc_pulls_policy_towards_demonstrations(make_obs, tiny: NetworkConfig) -> None:
+    results = {}
+    for name, weight in (("rl", 0.0), ("abc", 5.0)):
+        cfg = PPOConfig(abc_weight=weight, lr=1e-2, update_normalizers=False)
+        agent, ppo, storage = _setup(make_obs, tiny, cfg)
+        demos = _demos(make_obs)
+        start = _demo_logp(agent, demos)
+        metrics = ppo.update(storage, demos)
+        torch.testing.assert_close(demos.logp[demos.mask].mean().item(), start)
+        assert "abc_loss" in metrics
+        results[name] = _demo_logp(agent, demos) - start
+    assert results["abc"] > 0.3
+    assert results["abc"] > results["rl"] + 0.3
+
+
+def test_abc_clipping_limits_the_pull(make_obs, tiny: NetworkConfig) -> None:
+    gains = {}
+    for clipped in (True, False):
+        cfg = PPOConfig(abc_weight=5.0, abc_clipped=clipped, lr=1e-2, vf_coef=0.0,
+                        clip_coef=0.0, ent_coef=0.0, update_normalizers=False)
+        agent, ppo, storage = _setup(make_obs, tiny, cfg)
+        storage.advantages.zero_()
+        demos = _demos(make_obs)
+        start = _demo_logp(agent, demos)
+        ppo.update(storage, demos)
+        gains[clipped] = _demo_logp(agent, demos) - start
+    assert 0 < gains[True] < gains[False]
+
+
+def test_state_dict_round_trip_gives_identical_outputs_and_update(make_obs,
+                                                                  tiny: NetworkConfig) -> None:
+    agent, ppo, storage = _setup(make_obs, tiny, PPOConfig(num_minibatches=2))
+    ppo.update(storage)
+    saved = copy.deepcopy(ppo.state_dict())
+    torch.manual_seed(123)
+    other_agent = ActorCritic(5, 4, tiny)
+    other = PPO(other_agent, PPOConfig(num_minibatches=2, seed=99))
+    other.load_state_dict(saved)
+    obs = make_obs((16,), seed=5)
+    state = agent.initial_state(16)
+    done = torch.zeros(16, dtype=torch.bool)
+    a = agent.act(obs, state, done, deterministic=True)
+    b = other_agent.act(obs, state, done, deterministic=True)
+    for x, y in zip(a[:3], b[:3], strict=True):
+        torch.testing.assert_close(x, y)
+    storage_b = copy.deepcopy(storage)
+    m1 = ppo.update(storage)
+    m2 = other.update(storage_b)
+    for key in m1:
+        if key != "update_time_s":
+            assert m1[key] == m2[key] or (m1[key] != m1[key] and m2[key] != m2[key]), key
+    for p, q in zip(agent.state_dict().values(), other_agent.state_dict().values(), strict=True):
+        torch.testing.assert_close(p, q, rtol=0, atol=0)
