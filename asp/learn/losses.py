@@ -24,7 +24,7 @@ def masked_mean(x: Tensor, mask: Tensor | None = None) -> Tensor:
 
 def ppo_policy_loss(logp: Tensor, logp_old: Tensor, adv: Tensor, clip: float = 0.2,
                     mask: Tensor | None = None) -> Tensor:
-    """PPO clipped surrogate: -mean(min(r A, clip(r, 1 - clip, 1 + clip) A)), r = exp(logp - logp_old)."""
+    """PPO clipped surrogate -mean(min(r A, clip(r, 1 - c, 1 + c) A)), r = exp(logp - logp_old)."""
     ratio = torch.exp(logp - logp_old)
     surrogate = torch.min(ratio * adv, ratio.clamp(1.0 - clip, 1.0 + clip) * adv)
     return -masked_mean(surrogate, mask)
@@ -32,7 +32,7 @@ def ppo_policy_loss(logp: Tensor, logp_old: Tensor, adv: Tensor, clip: float = 0
 
 def value_loss(v: Tensor, returns: Tensor, v_old: Tensor | None = None,
                clip: float | None = None, mask: Tensor | None = None) -> Tensor:
-    """0.5 * mean squared error; with v_old and clip, PPO's clipped form 0.5 * mean(max(e^2, e_clip^2))."""
+    """0.5 * mean squared error; with v_old and clip, PPO2's 0.5 * mean(max(e^2, e_clipped^2))."""
     err = (v - returns).square()
     if v_old is not None and clip is not None:
         v_clipped = v_old + (v - v_old).clamp(-clip, clip)

@@ -38,7 +38,7 @@ def bins_to_actions(bins: Tensor, num_bins: int = 11) -> Tensor:
 
 
 def actions_to_bins(actions: Tensor, num_bins: int = 11) -> Tensor:
-    """Map continuous actions in [-1, 1] to the nearest bin index (long), clamping outside values."""
+    """Map continuous actions in [-1, 1] to the nearest bin index (long); outside values clamp."""
     idx = torch.round((actions.to(torch.float32) + 1.0) * ((num_bins - 1) / 2.0))
     return idx.clamp(0, num_bins - 1).to(torch.long)
 
@@ -180,13 +180,14 @@ def run_lstm(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
             h = torch.where(reset, torch.zeros_like(h), h)
             c = torch.where(reset, torch.zeros_like(c), c)
         end = t + 1
+        hc = (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous())
         if all_active[t]:
             while end < t_len and all_active[end] and not any_done[end]:
                 end += 1
-            out, (h1, c1) = lstm(x[t:end], (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous()))
+            out, (h1, c1) = lstm(x[t:end], hc)
             h, c = h1[0], c1[0]
         else:
-            out, (h1, c1) = lstm(x[t:end], (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous()))
+            out, (h1, c1) = lstm(x[t:end], hc)
             active = mask[t].unsqueeze(-1)
             h = torch.where(active, h1[0], h)
             c = torch.where(active, c1[0], c)
@@ -223,7 +224,7 @@ class _RecurrentNet(nn.Module):
 
     @torch.no_grad()
     def update_normalizers(self, obs: Obs, mask: Tensor | None = None) -> None:
-        """Fold obs (any leading dims) into the normalizers; mask False rows (and padded objects) are skipped."""
+        """Fold obs (any leading dims) into the normalizers, skipping masked rows and padding."""
         robot, objects, obj_mask = obs["robot"], obs["objects"], obs["obj_mask"]
         row_mask = None if mask is None else mask.to(torch.bool)
         self.robot_norm.update(robot, row_mask)
@@ -250,7 +251,8 @@ def _unsqueeze_obs(obs: Obs) -> Obs:
 class PolicyNet(_RecurrentNet):
     """Recurrent policy network: logits of ``action_dims`` categorical heads of ``num_bins``."""
 
-    def __init__(self, robot_dim: int, object_dim: int, config: NetworkConfig | None = None) -> None:
+    def __init__(self, robot_dim: int, object_dim: int,
+                 config: NetworkConfig | None = None) -> None:
         """Build the policy for the given feature dims."""
         config = config or NetworkConfig()
         super().__init__(robot_dim, object_dim, config)
@@ -274,7 +276,8 @@ class PolicyNet(_RecurrentNet):
 class ValueNet(_RecurrentNet):
     """Recurrent value network with its own parameters (the paper keeps them separate)."""
 
-    def __init__(self, robot_dim: int, object_dim: int, config: NetworkConfig | None = None) -> None:
+    def __init__(self, robot_dim: int, object_dim: int,
+                 config: NetworkConfig | None = None) -> None:
         """Build the value network for the given feature dims."""
         config = config or NetworkConfig()
         super().__init__(robot_dim, object_dim, config)
@@ -314,7 +317,8 @@ class AgentState(NamedTuple):
 class ActorCritic(nn.Module):
     """One role's agent (Alice or Bob): an independent PolicyNet and ValueNet."""
 
-    def __init__(self, robot_dim: int, object_dim: int, config: NetworkConfig | None = None) -> None:
+    def __init__(self, robot_dim: int, object_dim: int,
+                 config: NetworkConfig | None = None) -> None:
         """Build policy and value networks for the given observation dims."""
         super().__init__()
         self.config = config or NetworkConfig()

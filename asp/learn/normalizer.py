@@ -41,7 +41,7 @@ class RunningNorm(nn.Module):
 
     @torch.no_grad()
     def update(self, x: Tensor, mask: Tensor | None = None) -> None:
-        """Merge the rows of ``x`` (..., dim) into the statistics, skipping rows where mask is False."""
+        """Merge the rows of ``x`` (..., dim) into the statistics, skipping rows with mask False."""
         rows = self._rows(x, mask).to(torch.float64)
         n = rows.shape[0]
         if n == 0:

@@ -144,7 +144,7 @@ class PPO:
         return out
 
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to resume: weights and normalizers, optimizer, counters, shuffling RNG."""
+        """All needed to resume: weights and normalizers, optimizer, counters, shuffling RNG."""
         return {
             "agent": self.agent.state_dict(),
             "optimizer": self.optimizer.state_dict(),

@@ -105,7 +105,7 @@ class RolloutStorage:
 
     def add(self, obs: Obs, actions: Tensor, logp: Tensor, values: Tensor, rewards: Tensor,
             dones: Tensor, starts: Tensor, mask: Tensor | None = None) -> None:
-        """Record one step for all N envs; ``mask`` False marks envs that were not this role's turn."""
+        """Record one step for all N envs; ``mask`` False marks envs not on this role's turn."""
         if self.initial_state is None:
             raise ValueError("call start(initial_state) before add()")
         if self.full:

@@ -83,8 +83,8 @@ def test_done_resets_lstm_state(make_obs, tiny: NetworkConfig) -> None:
     state = _advance(agent, make_obs, 3, 4)
     obs = make_obs((3,), seed=7)
     done = torch.tensor([True, False, True])
-    logits, (h, c) = agent.policy(obs, (state.pi_h, state.pi_c), done)
-    fresh_logits, (fh, fc) = agent.policy(obs, agent.policy.initial_state(3),
+    logits, (h, _) = agent.policy(obs, (state.pi_h, state.pi_c), done)
+    fresh_logits, (fh, _) = agent.policy(obs, agent.policy.initial_state(3),
                                           torch.zeros(3, dtype=torch.bool))
     torch.testing.assert_close(logits[done], fresh_logits[done])
     torch.testing.assert_close(h[done], fh[done])

@@ -51,7 +51,7 @@ def test_uneven_split_still_covers_all(make_obs) -> None:
     st = _filled(make_obs, n=7)
     st.compute_returns(torch.zeros(7))
     ids = [mb.env_ids.tolist() for mb in st.minibatches(3)]
-    assert len(ids) == 3 and sorted(sum(ids, [])) == list(range(7))
+    assert len(ids) == 3 and sorted(i for chunk in ids for i in chunk) == list(range(7))
     with pytest.raises(ValueError):
         list(st.minibatches(8))
 

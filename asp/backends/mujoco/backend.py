@@ -161,7 +161,7 @@ class MujocoBackend:
         self.targets = ControlTargets(**fields)
 
     def get_state(self) -> SimState:
-        """A float64 snapshot of every world (exact: set_state and replay reproduce it bit for bit)."""
+        """A float64 snapshot of every world; restoring it and replaying the same actions is deterministic."""
         ix = self.idx
         qpos = np.stack([d.qpos for d in self.datas])
         qvel = np.stack([d.qvel for d in self.datas])
@@ -240,7 +240,7 @@ class MujocoBackend:
             if d.ncon == 0:
                 continue
             geom = d.contact.geom[: d.ncon]
-            for a, b in (geom, geom[:, ::-1]):
+            for a, b in ((geom[:, 0], geom[:, 1]), (geom[:, 1], geom[:, 0])):
                 obj = owner[a]
                 hit = obj >= 0
                 fs = side[b]

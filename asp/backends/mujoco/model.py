@@ -101,6 +101,7 @@ def build_spec(spec: SceneSpec) -> mujoco.MjSpec:
             name=f"obj{i}", type=GEOM.mjGEOM_BOX, size=hs, rgba=obj.rgba,
             mass=obj.mass, friction=[obj.friction, 0.005, 0.0001],
             contype=OBJECT, conaffinity=TABLE | OBJECT | ARM | GRIPPER, condim=4,
+            solref=[0.004, 1.0], solimp=[0.95, 0.99, 0.001, 0.5, 2.0],
         )
         if obj.lettered:
             _add_face_marks(body, obj)
@@ -169,6 +170,7 @@ def _build_gripper(s: mujoco.MjSpec, flange_parent: mujoco.MjsBody, pos: np.ndar
                         pos=[sign * g.pad_half[0], 0, g.tcp_offset - g.finger_base_z],
                         size=list(g.pad_half), rgba=[0.05, 0.05, 0.05, 1], mass=0.01,
                         friction=[g.pad_friction, 0.01, 0.0001], condim=4,
+                        solref=[0.004, 1.0], solimp=[0.95, 0.99, 0.001, 0.5, 2.0],
                         contype=GRIPPER, conaffinity=TABLE, group=ROBOT_GROUP)
         act = s.add_actuator(name=f"finger_{side}", target=f"finger_{side}",
                              trntype=mujoco.mjtTrn.mjTRN_JOINT)

@@ -1,0 +1,262 @@
+"""The backend contract, run on every backend: shapes, checks, restores, tracking, gripper, pick, images."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+import asp
+from asp.backends.base import SimState, state_shapes
+from asp.robot import scripted
+from asp.robot.kinematics import rotation_error, tcp_rotation
+from tests.conftest import build
+
+SPEC = asp.scene.blocks(num_objects=2)
+
+
+@pytest.fixture
+def sim(backend_name: str):
+    return build(backend_name, SPEC, num_envs=2)
+
+
+def quat_to_mat(q: torch.Tensor) -> torch.Tensor:
+    w, x, y, z = q.unbind(-1)
+    return torch.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+    ], -1).reshape(*q.shape[:-1], 3, 3)
+
+
+def place_block(sim, state: SimState, k: int, xy: tuple[float, float], far: bool = True) -> SimState:
+    """A copy of `state` with object k at xy on the table and the others moved out of the way."""
+    pos = state.obj_pos.clone()
+    h = SPEC.objects[k].half_size[2] + SPEC.table.height
+    pos[:, k] = torch.tensor([xy[0], xy[1], h], dtype=pos.dtype)
+    if far:
+        for j in range(pos.shape[1]):
+            if j != k:
+                pos[:, j] = torch.tensor([0.35 + 0.06 * j, 0.27, h], dtype=pos.dtype)
+    quat = state.obj_quat.clone()
+    quat[:, k] = torch.tensor([1.0, 0, 0, 0], dtype=quat.dtype)
+    new = dataclasses.replace(state, obj_pos=pos, obj_quat=quat)
+    sim.set_state(new)
+    return new
+
+
+def test_shapes_at_n1_and_n2(backend_name: str) -> None:
+    for n in (1, 2):
+        s = build(backend_name, SPEC, num_envs=n)
+        state = s.reset()
+        for name, shape in state_shapes(n, 2).items():
+            assert tuple(getattr(state, name).shape) == shape, name
+        s.step(torch.zeros(n, 6))
+        pos, quat = s.tcp_pose()
+        assert pos.shape == (n, 3) and quat.shape == (n, 4)
+        c = s.contacts()
+        assert c.obj_gripper.shape == (n, 2, 2) and c.obj_gripper.dtype == torch.bool
+        assert c.obj_table.shape == (n, 2) and c.obj_table.all(), "blocks rest on the table"
+
+
+def test_bad_input_raises_value_error(sim) -> None:
+    bad_actions = [
+        torch.zeros(3, 6), torch.zeros(2, 5), torch.zeros(2, 6, dtype=torch.float64),
+        torch.full((2, 6), float("nan")), np.zeros((2, 6), dtype=np.float32),
+    ]
+    for a in bad_actions:
+        with pytest.raises(ValueError):
+            sim.step(a)
+    state = sim.get_state()
+    for ids in (torch.tensor([2]), torch.tensor([-1]), torch.tensor([0.0]), torch.tensor([0, 0])):
+        with pytest.raises(ValueError):
+            sim.set_state(state, ids)
+    with pytest.raises(ValueError, match="obj_pos"):
+        sim.set_state(dataclasses.replace(state, obj_pos=state.obj_pos[:, :1]))
+    with pytest.raises(ValueError, match="NaN"):
+        sim.set_state(dataclasses.replace(state, arm_qpos=state.arm_qpos * float("nan")))
+    with pytest.raises(ValueError, match="unknown camera"):
+        sim.render(("side",))
+
+
+def test_restore_replays_exactly_and_subsets_leave_others(sim) -> None:
+    gen = torch.Generator().manual_seed(0)
+    actions = [torch.rand(2, 6, generator=gen) * 2 - 1 for _ in range(8)]
+    for a in actions[:3]:
+        sim.step(a)
+    start = sim.get_state()
+    for a in actions:
+        sim.step(a)
+    live = sim.get_state()
+    replays = []
+    for _ in range(2):
+        sim.set_state(start)
+        for a in actions:
+            sim.step(a)
+        replays.append(sim.get_state())
+    for f in dataclasses.fields(SimState):
+        first, second = getattr(replays[0], f.name), getattr(replays[1], f.name)
+        assert torch.equal(first, second), f"replays from one restored state differ in {f.name}"
+        if f.name != "obj_mask":
+            diff = (first.double() - getattr(live, f.name).double()).abs().max().item()
+            assert diff < 1e-6, f"restored replay departs from the live run in {f.name} by {diff}"
+    before = sim.get_state()
+    sim.set_state(start, env_ids=torch.tensor([1]))
+    after = sim.get_state()
+    assert torch.equal(after.obj_pos[0], before.obj_pos[0])
+    assert torch.equal(after.arm_qpos[0], before.arm_qpos[0])
+    assert torch.equal(after.arm_qpos[1], start.arm_qpos[1])
+    sim.set_state(start.index(torch.tensor([0])), env_ids=torch.tensor([0]))
+    assert torch.equal(sim.get_state().obj_pos[0], start.obj_pos[0])
+
+
+def test_reset_is_seeded(backend_name: str) -> None:
+    a = build(backend_name, SPEC, num_envs=2, seed=3).reset()
+    b = build(backend_name, SPEC, num_envs=2, seed=3).reset()
+    c = build(backend_name, SPEC, num_envs=2, seed=4).reset()
+    assert torch.allclose(a.obj_pos, b.obj_pos)
+    assert not torch.allclose(a.obj_pos, c.obj_pos)
+
+
+def settle(sim, steps: int = 30) -> None:
+    for _ in range(steps):
+        sim.step(torch.zeros(sim.num_envs, 6))
+
+
+def test_tcp_tracks_a_10cm_move(sim) -> None:
+    state = sim.reset()
+    moves = torch.tensor([[0.1, 0.0, 0.0], [0.0, -0.1, -0.0]])
+    goal = state.tcp_target_pos + moves
+    for a in scripted.waypoint_actions(SPEC, state.tcp_target_pos, [scripted.Waypoint(goal, 0.0, 5)]):
+        sim.step(a)
+    settle(sim)
+    pos, quat = sim.tcp_pose()
+    target = sim.get_state()
+    assert torch.allclose(target.tcp_target_pos.double(), goal.double(), atol=1e-6)
+    err = (pos.double() - goal.double()).norm(dim=-1)
+    rot = tcp_rotation(target.tcp_target_rot[:, 0].double(), target.tcp_target_rot[:, 1].double())
+    rerr = rotation_error(rot, quat_to_mat(quat.double())).norm(dim=-1)
+    print("tcp position error (m)", err.tolist(), "rotation error (rad)", rerr.tolist())
+    assert (err < 0.005).all() and (rerr < 0.05).all()
+
+
+def test_tcp_tracks_yaw_and_tilt(sim) -> None:
+    sim.reset()
+    a = torch.zeros(2, 6)
+    a[0, 3], a[1, 4] = 1.0, -1.0
+    for _ in range(2):
+        sim.step(a)
+    settle(sim)
+    pos, quat = sim.tcp_pose()
+    s = sim.get_state()
+    rot = tcp_rotation(s.tcp_target_rot[:, 0].double(), s.tcp_target_rot[:, 1].double())
+    assert s.tcp_target_rot[0, 0] > 0.4 and s.tcp_target_rot[1, 1] < -0.2
+    assert (rotation_error(rot, quat_to_mat(quat.double())).norm(dim=-1) < 0.05).all()
+
+
+def test_commands_into_the_table_and_out_of_the_workspace_are_clipped(sim) -> None:
+    sim.reset()
+    down = torch.zeros(2, 6)
+    down[:, 2] = -1.0
+    down[1, 0] = 1.0
+    for _ in range(25):
+        sim.step(down)
+    settle(sim, 15)
+    s = sim.get_state()
+    pos, _ = sim.tcp_pose()
+    t, c = SPEC.table, SPEC.control
+    floor = t.height + c.min_tcp_height
+    assert torch.allclose(s.tcp_target_pos[:, 2].double(), torch.tensor(floor, dtype=torch.float64))
+    assert (pos[:, 2] > t.height + 0.01).all(), "the TCP never goes into the table"
+    assert s.tcp_target_pos[1, 0] <= t.area_high[0] + c.workspace_margin + 1e-6
+
+
+def test_gripper_closes_on_nothing_to_the_stop_without_overshoot(sim) -> None:
+    state = sim.reset()
+    travel = SPEC.gripper.finger_travel
+    close = torch.zeros(2, 6)
+    close[:, 5] = 1.0
+    sim.step(close)
+    sim.step(close)
+    peak = 0.0
+    for _ in range(25):
+        sim.step(torch.zeros(2, 6))
+        peak = max(peak, sim.get_state().finger_qpos.max().item())
+    q = sim.get_state().finger_qpos
+    assert torch.allclose(q, torch.full_like(q, travel), atol=1.5e-3), q
+    # A half-range step (open -> half closed) may overshoot by at most 10% of the step.
+    sim.set_state(state)
+    half = torch.zeros(2, 6)
+    half[:, 5] = 0.5
+    sim.step(half)
+    peak = 0.0
+    for _ in range(25):
+        sim.step(torch.zeros(2, 6))
+        peak = max(peak, sim.get_state().finger_qpos.max().item())
+    target = sim.get_state().gripper_target[0].item()
+    final = sim.get_state().finger_qpos[0, 0].item()
+    print("gripper step target", target, "final", final, "peak", peak)
+    assert abs(final - target) < 1e-3
+    assert peak - target <= 0.1 * target
+
+
+def test_scripted_pick_lifts_and_holds_a_block(sim) -> None:
+    state = place_block(sim, sim.reset(), 0, (0.55, 0.05))
+    acts = scripted.pick_and_lift(SPEC, state.tcp_target_pos, state.obj_pos[:, 0], lift=0.15, hold_steps=50)
+    lifted_at = len(acts) - 50
+    for i, a in enumerate(acts):
+        sim.step(a)
+        if i == lifted_at:
+            z_lift = sim.get_state().obj_pos[:, 0, 2].clone()
+    final = sim.get_state()
+    rise = final.obj_pos[:, 0, 2] - state.obj_pos[:, 0, 2]
+    print("block rise (m)", rise.tolist())
+    assert (rise > 0.13).all(), "the block rises with the gripper"
+    assert torch.allclose(final.obj_pos[:, 0, 2], z_lift, atol=0.01), "and stays in hand for 2 s"
+    assert sim.contacts().obj_gripper[:, 0].all()
+
+
+def test_gripper_closing_on_a_block_holds_it_apart(sim) -> None:
+    state = place_block(sim, sim.reset(), 0, (0.55, -0.05))
+    acts = scripted.pick_and_lift(SPEC, state.tcp_target_pos, state.obj_pos[:, 0], lift=0.0, hold_steps=10)
+    for a in acts:
+        sim.step(a)
+    q = sim.get_state().finger_qpos
+    stop = SPEC.gripper.finger_travel - SPEC.objects[0].half_size[0]
+    assert (q.sum(-1) < 2 * stop + 0.004).all() and (q.sum(-1) > 2 * stop - 0.01).all(), q
+
+
+def test_faults_report_an_unstable_world_only(sim) -> None:
+    state = sim.reset()
+    wild = dataclasses.replace(state, obj_linvel=state.obj_linvel.clone())
+    wild.obj_linvel[1, 0] = torch.tensor([0.0, 0.0, 1e6], dtype=wild.obj_linvel.dtype)
+    sim.set_state(wild)
+    sim.step(torch.zeros(2, 6))
+    f = sim.faults()
+    assert f.dtype == torch.bool and f.tolist() == [False, True]
+    sim.reset(torch.tensor([1]))
+    assert not sim.faults().any()
+
+
+def test_images(backend_name: str) -> None:
+    spec = dataclasses.replace(SPEC, image_size=(48, 48))
+    sim = build(backend_name, spec, num_envs=1)
+    state = place_block(sim, sim.reset(), 0, (0.55, 0.0))
+    imgs = sim.render(("front", "wrist", "goal"))
+    for name, img in imgs.items():
+        assert img.shape == (1, 48, 48, 3) and img.dtype == torch.uint8, name
+        assert img.float().std() > 5, f"{name} is not constant"
+    assert (imgs["front"] != imgs["goal"]).any(dim=-1).float().mean() > 0.01, "the goal view hides the robot"
+    # The wrist camera sees the block once the gripper hovers just above it.
+    acts = scripted.waypoint_actions(spec, state.tcp_target_pos, [
+        scripted.Waypoint(state.obj_pos[:, 0] + torch.tensor([0.0, 0.0, 0.12]), -1.0, 10)])
+    wrist_before = sim.render(("wrist",))["wrist"].float()
+    for a in acts:
+        sim.step(a)
+    settle(sim, 10)
+    wrist = sim.render(("wrist",))["wrist"].float()
+    red = (wrist[..., 0] > 150) & (wrist[..., 1] < 80) & (wrist[..., 2] < 80)
+    red_before = (wrist_before[..., 0] > 150) & (wrist_before[..., 1] < 80) & (wrist_before[..., 2] < 80)
+    assert red.float().mean() > 0.02 and red.float().mean() > red_before.float().mean()
