@@ -214,7 +214,6 @@ class SceneSpec:
     timing: TimingSpec = field(default_factory=TimingSpec)
     cameras: tuple[CameraSpec, ...] = ()
     image_size: tuple[int, int] = (64, 64)
-    settle_steps: int = 5
 
     def __post_init__(self) -> None:
         if not self.objects:

@@ -22,8 +22,8 @@ from asp.backends.base import (
     check_state,
     state_subset,
 )
+from asp.backends.initial import initial_state
 from asp.backends.mujoco.model import ROBOT_GROUP, build_model, model_index
-from asp.objects import sample_placement
 from asp.robot.controller import ControlTargets, TCPController
 from asp.robot.gripper import pid_force
 from asp.scene import SceneSpec
@@ -120,36 +120,8 @@ class MujocoBackend:
     def reset(self, env_ids: torch.Tensor | None = None) -> SimState:
         """Fresh sampled initial states for env_ids (default all): home pose, objects placed apart."""
         ids = check_env_ids(env_ids, self.num_envs, self.device)
-        home = self.controller.home(ids.numel())
-        ix, t = self.idx, self.spec.table
-        for j, e in enumerate(ids.tolist()):
-            d = self.datas[e]
-            mujoco.mj_resetData(self.model, d)
-            d.qpos[ix.arm_qpos] = home.arm_target[j].double().cpu().numpy()
-            d.ctrl[ix.arm_ctrl] = d.qpos[ix.arm_qpos]
-            xy, yaw = sample_placement(self.spec, self.rng)
-            for k, obj in enumerate(self.spec.objects):
-                a = ix.obj_qpos[k]
-                d.qpos[a : a + 3] = (xy[k, 0], xy[k, 1], t.height + obj.half_size[2])
-                d.qpos[a + 3 : a + 7] = (np.cos(yaw[k] / 2), 0.0, 0.0, np.sin(yaw[k] / 2))
-            mujoco.mj_forward(self.model, d)
-            self.pid_integral[e] = 0.0
-            self._faults[e] = False
-        self._set_targets(ids, home)
-        zero = torch.zeros(self.num_envs, 6, device=self.device)
-        for _ in range(self.spec.settle_steps):
-            self._settle(ids, zero)
+        self.set_state(initial_state(self.controller, self.rng, ids.numel()), ids)
         return self.get_state()
-
-    def _settle(self, ids: torch.Tensor, zero: torch.Tensor) -> None:
-        """A zero-action step of the given envs only (the others are restored after)."""
-        if ids.numel() == self.num_envs:
-            self.step(zero)
-            return
-        keep = self.get_state()
-        self.step(zero)
-        fresh = self.get_state()
-        self.set_state(keep.replace_envs(ids, fresh.index(ids)))
 
     def _set_targets(self, ids: torch.Tensor, new: ControlTargets) -> None:
         old = self.targets
@@ -216,6 +188,7 @@ class MujocoBackend:
                 d.qvel[v : v + 3] = s["obj_linvel"][j, k]
                 d.qvel[v + 3 : v + 6] = local_w[j, k]
             d.ctrl[ix.arm_ctrl] = state.arm_target[j].double().cpu().numpy()
+            d.time = 0.0
             d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number = 0
             mujoco.mj_forward(self.model, d)
             self.pid_integral[e] = s["pid_integral"][j]
