@@ -1,0 +1,313 @@
+"""GPU-batched MuJoCo Warp backend: the mujoco backend's very MjModel, N worlds in one batch.
+
+State lives on the device; torch tensors are zero-copy views of the warp arrays, so the TCP/IK
+controller, get_state, set_state and contacts never copy through the host. One control step
+(substeps x [gripper PID kernel + mjw.step]) is one CUDA graph launch on a GPU.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import mujoco
+import mujoco_warp as mjw
+import numpy as np
+import torch
+import warp as wp
+
+from asp.backends.base import (
+    Contacts,
+    SimState,
+    check_action,
+    check_cameras,
+    check_env_ids,
+    check_state,
+    state_subset,
+)
+from asp.backends.initial import initial_state
+from asp.backends.mujoco.model import ROBOT_GROUP, build_model, model_index
+from asp.robot.controller import ControlTargets, TCPController
+from asp.robot.kinematics import mat_to_quat
+from asp.scene import SceneSpec
+
+MAX_SPEED = 50.0
+
+
+@wp.kernel
+def _gripper_pid(
+    qpos: wp.array2d(dtype=float),
+    qvel: wp.array2d(dtype=float),
+    target: wp.array(dtype=float),
+    integral: wp.array2d(dtype=float),
+    ctrl: wp.array2d(dtype=float),
+    qadr: wp.array(dtype=int),
+    vadr: wp.array(dtype=int),
+    cadr: wp.array(dtype=int),
+    dt: float,
+    kp: float,
+    ki: float,
+    kd: float,
+    ilimit: float,
+    flimit: float,
+):
+    """asp.robot.gripper.pid_force, the same law, one (world, finger) per thread."""
+    w, f = wp.tid()
+    err = target[w] - qpos[w, qadr[f]]
+    i = wp.clamp(integral[w, f] + err * dt, -ilimit, ilimit)
+    integral[w, f] = i
+    ctrl[w, cadr[f]] = wp.clamp(kp * err + ki * i - kd * qvel[w, vadr[f]], -flimit, flimit)
+
+
+def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Rotate vectors v (..., 3) by unit quaternions q (..., 4, wxyz)."""
+    w, u = q[..., :1], q[..., 1:]
+    t = 2 * torch.linalg.cross(u, v)
+    return v + w * t + torch.linalg.cross(u, t)
+
+
+class WarpBackend:
+    """N worlds of one SceneSpec stepped together by MuJoCo Warp on a GPU (or warp's CPU device)."""
+
+    def __init__(
+        self,
+        spec: SceneSpec,
+        num_envs: int = 1,
+        device: str | torch.device = "cuda",
+        seed: int = 0,
+        nconmax: int | None = None,
+        njmax: int | None = None,
+        use_graph: bool | None = None,
+    ):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.spec = spec
+        self.num_envs = num_envs
+        self.device = torch.device(device)
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError("the warp backend on 'cuda' needs a GPU; use device='cpu' for warp's CPU device")
+        if self.device.type == "cpu":
+            torch.set_num_threads(1)
+        self.wp_device = "cpu" if self.device.type == "cpu" else f"cuda:{self.device.index or 0}"
+        self.mjm = build_model(spec)
+        self.idx = model_index(self.mjm, spec.num_objects)
+        k = spec.num_objects
+        # Contacts a world can hold: box-box up to 8 per pair; objects vs table, fingers, each other.
+        self.nconmax = nconmax or int(16 + 8 * k * (k + 5))
+        self.njmax = njmax or int(6 * self.nconmax + 64)
+        with wp.ScopedDevice(self.wp_device):
+            self.m = mjw.put_model(self.mjm)
+            mjd = mujoco.MjData(self.mjm)
+            mujoco.mj_forward(self.mjm, mjd)
+            self.d = mjw.put_data(self.mjm, mjd, nworld=num_envs, nconmax=self.nconmax, njmax=self.njmax)
+            self._pid_integral = wp.zeros((num_envs, 2), dtype=float)
+            self._grip_target = wp.zeros(num_envs, dtype=float)
+            self._qadr = wp.array(self.idx.finger_qpos.astype(np.int32), dtype=int)
+            self._vadr = wp.array(self.idx.finger_qvel.astype(np.int32), dtype=int)
+            self._cadr = wp.array(self.idx.finger_ctrl.astype(np.int32), dtype=int)
+        t = wp.to_torch
+        self.qpos, self.qvel, self.ctrl = t(self.d.qpos), t(self.d.qvel), t(self.d.ctrl)
+        self.pid_integral, self.grip_target = t(self._pid_integral), t(self._grip_target)
+        self.site_xpos, self.site_xmat = t(self.d.site_xpos), t(self.d.site_xmat)
+        self.controller = TCPController(spec, self.device)
+        self.rng = np.random.default_rng(seed)
+        self.targets = self.controller.home(num_envs)
+        self.obj_mask = torch.ones(num_envs, k, dtype=torch.bool, device=self.device)
+        self._faults = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
+        self._lookups()
+        self.use_graph = self.device.type == "cuda" if use_graph is None else use_graph
+        self._graph = None
+        self._render_ctx: dict[str, object] = {}
+        self.reset()
+
+    def _lookups(self) -> None:
+        dev, ix, k = self.device, self.idx, self.spec.num_objects
+        ng = self.mjm.ngeom
+        self._owner = torch.full((ng,), -1, dtype=torch.long, device=dev)
+        self._owner[torch.as_tensor(ix.obj_geom, device=dev)] = torch.arange(k, device=dev)
+        self._side = torch.full((ng,), -1, dtype=torch.long, device=dev)
+        self._side[torch.as_tensor(ix.finger_geoms[0], device=dev)] = 0
+        self._side[torch.as_tensor(ix.finger_geoms[1], device=dev)] = 1
+        lt = lambda a: torch.as_tensor(a, dtype=torch.long, device=dev)  # noqa: E731
+        self._arm_q, self._arm_v, self._arm_c = lt(ix.arm_qpos), lt(ix.arm_qvel), lt(ix.arm_ctrl)
+        self._fq, self._fv = lt(ix.finger_qpos), lt(ix.finger_qvel)
+        self._oq = lt(ix.obj_qpos[:, None] + np.arange(7))
+        self._ov = lt(ix.obj_qvel[:, None] + np.arange(6))
+
+    @contextmanager
+    def _on_warp_stream(self) -> Iterator[None]:
+        """Run torch and warp work on warp's stream, ordered after and before the caller's stream."""
+        with wp.ScopedDevice(self.wp_device):
+            if self.device.type != "cuda":
+                yield
+                return
+            caller = torch.cuda.current_stream(self.device)
+            ws = wp.stream_to_torch(wp.get_stream())
+            ws.wait_stream(caller)
+            with torch.cuda.stream(ws):
+                yield
+            caller.wait_stream(ws)
+
+    # -- stepping -------------------------------------------------------------------------
+
+    def _substeps(self) -> None:
+        g = self.spec.gripper
+        for _ in range(self.spec.timing.substeps):
+            wp.launch(
+                _gripper_pid, dim=(self.num_envs, 2),
+                inputs=[self.d.qpos, self.d.qvel, self._grip_target, self._pid_integral, self.d.ctrl,
+                        self._qadr, self._vadr, self._cadr, self.spec.timing.timestep,
+                        g.kp, g.ki, g.kd, g.integral_limit, g.force_limit],
+            )
+            mjw.step(self.m, self.d)
+
+    def step(self, action: torch.Tensor) -> None:
+        """One control step: IK targets on the device, then the captured substep graph."""
+        action = check_action(action, self.num_envs, self.device)
+        with self._on_warp_stream():
+            self.targets = self.controller.apply(action, self.targets)
+            self.ctrl[:, self._arm_c] = self.targets.arm_target
+            self.grip_target.copy_(self.targets.gripper_target)
+            if not self.use_graph:
+                self._substeps()
+            else:
+                if self._graph is None:
+                    self._substeps()  # compile the kernels before capturing them
+                    with wp.ScopedCapture() as cap:
+                        self._substeps()
+                    self._graph = cap.graph
+                wp.capture_launch(self._graph)
+            bad = ~torch.isfinite(self.qvel).all(-1) | (self.qvel.abs().amax(-1) > MAX_SPEED)
+            self._faults |= bad | (wp.to_torch(self.d.overflow) != 0)
+
+    def faults(self) -> torch.Tensor:
+        """bool (N,): worlds that went unstable or overflowed their contact/constraint buffers."""
+        return self._faults.clone()
+
+    # -- state ----------------------------------------------------------------------------
+
+    def reset(self, env_ids: torch.Tensor | None = None) -> SimState:
+        """Fresh sampled initial states for env_ids (default all)."""
+        ids = check_env_ids(env_ids, self.num_envs, self.device)
+        self.set_state(initial_state(self.controller, self.rng, ids.numel()), ids)
+        return self.get_state()
+
+    def get_state(self) -> SimState:
+        """A float32 snapshot of every world, taken on the device."""
+        obj_q, obj_v = self.qpos[:, self._oq], self.qvel[:, self._ov]
+        quat = obj_q[..., 3:7]
+        c = self.targets
+        return SimState(
+            arm_qpos=self.qpos[:, self._arm_q].clone(),
+            arm_qvel=self.qvel[:, self._arm_v].clone(),
+            finger_qpos=self.qpos[:, self._fq].clone(),
+            finger_qvel=self.qvel[:, self._fv].clone(),
+            obj_pos=obj_q[..., :3].clone(),
+            obj_quat=quat.clone(),
+            obj_linvel=obj_v[..., :3].clone(),
+            obj_angvel=quat_rotate(quat, obj_v[..., 3:6]),
+            obj_mask=self.obj_mask.clone(),
+            tcp_target_pos=c.tcp_target_pos.clone(),
+            tcp_target_rot=c.tcp_target_rot.clone(),
+            gripper_target=c.gripper_target.clone(),
+            pid_integral=self.pid_integral.clone(),
+            arm_target=c.arm_target.clone(),
+        )
+
+    def set_state(self, state: SimState, env_ids: torch.Tensor | None = None) -> None:
+        """Restore env_ids (default all) on the device, then recompute derived quantities."""
+        ids = check_env_ids(env_ids, self.num_envs, self.device)
+        state = state_subset(state, ids, self.num_envs)
+        check_state(state, ids.numel(), self.spec.num_objects)
+        with self._on_warp_stream():
+            self._write_state(state.to(self.device), ids)
+
+    def _write_state(self, s: SimState, ids: torch.Tensor) -> None:
+        f32 = torch.float32
+        quat = s.obj_quat.to(f32)
+        quat = quat / quat.norm(dim=-1, keepdim=True)
+        local_w = quat_rotate(quat * torch.tensor([1.0, -1, -1, -1], device=self.device), s.obj_angvel.to(f32))
+        rows = ids[:, None]
+        self.qpos[rows, self._arm_q] = s.arm_qpos.to(f32)
+        self.qvel[rows, self._arm_v] = s.arm_qvel.to(f32)
+        self.qpos[rows, self._fq] = s.finger_qpos.to(f32)
+        self.qvel[rows, self._fv] = s.finger_qvel.to(f32)
+        obj_q = torch.cat([s.obj_pos.to(f32), quat], -1)
+        obj_v = torch.cat([s.obj_linvel.to(f32), local_w], -1)
+        self.qpos[ids[:, None, None], self._oq] = obj_q
+        self.qvel[ids[:, None, None], self._ov] = obj_v
+        self.ctrl[rows, self._arm_c] = s.arm_target.to(f32)
+        self.pid_integral[ids] = s.pid_integral.to(f32)
+        self.obj_mask[ids] = s.obj_mask
+        self._faults[ids] = False
+        new = ControlTargets(s.tcp_target_pos, s.tcp_target_rot, s.gripper_target, s.arm_target)
+        fields = {}
+        for name in ("tcp_target_pos", "tcp_target_rot", "gripper_target", "arm_target"):
+            t = getattr(self.targets, name).clone()
+            t[ids] = getattr(new, name).to(t.dtype)
+            fields[name] = t
+        self.targets = ControlTargets(**fields)
+        mjw.forward(self.m, self.d)
+
+    # -- sensing --------------------------------------------------------------------------
+
+    def contacts(self) -> Contacts:
+        """Object-finger and object-table contacts, computed on the device from the contact list."""
+        n, k, dev = self.num_envs, self.spec.num_objects, self.device
+        geom = wp.to_torch(self.d.contact.geom).long()
+        world = wp.to_torch(self.d.contact.worldid).long()
+        valid = torch.arange(geom.shape[0], device=dev) < wp.to_torch(self.d.nacon)[0]
+        grip = torch.zeros(n, k, 2, device=dev)
+        table = torch.zeros(n, k, device=dev)
+        for a, b in ((geom[:, 0], geom[:, 1]), (geom[:, 1], geom[:, 0])):
+            obj = self._owner[a.clamp_min(0)]
+            side = self._side[b.clamp_min(0)]
+            hit = valid & (a >= 0) & (obj >= 0)
+            f = hit & (side >= 0)
+            grip.index_put_((world[f], obj[f], side[f]), torch.ones_like(world[f], dtype=grip.dtype),
+                            accumulate=True)
+            tb = hit & (b == self.idx.table_geom)
+            table.index_put_((world[tb], obj[tb]), torch.ones_like(world[tb], dtype=table.dtype),
+                             accumulate=True)
+        return Contacts(grip > 0, table > 0)
+
+    def tcp_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """TCP position (N, 3) and quaternion (N, 4, wxyz) from the TCP site."""
+        sid = self.idx.tcp_site
+        return self.site_xpos[:, sid].clone(), mat_to_quat(self.site_xmat[:, sid])
+
+    def _context(self, goal: bool) -> object:
+        key = "goal" if goal else "views"
+        if key not in self._render_ctx:
+            h, w = self.spec.image_size
+            cams = ["front"] if goal else [c.name for c in self.spec.cameras]
+            groups = [g for g in (0, 1, 2) if not (goal and g == ROBOT_GROUP)]
+            with wp.ScopedDevice(self.wp_device):
+                self._render_ctx[key] = mjw.create_render_context(
+                    self.mjm, nworld=self.num_envs, cam_res=(w, h), render_rgb=True, render_depth=False,
+                    enabled_geom_groups=groups, cam_active=cams, use_shadows=False,
+                    background_color=(0.0, 0.0, 0.0, 1.0),
+                )
+        return self._render_ctx[key]
+
+    def render(self, cameras: tuple[str, ...]) -> dict[str, torch.Tensor]:
+        """uint8 (N, H, W, 3) per camera from MuJoCo Warp's batched ray tracer."""
+        check_cameras(cameras, self.spec.camera_names)
+        h, w = self.spec.image_size
+        out: dict[str, torch.Tensor] = {}
+        names = [c.name for c in self.spec.cameras]
+        for goal in (False, True):
+            wanted = [c for c in cameras if (c == "goal") == goal]
+            if not wanted:
+                continue
+            rc = self._context(goal)
+            with wp.ScopedDevice(self.wp_device):
+                mjw.refit_bvh(self.m, self.d, rc)
+                mjw.render(self.m, self.d, rc)
+                for cam in wanted:
+                    index = 0 if goal else names.index(cam)
+                    rgb = wp.zeros((self.num_envs, h, w), dtype=wp.vec3)
+                    mjw.get_rgb(rc, index, rgb)
+                    img = wp.to_torch(rgb)
+                    out[cam] = (img.clamp(0, 1) * 255).round().to(torch.uint8)
+        return {c: out[c] for c in cameras}
