@@ -172,13 +172,19 @@ class WarpBackend:
                 self._substeps()
             else:
                 if self._graph is None:
-                    self._substeps()  # compile the kernels before capturing them
-                    with wp.ScopedCapture() as cap:
-                        self._substeps()
-                    self._graph = cap.graph
+                    self._graph = self._capture()
                 wp.capture_launch(self._graph)
             bad = ~torch.isfinite(self.qvel).all(-1) | (self.qvel.abs().amax(-1) > MAX_SPEED)
             self._faults |= bad | (wp.to_torch(self.d.overflow) != 0)
+
+    def _capture(self) -> object:
+        """The substeps as one CUDA graph; a first plain run, undone after, compiles every kernel."""
+        before = self.get_state()
+        self._substeps()
+        self._write_state(before, torch.arange(self.num_envs, device=self.device))
+        with wp.ScopedCapture() as cap:
+            self._substeps()
+        return cap.graph
 
     def faults(self) -> torch.Tensor:
         """bool (N,): worlds that went unstable or overflowed their contact/constraint buffers."""

@@ -1,0 +1,209 @@
+"""`asp bench`: control steps/s of a backend, the engine's own rate beside it, and camera throughput."""
+
+from __future__ import annotations
+
+import platform
+import subprocess
+import time
+from dataclasses import dataclass
+
+import torch
+
+from asp.backends import make_backend
+from asp.scene import SceneSpec, blocks
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Measure a backend's stepping and rendering speed at one or more batch sizes."""
+
+    backend: str = "mujoco"
+    """engine: mujoco, warp or bullet"""
+    num_envs: str = "16"
+    """comma-separated batch sizes, e.g. 1024,4096,16384"""
+    num_objects: int = 2
+    """blocks in the scene"""
+    steps: int = 50
+    """timed control steps per batch size (after warm-up)"""
+    device: str = "auto"
+    """torch device: auto = cuda for warp when a GPU is present, else cpu"""
+    raw: bool = True
+    """also time the engine alone on the same model (warp: mujoco_warp.step in a CUDA graph; mujoco: mj_step)"""
+    cameras: str = ""
+    """comma-separated cameras to time (e.g. front,wrist,goal); empty skips rendering"""
+    image_sizes: str = "64"
+    """comma-separated square resolutions for the camera benchmark"""
+    render_envs: int = 0
+    """batch size for the camera benchmark (0: the largest of num_envs)"""
+    render_steps: int = 10
+    """timed render calls per resolution"""
+
+
+def machine() -> str:
+    """The card and core count, for the benchmark record."""
+    import os
+
+    cpu = f"{os.cpu_count()} cores"
+    if torch.cuda.is_available():
+        return f"{torch.cuda.get_device_name()} + {cpu}"
+    return f"{platform.processor() or platform.machine()}, {cpu}, no GPU"
+
+
+def commit() -> str:
+    """The git commit benchmarked (or 'unknown' outside a checkout)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5)
+        return out.stdout.strip() or "unknown"
+    except OSError:
+        return "unknown"
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _resolve_device(cfg: BenchConfig) -> str:
+    if cfg.device != "auto":
+        return cfg.device
+    return "cuda" if cfg.backend == "warp" and torch.cuda.is_available() else "cpu"
+
+
+def random_actions(num_envs: int, steps: int, device: torch.device, seed: int = 0) -> torch.Tensor:
+    """(steps, N, 6) binned random actions, as a policy's 11-bin heads emit them."""
+    g = torch.Generator().manual_seed(seed)
+    bins = torch.randint(0, 11, (steps, num_envs, 6), generator=g)
+    return (bins.float() / 5.0 - 1.0).to(device)
+
+
+def time_steps(sim: object, steps: int, device: torch.device) -> float:
+    """Seconds per control step of `sim.step` with random actions, after two warm-up steps."""
+    actions = random_actions(sim.num_envs, steps + 2, device)
+    sim.step(actions[0])
+    sim.step(actions[1])
+    _sync(device)
+    t0 = time.perf_counter()
+    for a in actions[2:]:
+        sim.step(a)
+    _sync(device)
+    return (time.perf_counter() - t0) / steps
+
+
+def raw_mujoco_rate(spec: SceneSpec, substeps: int, steps: int) -> float:
+    """Physics steps/s of bare mj_step on one core, no asp code around it."""
+    import mujoco
+
+    from asp.backends.mujoco.model import build_model
+
+    m = build_model(spec)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    n = steps * substeps
+    t0 = time.perf_counter()
+    for _ in range(n):
+        mujoco.mj_step(m, d)
+    return n / (time.perf_counter() - t0)
+
+
+def raw_warp_rate(spec: SceneSpec, num_envs: int, steps: int, device: str, nconmax: int, njmax: int) -> float:
+    """Physics steps/s of mujoco_warp.step alone on the same model, substeps captured in one graph."""
+    import mujoco
+    import mujoco_warp as mjw
+    import warp as wp
+
+    from asp.backends.mujoco.model import build_model
+
+    wp_device = "cpu" if device == "cpu" else "cuda:0"
+    substeps = spec.timing.substeps
+    with wp.ScopedDevice(wp_device):
+        mjm = build_model(spec)
+        mjd = mujoco.MjData(mjm)
+        mujoco.mj_forward(mjm, mjd)
+        m = mjw.put_model(mjm)
+        d = mjw.put_data(mjm, mjd, nworld=num_envs, nconmax=nconmax, njmax=njmax)
+        mjw.step(m, d)
+        graph = None
+        if wp_device != "cpu":
+            with wp.ScopedCapture() as cap:
+                for _ in range(substeps):
+                    mjw.step(m, d)
+            graph = cap.graph
+        launch = (lambda: wp.capture_launch(graph)) if graph else (lambda: [mjw.step(m, d) for _ in range(substeps)])
+        launch()
+        wp.synchronize()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            launch()
+        wp.synchronize()
+        return steps * substeps * num_envs / (time.perf_counter() - t0)
+
+
+def bench_steps(cfg: BenchConfig) -> list[dict[str, float | int | str]]:
+    """One row per batch size: control steps/s, physics steps/s, and the engine-alone rate."""
+    device = _resolve_device(cfg)
+    spec = blocks(cfg.num_objects)
+    rows = []
+    for n in [int(x) for x in cfg.num_envs.split(",") if x]:
+        sim = make_backend(cfg.backend, spec, num_envs=n, device=device)
+        dt = time_steps(sim, cfg.steps, sim.device)
+        row: dict[str, float | int | str] = {
+            "backend": cfg.backend, "num_envs": n, "device": str(sim.device),
+            "ms_per_step": dt * 1e3, "control_steps_per_s": n / dt,
+            "physics_steps_per_s": n * spec.timing.substeps / dt,
+        }
+        if cfg.raw and cfg.backend == "warp":
+            raw = raw_warp_rate(spec, n, cfg.steps, device, sim.nconmax, sim.njmax)
+            row["raw_physics_steps_per_s"] = raw
+            row["ratio_to_raw"] = row["physics_steps_per_s"] / raw
+        elif cfg.raw and cfg.backend == "mujoco":
+            raw = raw_mujoco_rate(spec, spec.timing.substeps, max(1, cfg.steps // 5))
+            row["raw_physics_steps_per_s_one_core"] = raw
+        rows.append(row)
+        del sim
+    return rows
+
+
+def bench_cameras(cfg: BenchConfig) -> list[dict[str, float | int | str]]:
+    """One row per resolution: env-frames/s (all requested cameras of one env = one env-frame), step included."""
+    cams = tuple(c for c in cfg.cameras.split(",") if c)
+    if not cams:
+        return []
+    device = _resolve_device(cfg)
+    n = cfg.render_envs or max(int(x) for x in cfg.num_envs.split(",") if x)
+    rows = []
+    for size in [int(x) for x in cfg.image_sizes.split(",") if x]:
+        spec = blocks(cfg.num_objects, image_size=(size, size))
+        sim = make_backend(cfg.backend, spec, num_envs=n, device=device)
+        actions = random_actions(n, cfg.render_steps + 1, sim.device)
+        sim.step(actions[0])
+        sim.render(cams)
+        _sync(sim.device)
+        t0 = time.perf_counter()
+        for a in actions[1:]:
+            sim.step(a)
+            sim.render(cams)
+        _sync(sim.device)
+        dt = (time.perf_counter() - t0) / cfg.render_steps
+        rows.append({"backend": cfg.backend, "num_envs": n, "resolution": f"{size}x{size}",
+                     "cameras": ",".join(cams), "env_frames_per_s": n / dt,
+                     "images_per_s": n * len(cams) / dt})
+        del sim
+    return rows
+
+
+def format_rows(rows: list[dict[str, float | int | str]]) -> str:
+    """A markdown table of benchmark rows."""
+    if not rows:
+        return ""
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    fmt = lambda v: f"{v:,.3g}" if isinstance(v, float) and abs(v) < 10 else (f"{v:,.0f}" if isinstance(v, float) else str(v))  # noqa: E731
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(fmt(r.get(k, "")) for k in keys) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def run(cfg: BenchConfig) -> str:
+    """Run the benchmark and return its markdown report (machine, commit, date, tables)."""
+    header = f"{time.strftime('%Y-%m-%d')} · {machine()} · commit {commit()} · torch {torch.__version__}"
+    parts = [header, format_rows(bench_steps(cfg)), format_rows(bench_cameras(cfg))]
+    return "\n\n".join(p for p in parts if p)

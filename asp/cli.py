@@ -1,0 +1,88 @@
+"""The `asp` command: train | eval | render | report | bench | consistency (each with its own --help)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+
+def _train(argv: list[str]) -> None:
+    from asp.learn.config import parse_train_args
+    from asp.learn.trainer import train
+
+    train(parse_train_args(argv))
+
+
+def _eval(argv: list[str]) -> None:
+    import tyro
+
+    from asp.learn.evaluate import EvalConfig, run_eval
+
+    run_eval(tyro.cli(EvalConfig, args=argv, prog="asp eval"))
+
+
+def _render(argv: list[str]) -> None:
+    import tyro
+
+    from asp.learn.video import RenderConfig, render_video
+
+    render_video(tyro.cli(RenderConfig, args=argv, prog="asp render"))
+
+
+def _report(argv: list[str]) -> None:
+    import tyro
+
+    from asp.learn.report import ReportConfig, write_report
+
+    write_report(tyro.cli(ReportConfig, args=argv, prog="asp report"))
+
+
+def _bench(argv: list[str]) -> None:
+    import tyro
+
+    from asp.bench import BenchConfig, run
+
+    print(run(tyro.cli(BenchConfig, args=argv, prog="asp bench")))
+
+
+def _consistency(argv: list[str]) -> None:
+    from asp.consistency import main as consistency_main
+
+    consistency_main(argv)
+
+
+COMMANDS: dict[str, tuple[Callable[[list[str]], None], str]] = {
+    "train": (_train, "train Alice and Bob by asymmetric self-play (PPO + ABC)"),
+    "eval": (_eval, "success rate of a checkpoint's Bob on holdout tasks, with a 99% interval"),
+    "render": (_render, "a video of Bob solving holdout goals, three cameras side by side"),
+    "report": (_report, "PNG plots of a run: holdout success, rewards, goal validity"),
+    "bench": (_bench, "control steps/s and camera frames/s of a backend"),
+    "consistency": (_consistency, "how far the backends agree on scripted scenarios"),
+}
+
+
+def usage() -> str:
+    """The top-level help text."""
+    lines = ["usage: asp COMMAND [--help] [options]", "", "commands:"]
+    lines += [f"  {name:<12} {text}" for name, (_, text) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Dispatch to a subcommand; `asp --help` lists them."""
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] in ("-h", "--help"):
+        print(usage())
+        return
+    if argv[0] not in COMMANDS:
+        print(f"asp: unknown command {argv[0]!r}\n\n{usage()}", file=sys.stderr)
+        raise SystemExit(2)
+    COMMANDS[argv[0]][0](argv[1:])
+
+
+if __name__ == "__main__":
+    main()
