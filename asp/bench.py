@@ -7,6 +7,7 @@ import subprocess
 import time
 from dataclasses import dataclass
 
+import mujoco
 import torch
 
 from asp.backends import make_backend
@@ -91,8 +92,6 @@ def time_steps(sim: object, steps: int, device: torch.device) -> float:
 
 def raw_mujoco_rate(spec: SceneSpec, substeps: int, steps: int) -> float:
     """Physics steps/s of bare mj_step on one core, no asp code around it."""
-    import mujoco
-
     from asp.backends.mujoco.model import build_model
 
     m = build_model(spec)
@@ -105,37 +104,32 @@ def raw_mujoco_rate(spec: SceneSpec, substeps: int, steps: int) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def raw_warp_rate(spec: SceneSpec, num_envs: int, steps: int, device: str, nconmax: int, njmax: int) -> float:
-    """Physics steps/s of mujoco_warp.step alone on the same model, substeps captured in one graph."""
-    import mujoco
+def raw_warp_rate(sim: object, steps: int) -> float:
+    """Physics steps/s of mujoco_warp.step alone, from the same model and world states as `sim`, in one graph."""
     import mujoco_warp as mjw
     import warp as wp
 
-    from asp.backends.mujoco.model import build_model
-
-    wp_device = "cpu" if device == "cpu" else "cuda:0"
-    substeps = spec.timing.substeps
-    with wp.ScopedDevice(wp_device):
-        mjm = build_model(spec)
-        mjd = mujoco.MjData(mjm)
-        mujoco.mj_forward(mjm, mjd)
-        m = mjw.put_model(mjm)
-        d = mjw.put_data(mjm, mjd, nworld=num_envs, nconmax=nconmax, njmax=njmax)
-        mjw.step(m, d)
+    substeps = sim.spec.timing.substeps
+    with wp.ScopedDevice(sim.wp_device):
+        d = mjw.put_data(sim.mjm, mujoco.MjData(sim.mjm), nworld=sim.num_envs, nconmax=sim.nconmax, njmax=sim.njmax)
+        for name in ("qpos", "qvel", "ctrl"):
+            wp.copy(getattr(d, name), getattr(sim.d, name))
+        mjw.forward(sim.m, d)
+        mjw.step(sim.m, d)
         graph = None
-        if wp_device != "cpu":
+        if sim.wp_device != "cpu":
             with wp.ScopedCapture() as cap:
                 for _ in range(substeps):
-                    mjw.step(m, d)
+                    mjw.step(sim.m, d)
             graph = cap.graph
-        launch = (lambda: wp.capture_launch(graph)) if graph else (lambda: [mjw.step(m, d) for _ in range(substeps)])
+        launch = (lambda: wp.capture_launch(graph)) if graph else (lambda: [mjw.step(sim.m, d) for _ in range(substeps)])
         launch()
         wp.synchronize()
         t0 = time.perf_counter()
         for _ in range(steps):
             launch()
         wp.synchronize()
-        return steps * substeps * num_envs / (time.perf_counter() - t0)
+        return steps * substeps * sim.num_envs / (time.perf_counter() - t0)
 
 
 def bench_steps(cfg: BenchConfig) -> list[dict[str, float | int | str]]:
@@ -152,7 +146,7 @@ def bench_steps(cfg: BenchConfig) -> list[dict[str, float | int | str]]:
             "physics_steps_per_s": n * spec.timing.substeps / dt,
         }
         if cfg.raw and cfg.backend == "warp":
-            raw = raw_warp_rate(spec, n, cfg.steps, device, sim.nconmax, sim.njmax)
+            raw = raw_warp_rate(sim, cfg.steps)
             row["raw_physics_steps_per_s"] = raw
             row["ratio_to_raw"] = row["physics_steps_per_s"] / raw
         elif cfg.raw and cfg.backend == "mujoco":

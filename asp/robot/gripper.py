@@ -9,10 +9,12 @@ import torch
 
 from asp.scene import GripperSpec
 
-Array = TypeVar("Array", np.ndarray, torch.Tensor)
+Array = TypeVar("Array", float, np.ndarray, torch.Tensor)
 
 
 def _clip(x: Array, limit: float) -> Array:
+    if isinstance(x, float):
+        return max(-limit, min(limit, x))
     if isinstance(x, torch.Tensor):
         return x.clamp(-limit, limit)
     return np.clip(x, -limit, limit)
@@ -24,7 +26,7 @@ def pid_force(
     """Finger forces and the updated error integral (anti-windup clamp, force limit).
 
     Derivative on the measurement (-kd * qd), so a target step gives no derivative kick.
-    Works elementwise on numpy arrays and torch tensors alike.
+    Works on Python floats (the CPU backends' per-world loops), numpy arrays and torch tensors alike.
     """
     err = target - q
     integral = _clip(integral + err * dt, g.integral_limit)

@@ -93,22 +93,24 @@ class MujocoBackend:
             list(self._pool.map(lambda c: self._step_chunk(c, arm_target, grip), self._chunks))
 
     def _step_chunk(self, envs: np.ndarray, arm_target: np.ndarray, grip: np.ndarray) -> None:
+        # Scalar Python floats in the substep loop: numpy calls on 2-element arrays held the GIL
+        # longer than mj_step runs, so threads could not overlap (measured on 16 cores).
         m, ix, g = self.model, self.idx, self.spec.gripper
         dt = self.spec.timing.timestep
+        (qa, qb), (va, vb), (ca, cb) = ix.finger_qpos.tolist(), ix.finger_qvel.tolist(), ix.finger_ctrl.tolist()
         for e in envs:
             d = self.datas[e]
             d.ctrl[ix.arm_ctrl] = arm_target[e]
-            target = np.full(2, grip[e])
-            integral = self.pid_integral[e]
+            target = float(grip[e])
+            ia, ib = self.pid_integral[e].tolist()
+            qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
             for _ in range(self.spec.timing.substeps):
-                force, integral = pid_force(
-                    d.qpos[ix.finger_qpos], d.qvel[ix.finger_qvel], target, integral, dt, g
-                )
-                d.ctrl[ix.finger_ctrl] = force
+                ctrl[ca], ia = pid_force(float(qpos[qa]), float(qvel[va]), target, ia, dt, g)
+                ctrl[cb], ib = pid_force(float(qpos[qb]), float(qvel[vb]), target, ib, dt, g)
                 mujoco.mj_step(m, d)
-            self.pid_integral[e] = integral
+            self.pid_integral[e] = (ia, ib)
             bad = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0
-            if bad or not np.isfinite(d.qvel).all() or np.abs(d.qvel).max() > MAX_SPEED:
+            if bad or not np.isfinite(qvel).all() or np.abs(qvel).max() > MAX_SPEED:
                 self._faults[e] = True
 
     def faults(self) -> torch.Tensor:

@@ -1,0 +1,1 @@
+"""PyBullet backend: SceneSpec -> PyBullet bodies, joint servos, TinyRenderer cameras."""

@@ -1,0 +1,225 @@
+"""One PyBullet world in its own DIRECT physics client, read and written as numpy arrays.
+
+No torch here: a world can live in a worker process. Gravity: every robot body is gravity
+compensated (as the mujoco model's gravcomp=1), so the client runs without gravity and each
+object gets its weight as an applied force at every substep.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as pb
+
+from asp.backends.bullet.model import (
+    ARM_JOINTS,
+    FINGER_JOINTS,
+    FINGER_SIDE,
+    PALM,
+    build_world,
+    quat_matrix,
+    spawn_object,
+)
+from asp.robot.gripper import pid_force
+from asp.scene import CameraSpec, SceneSpec
+
+GRAVITY = 9.81
+MAX_SPEED = 50.0  # m/s or rad/s: anything faster is an unstable world
+CONTACT_DISTANCE = 5e-4  # manifold points farther apart than this are not touching
+ARM_POSITION_RATE = 10.0  # 1/s: the mujoco servos' kp/kd, the rate an overdamped PD closes an error
+NEAR, FAR = 0.01, 5.0
+
+
+def wxyz(q: tuple[float, ...]) -> list[float]:
+    """(x, y, z, w) -> (w, x, y, z)."""
+    return [q[3], q[0], q[1], q[2]]
+
+
+def xyzw(q: np.ndarray) -> list[float]:
+    """(w, x, y, z) -> (x, y, z, w), normalised."""
+    q = q / np.linalg.norm(q)
+    return [q[1], q[2], q[3], q[0]]
+
+
+class BulletWorld:
+    """The scene in one physics client: step with the gripper PID, state in and out, sensing."""
+
+    def __init__(self, spec: SceneSpec, solver_iterations: int = 50):
+        self.spec = spec
+        self.cid = pb.connect(pb.DIRECT)
+        self.w = build_world(self.cid, spec, solver_iterations)
+        self.objects: list[int] = []
+        self._respawn()
+        self.weights = [[0.0, 0.0, -o.mass * GRAVITY] for o in spec.objects]
+        self.arm_joints, self.finger_joints = list(ARM_JOINTS), list(FINGER_JOINTS)
+        self.arm_gain = [ARM_POSITION_RATE * spec.timing.timestep] * 6
+        self.arm_force = list(spec.arm.force_limit)
+        self.integral = np.zeros(2)
+        self.fault = False
+        self.hidden = False
+        h, w = spec.image_size
+        self.projection = {
+            c.name: pb.computeProjectionMatrixFOV(c.fovy, w / h, NEAR, FAR, physicsClientId=self.cid)
+            for c in spec.cameras
+        }
+
+    def close(self) -> None:
+        """Disconnect the physics client."""
+        pb.disconnect(self.cid)
+
+    # -- stepping -------------------------------------------------------------------------
+
+    def servo(self, arm_target: np.ndarray) -> None:
+        """Point the arm's joint servos at new targets (they hold until the next call)."""
+        pb.setJointMotorControlArray(
+            self.w.robot, self.arm_joints, pb.POSITION_CONTROL, targetPositions=arm_target.tolist(),
+            targetVelocities=[0.0] * 6, forces=self.arm_force, positionGains=self.arm_gain,
+            velocityGains=[1.0] * 6, physicsClientId=self.cid,
+        )
+
+    def step(self, arm_target: np.ndarray, grip: float) -> None:
+        """One control step: servo targets, then substeps of [gripper PID, object weights, physics]."""
+        cid, robot, g = self.cid, self.w.robot, self.spec.gripper
+        dt = self.spec.timing.timestep
+        self.servo(arm_target)
+        target = np.full(2, grip)
+        integral = self.integral
+        for _ in range(self.spec.timing.substeps):
+            (q0, v0, *_), (q1, v1, *_) = pb.getJointStates(robot, self.finger_joints, physicsClientId=cid)
+            force, integral = pid_force(np.array([q0, q1]), np.array([v0, v1]), target, integral, dt, g)
+            pb.setJointMotorControlArray(robot, self.finger_joints, pb.TORQUE_CONTROL, forces=force.tolist(),
+                                         physicsClientId=cid)
+            for body, weight in zip(self.objects, self.weights, strict=True):
+                com = pb.getBasePositionAndOrientation(body, physicsClientId=cid)[0]
+                pb.applyExternalForce(body, -1, weight, com, pb.WORLD_FRAME, physicsClientId=cid)
+            pb.stepSimulation(physicsClientId=cid)
+        self.integral = integral
+        if not self._stable():
+            self.fault = True
+
+    def _stable(self) -> bool:
+        """Finite state and no velocity above MAX_SPEED."""
+        s = self.get()
+        for key in ("arm_qvel", "finger_qvel", "obj_linvel", "obj_angvel", "arm_qpos", "obj_pos"):
+            v = s[key]
+            if not np.isfinite(v).all():
+                return False
+            if "vel" in key and np.abs(v).max() > MAX_SPEED:
+                return False
+        return True
+
+    # -- state ----------------------------------------------------------------------------
+
+    def get(self) -> dict[str, np.ndarray]:
+        """Joint, object and PID state as float64 arrays (quaternions w, x, y, z; world-frame velocities)."""
+        cid, robot = self.cid, self.w.robot
+        arm = pb.getJointStates(robot, self.arm_joints, physicsClientId=cid)
+        fing = pb.getJointStates(robot, self.finger_joints, physicsClientId=cid)
+        pos, quat, lin, ang = [], [], [], []
+        for body in self.objects:
+            p, q = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
+            v, w = pb.getBaseVelocity(body, physicsClientId=cid)
+            pos.append(p)
+            quat.append(wxyz(q))
+            lin.append(v)
+            ang.append(w)
+        return {
+            "arm_qpos": np.array([s[0] for s in arm]),
+            "arm_qvel": np.array([s[1] for s in arm]),
+            "finger_qpos": np.array([s[0] for s in fing]),
+            "finger_qvel": np.array([s[1] for s in fing]),
+            "obj_pos": np.array(pos),
+            "obj_quat": np.array(quat),
+            "obj_linvel": np.array(lin),
+            "obj_angvel": np.array(ang),
+            "pid_integral": self.integral.copy(),
+        }
+
+    def _respawn(self) -> None:
+        """Replace the object bodies by fresh ones.
+
+        Bullet keeps contact manifolds (and what they cache) across resets of a body's pose;
+        new bodies start without them, so a restored state replays bit for bit.
+        """
+        for body in self.objects:
+            pb.removeBody(body, physicsClientId=self.cid)
+        t = self.spec.table
+        self.objects = [
+            spawn_object(self.cid, obj, shapes, t.height + obj.half_size[2] + 0.01 + 0.1 * i)
+            for i, (obj, shapes) in enumerate(zip(self.spec.objects, self.w.object_shapes, strict=True))
+        ]
+
+    def set(self, s: dict[str, np.ndarray], arm_target: np.ndarray) -> None:
+        """Write a state (the arrays of `get`) and the servo targets; clears the fault flag."""
+        cid, robot = self.cid, self.w.robot
+        self._respawn()
+        for j, q, v in zip(self.arm_joints, s["arm_qpos"], s["arm_qvel"], strict=True):
+            pb.resetJointState(robot, j, float(q), float(v), physicsClientId=cid)
+        for j, q, v in zip(self.finger_joints, s["finger_qpos"], s["finger_qvel"], strict=True):
+            pb.resetJointState(robot, j, float(q), float(v), physicsClientId=cid)
+        for k, body in enumerate(self.objects):
+            pb.resetBasePositionAndOrientation(body, s["obj_pos"][k].tolist(), xyzw(s["obj_quat"][k]),
+                                               physicsClientId=cid)
+            pb.resetBaseVelocity(body, s["obj_linvel"][k].tolist(), s["obj_angvel"][k].tolist(),
+                                 physicsClientId=cid)
+        self.servo(arm_target)
+        self.integral = np.array(s["pid_integral"], dtype=np.float64)
+        self.fault = False
+
+    # -- sensing --------------------------------------------------------------------------
+
+    def palm_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World position and rotation matrix of the palm (the flange) frame."""
+        ls = pb.getLinkState(self.w.robot, PALM, computeForwardKinematics=1, physicsClientId=self.cid)
+        return np.array(ls[4]), quat_matrix(ls[5])
+
+    def tcp(self) -> tuple[np.ndarray, np.ndarray]:
+        """TCP position and quaternion (w, x, y, z): midway between the pads, palm orientation."""
+        ls = pb.getLinkState(self.w.robot, PALM, computeForwardKinematics=1, physicsClientId=self.cid)
+        rot = quat_matrix(ls[5])
+        pos = np.array(ls[4]) + rot[:, 2] * self.spec.gripper.tcp_offset
+        q = np.array(wxyz(ls[5]))
+        return pos, q if q[0] >= 0 else -q
+
+    def contacts(self) -> tuple[np.ndarray, np.ndarray]:
+        """bool (K, 2) object-finger and (K,) object-table contacts from the contact manifolds."""
+        k = len(self.objects)
+        grip, table = np.zeros((k, 2), dtype=bool), np.zeros(k, dtype=bool)
+        for i, body in enumerate(self.objects):
+            for c in pb.getContactPoints(bodyA=body, physicsClientId=self.cid):
+                if c[8] > CONTACT_DISTANCE:
+                    continue
+                other, link = c[2], c[4]
+                if other == self.w.robot and link in FINGER_SIDE:
+                    grip[i, FINGER_SIDE[link]] = True
+                elif other == self.w.table:
+                    table[i] = True
+        return grip, table
+
+    def _hide_robot(self, hide: bool) -> None:
+        """Make the robot and pedestal invisible (alpha 0) or visible again."""
+        if hide == self.hidden:
+            return
+        for body, link, rgba in self.w.hidden:
+            colour = [*rgba[:3], 0.0] if hide else list(rgba)
+            pb.changeVisualShape(body, link, rgbaColor=colour, physicsClientId=self.cid)
+        self.hidden = hide
+
+    def view(self, cam: CameraSpec) -> list[float]:
+        """The camera's view matrix; a wrist camera moves with the palm."""
+        eye, target, up = (np.array(v, dtype=float) for v in (cam.pos, cam.lookat, cam.up))
+        if cam.mount == "wrist":
+            p, rot = self.palm_pose()
+            eye, target, up = p + rot @ eye, p + rot @ target, rot @ up
+        return pb.computeViewMatrix(eye.tolist(), target.tolist(), up.tolist(), physicsClientId=self.cid)
+
+    def render(self, name: str) -> np.ndarray:
+        """uint8 (H, W, 3) image of a camera; 'goal' is the front camera with the robot hidden."""
+        h, w = self.spec.image_size
+        cam_name = "front" if name == "goal" else name
+        cam = next(c for c in self.spec.cameras if c.name == cam_name)
+        self._hide_robot(name == "goal")
+        _, _, rgba, _, _ = pb.getCameraImage(
+            w, h, self.view(cam), self.projection[cam_name], lightDirection=[-0.2, 0.0, 1.0], shadow=0,
+            renderer=pb.ER_TINY_RENDERER, flags=pb.ER_NO_SEGMENTATION_MASK, physicsClientId=self.cid,
+        )
+        return np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[..., :3].copy()
