@@ -19,8 +19,14 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/activate
 
 install: $(VENV)/.installed
 
+DEMO_DIR := runs/demo
+
 demo: install
-	$(BIN)/asp train --backend mujoco --preset smoke
+	rm -rf $(DEMO_DIR)
+	$(BIN)/asp train --backend mujoco --preset smoke --run-dir $(DEMO_DIR)
+	$(BIN)/asp report $(DEMO_DIR)
+	$(BIN)/asp render --checkpoint $(DEMO_DIR) --holdout push-1 --out $(DEMO_DIR)/push-1.gif
+	@echo "demo done: plots in $(DEMO_DIR)/report/, video $(DEMO_DIR)/push-1.gif, TensorBoard: $(BIN)/tensorboard --logdir $(DEMO_DIR)/tb"
 
 test: install
 	$(BIN)/ruff check asp tests

@@ -81,11 +81,16 @@ class ObservationBuilder:
         return obs
 
     def bob(self, alice: Obs, state: SimState, goal_pos: torch.Tensor, goal_quat: torch.Tensor,
-            symmetric: bool = False, goal_image: torch.Tensor | None = None) -> Obs:
-        """Bob's observation dict: Alice's with goal features on every object row (and the goal image)."""
+            symmetric: bool = False, goal_image: torch.Tensor | None = None,
+            has_goal: torch.Tensor | None = None) -> Obs:
+        """Bob's observation dict: Alice's with goal features on every object row (and the goal image).
+
+        `has_goal` (N,) bool zeroes the goal features of worlds that have no goal yet.
+        """
         obs = dict(alice)
+        mask = state.obj_mask if has_goal is None else state.obj_mask & has_goal.unsqueeze(-1)
         obs["objects"] = add_goal_features(alice["objects"], state.obj_pos, state.obj_quat, goal_pos,
-                                           goal_quat, mask=state.obj_mask, symmetric=symmetric)
+                                           goal_quat, mask=mask, symmetric=symmetric)
         if goal_image is not None:
             obs["goal"] = goal_image
         return obs
@@ -112,10 +117,10 @@ def add_goal_features(
     pos = (alice_objects[..., OBJ_POS] if obj_pos is None else obj_pos).to(dt)
     quat = (alice_objects[..., OBJ_QUAT] if obj_quat is None else obj_quat).to(dt)
     gpos, gquat = goal_pos.to(dt), goal_quat.to(dt)
+    pos, gpos = torch.broadcast_tensors(pos, gpos)
+    quat, gquat = torch.broadcast_tensors(quat, gquat)
     rel_rot = relative_rotation(quat, gquat, symmetric)
-    lead = torch.broadcast_shapes(pos.shape, gpos.shape)
-    feats = torch.cat([gpos.expand(lead), quat_canonical(gquat).expand(*lead[:-1], 4), (gpos - pos).expand(lead),
-                       rel_rot.expand(*lead[:-1], 4)], -1).to(alice_objects.dtype)
+    feats = torch.cat([gpos, quat_canonical(gquat), gpos - pos, rel_rot], -1).to(alice_objects.dtype)
     feats = feats.expand(*alice_objects.shape[:-1], GOAL_DIM)
     if mask is not None:
         feats = feats * mask.to(feats.dtype).unsqueeze(-1)

@@ -98,7 +98,7 @@ class PPO:
                 list(demos.minibatches(cfg.num_minibatches, self.generator))
             for i, mb in enumerate(storage.minibatches(cfg.num_minibatches, self.generator)):
                 logp, entropy, value = self.agent.evaluate_sequence(
-                    mb.obs, mb.initial_state, mb.starts, mb.actions, mb.mask)
+                    mb.obs, mb.initial_state, mb.starts, mb.actions, mb.lstm_mask)
                 adv = mb.advantages
                 if cfg.normalize_advantages:
                     mean = masked_mean(adv, mb.mask)

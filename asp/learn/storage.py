@@ -41,6 +41,8 @@ class Minibatch:
     starts: Tensor
     mask: Tensor
     initial_state: AgentState
+    lstm_mask: Tensor | None = None
+    """steps that advance the LSTM when replayed (None: every step, for sequences with no holes)"""
 
 
 def _obs_buffers(num_steps: int, num_envs: int, robot_dim: int, num_objects: int,
@@ -86,6 +88,8 @@ class RolloutStorage:
         self.initial_state: AgentState | None = None
         self.step = 0
         self.has_returns = False
+        self.contiguous = False
+        """each column is one role's own steps back to back: masked steps still advance the LSTM"""
         self._last_valid = torch.full((n,), -1, dtype=torch.long, device=dev)
 
     def start(self, initial_state: AgentState) -> None:
@@ -183,6 +187,7 @@ class RolloutStorage:
                 starts=self.starts[:, env_ids],
                 mask=self.mask[:, env_ids],
                 initial_state=self.initial_state.index(env_ids),
+                lstm_mask=None if self.contiguous else self.mask[:, env_ids],
             )
 
 

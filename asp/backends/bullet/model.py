@@ -268,7 +268,10 @@ def spawn_object(cid: int, obj: ObjectSpec, shapes: tuple[int, int], z: float) -
 
 
 def build_world(cid: int, spec: SceneSpec, solver_iterations: int = 50) -> World:
-    """Fill an empty physics client with the scene; gravity is applied by the backend (see backend.py)."""
+    """Fill an empty physics client with the scene (a black backdrop stands in for mujoco's empty sky).
+
+    Gravity is off: see world.py for how weights are applied.
+    """
     pb.resetSimulation(physicsClientId=cid)
     pb.setPhysicsEngineParameter(fixedTimeStep=spec.timing.timestep, numSubSteps=0,
                                  numSolverIterations=solver_iterations, deterministicOverlappingPairs=1,
@@ -280,6 +283,9 @@ def build_world(cid: int, spec: SceneSpec, solver_iterations: int = 50) -> World
                                      rgbaColor=[0.45, 0.45, 0.5, 1], physicsClientId=cid)
     floor = pb.createMultiBody(0.0, plane, floor_vis, physicsClientId=cid)
     pb.setCollisionFilterGroupMask(floor, -1, TABLE, MASKS[TABLE], physicsClientId=cid)
+    backdrop = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[0.01, 6.0, 4.0], rgbaColor=[0, 0, 0, 1],
+                                    physicsClientId=cid)
+    pb.createMultiBody(0.0, -1, backdrop, basePosition=[-3.0, 0.0, 2.0], physicsClientId=cid)
     table = _static_box(cid, (t.size_x / 2, t.size_y / 2, t.thickness / 2),
                         (t.center_x, t.center_y, t.height - t.thickness / 2), (0.78, 0.74, 0.66, 1), t.friction)
     hidden = []

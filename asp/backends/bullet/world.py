@@ -25,7 +25,6 @@ from asp.scene import CameraSpec, SceneSpec
 GRAVITY = 9.81
 MAX_SPEED = 50.0  # m/s or rad/s: anything faster is an unstable world
 CONTACT_DISTANCE = 5e-4  # manifold points farther apart than this are not touching
-ARM_POSITION_RATE = 10.0  # 1/s: the mujoco servos' kp/kd, the rate an overdamped PD closes an error
 NEAR, FAR = 0.01, 5.0
 
 
@@ -51,8 +50,11 @@ class BulletWorld:
         self._respawn()
         self.weights = [[0.0, 0.0, -o.mass * GRAVITY] for o in spec.objects]
         self.arm_joints, self.finger_joints = list(ARM_JOINTS), list(FINGER_JOINTS)
-        self.arm_gain = [ARM_POSITION_RATE * spec.timing.timestep] * 6
-        self.arm_force = list(spec.arm.force_limit)
+        arm = spec.arm
+        self.arm_kp, self.arm_kd = np.array(arm.servo_kp), np.array(arm.servo_kd)
+        self.armature = np.array(arm.armature)
+        self.arm_force = list(arm.force_limit)
+        self.movable = [*ARM_JOINTS, *FINGER_JOINTS]
         self.integral = np.zeros(2)
         self.fault = False
         self.hidden = False
@@ -69,11 +71,21 @@ class BulletWorld:
     # -- stepping -------------------------------------------------------------------------
 
     def servo(self, arm_target: np.ndarray) -> None:
-        """Point the arm's joint servos at new targets (they hold until the next call)."""
+        """Point the arm's joint servos at new targets, with gains that mimic mujoco's PD servos.
+
+        Bullet's position motor sets v' = v + kp' (q* - q) / dt - kd' v each substep; MuJoCo's
+        implicit PD gives v' = v + dt (kp (q* - q) - kd v) / (I + kd dt). With I the joint's
+        inertia (mass-matrix diagonal at the current pose, plus armature) the two agree.
+        """
+        cid, robot = self.cid, self.w.robot
+        q = [s[0] for s in pb.getJointStates(robot, self.movable, physicsClientId=cid)]
+        inertia = np.diag(np.array(pb.calculateMassMatrix(robot, q, physicsClientId=cid)))[:6] + self.armature
+        dt = self.spec.timing.timestep
+        den = inertia + self.arm_kd * dt
         pb.setJointMotorControlArray(
-            self.w.robot, self.arm_joints, pb.POSITION_CONTROL, targetPositions=arm_target.tolist(),
-            targetVelocities=[0.0] * 6, forces=self.arm_force, positionGains=self.arm_gain,
-            velocityGains=[1.0] * 6, physicsClientId=self.cid,
+            robot, self.arm_joints, pb.POSITION_CONTROL, targetPositions=arm_target.tolist(),
+            targetVelocities=[0.0] * 6, forces=self.arm_force, positionGains=(self.arm_kp * dt * dt / den).tolist(),
+            velocityGains=(self.arm_kd * dt / den).tolist(), physicsClientId=cid,
         )
 
     def step(self, arm_target: np.ndarray, grip: float) -> None:

@@ -1,0 +1,332 @@
+"""The multi-goal asymmetric self-play game (paper section 3, appendix A), batched over N worlds.
+
+One world per episode. Alice and Bob each own a snapshot of the episode (both start at s0);
+when an env's turn changes the game swaps the other role's snapshot in with `set_state`, so
+every env is in its own phase at every step and no world idles. Per episode: Alice acts T
+steps, her final object poses are the goal; an invalid goal ends the episode; otherwise Bob
+acts from his own state until every object is at its goal or his timeout; after Bob's first
+failure his remaining turns are skipped (failures, +5 for Alice) while Alice goes on from her
+own last state; at most `goals_per_episode` goals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import torch
+
+from asp.backends.base import Backend, SimState
+from asp.game.goals import GoalConfig, all_at_goal, objects_at_goal, validate_goal
+from asp.game.observations import Obs
+from asp.game.rewards import (
+    RewardConfig,
+    alice_goal_reward,
+    alice_timestep_reward,
+    bob_object_reward,
+    bob_success_reward,
+)
+from asp.game.world import World, stack_rows, write_rows
+
+ALICE = 0
+BOB = 1
+
+
+@dataclass(frozen=True)
+class GameConfig:
+    """The self-play game's rules; defaults are the paper's block setup (appendix B, table 3)."""
+
+    alice_steps: int = 100
+    """T: control steps of each of Alice's turns"""
+    bob_steps_per_object: int = 200
+    """Bob's timeout for a goal is this times the number of (unmasked) objects"""
+    goals_per_episode: int = 5
+    """goals Alice sets at most in one episode"""
+    goal: GoalConfig = field(default_factory=GoalConfig)
+    """success thresholds and rotation symmetry"""
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    """Alice's reward variant"""
+    cameras: tuple[str, ...] = ()
+    """cameras rendered into both observations (e.g. front wrist); Bob also gets the goal image"""
+
+    def __post_init__(self) -> None:
+        for name in ("alice_steps", "bob_steps_per_object", "goals_per_episode"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"GameConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if isinstance(self.cameras, str):
+            raise ValueError(f"GameConfig.cameras must be a tuple of names, e.g. ({self.cameras!r},)")
+        if "goal" in self.cameras:
+            raise ValueError("GameConfig.cameras must not name 'goal': Bob gets the goal image by himself")
+
+
+class GameObs(NamedTuple):
+    """Both roles' observations of every env, and whose turn it is."""
+
+    role: torch.Tensor
+    """(N,) long: 0 where it is Alice's turn, 1 where it is Bob's"""
+    alice: Obs
+    bob: Obs
+
+
+class StepInfo(NamedTuple):
+    """What happened in each env on one step; every field is (N,) (goals (N, K, .)) on the game device."""
+
+    role: torch.Tensor
+    """long: the role that acted on this step"""
+    reward: torch.Tensor
+    """float: the acting role's reward for this step"""
+    turn_end: torch.Tensor
+    """bool: the acting role's turn ended at this step"""
+    episode_end: torch.Tensor
+    """bool: the episode ended; the env already holds a fresh episode (Alice at a new s0)"""
+    alice_reward: torch.Tensor
+    """float: Alice's reward for her most recent goal, where alice_reward_ready"""
+    alice_reward_ready: torch.Tensor
+    """bool: that reward became known at this step (write it on the last step of her turn)"""
+    goal_set: torch.Tensor
+    """bool: Alice's turn ended with a valid goal"""
+    goal_pos: torch.Tensor
+    """float (N, K, 3): the goal she set (valid where goal_set)"""
+    goal_quat: torch.Tensor
+    """float (N, K, 4): the goal she set (valid where goal_set)"""
+    bob_failed: torch.Tensor
+    """bool: Alice's most recent goal was failed (timeout) or skipped by Bob: an ABC demonstration"""
+    bob_success: torch.Tensor
+    """bool: Bob's turn ended with success"""
+    faulted: torch.Tensor
+    """bool: the world went unstable; the episode was dropped (no reward for that turn) and reset"""
+
+
+_COUNTERS = ("alice_turns", "valid_goals", "out_of_zone", "bob_turns", "bob_successes", "skipped",
+             "episodes", "episode_goals", "faults", "alice_reward_sum", "alice_rewards", "bob_return_sum",
+             "bob_turn_steps")
+
+
+class SelfPlayGame:
+    """N self-play episodes over one N-world backend; observe() and step() like a vector env."""
+
+    def __init__(self, sim: Backend, config: GameConfig | None = None, seed: int = 0):
+        self.config = config or GameConfig()
+        self.world = World(sim, seed, self.config.cameras)
+        self.sim = sim
+        self.num_envs = sim.num_envs
+        self.device = self.world.device
+        self._counts = torch.zeros(len(_COUNTERS), dtype=torch.float64, device=self.device)
+        self.reset()
+
+    # -- episodes -------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Every env starts a new episode at a freshly sampled s0."""
+        n, dev = self.num_envs, self.device
+        s0 = self.world.sample_initial(n)
+        self.sim.set_state(s0)
+        state = self.sim.get_state()
+        k = state.obj_pos.shape[1]
+        dt = state.obj_pos.dtype
+        self.alice_state = state.clone()
+        self.bob_state = state.clone()
+        self.role = torch.zeros(n, dtype=torch.long, device=dev)
+        self.turn_step = torch.zeros(n, dtype=torch.long, device=dev)
+        self.goals_set = torch.zeros(n, dtype=torch.long, device=dev)
+        self.bob_out = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.has_goal = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.goal_pos = torch.zeros(n, k, 3, dtype=dt, device=dev)
+        self.goal_quat = torch.zeros(n, k, 4, dtype=dt, device=dev)
+        self.goal_quat[..., 0] = 1.0
+        self.goal_out_of_zone = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.start_pos = state.obj_pos.clone()
+        self.start_quat = state.obj_quat.clone()
+        self.prev_at_goal = torch.zeros(n, k, dtype=torch.bool, device=dev)
+        self.bob_timeout = self._timeout(state)
+        self.bob_return = torch.zeros(n, dtype=torch.float32, device=dev)
+        self.goal_image: torch.Tensor | None = None
+        if self.config.cameras:
+            h, w = self.sim.spec.image_size
+            self.goal_image = torch.zeros(n, h, w, 3, dtype=torch.uint8, device=dev)
+
+    def _timeout(self, state: SimState) -> torch.Tensor:
+        return state.obj_mask.sum(-1) * self.config.bob_steps_per_object
+
+    # -- observing ------------------------------------------------------------------------
+
+    def observe(self) -> GameObs:
+        """Alice's and Bob's observations of every env's current world, and whose turn it is."""
+        alice, bob = self.world.observe(self.goal_pos, self.goal_quat, self.has_goal,
+                                        self.config.goal.symmetric, self.goal_image)
+        return GameObs(self.role.clone(), alice, bob)
+
+    # -- stepping -------------------------------------------------------------------------
+
+    def step(self, action: torch.Tensor) -> StepInfo:
+        """Apply each env's acting role's action (N, 6) in [-1, 1], score it, and change turns."""
+        cfg, n, dev = self.config, self.num_envs, self.device
+        self.sim.step(action.to(device=dev, dtype=torch.float32))
+        role = self.role.clone()
+        self.turn_step += 1
+        state = self.sim.get_state()
+        mask = state.obj_mask
+        faulted = self.sim.faults().to(dev)
+        alice = (role == ALICE) & ~faulted
+        bob = (role == BOB) & ~faulted
+        zeros_f = torch.zeros(n, dtype=torch.float32, device=dev)
+
+        # Bob: +1/-1 per object entering/leaving its goal, +5 and turn over when all are in.
+        at_goal = objects_at_goal(state.obj_pos, state.obj_quat, self.goal_pos, self.goal_quat, mask, cfg.goal)
+        success = all_at_goal(at_goal, mask) & bob
+        bob_r = bob_object_reward(at_goal, self.prev_at_goal, mask) + bob_success_reward(success)
+        reward = torch.where(bob, bob_r.float(), zeros_f)
+        self.prev_at_goal = torch.where(bob.unsqueeze(-1), at_goal, self.prev_at_goal)
+        self.bob_return += reward
+        timeout = bob & ~success & (self.turn_step >= self.bob_timeout)
+        bob_end = success | timeout
+        self.bob_out |= timeout
+
+        # Alice: after T steps her object poses are the goal; validate against her turn's start.
+        alice_end = alice & (self.turn_step >= cfg.alice_steps)
+        check = validate_goal(self.start_pos, self.start_quat, state.obj_pos, state.obj_quat, mask,
+                              self.sim.spec.table, cfg.goal)
+        goal_set = alice_end & check.valid
+        invalid = alice_end & ~check.valid
+        skipped = goal_set & self.bob_out
+        to_bob = goal_set & ~self.bob_out
+        self._store_goal(goal_set, state, check.out_of_zone)
+
+        # Alice's reward for a goal: known at Bob's turn end, at a skip, or at an invalid goal.
+        self.bob_timeout = torch.where(skipped, self._timeout(state), self.bob_timeout)
+        alice_reward = self._alice_reward(bob_end, skipped, timeout)
+        ready = bob_end | skipped | invalid
+        alice_reward = torch.where(ready, alice_reward, zeros_f)
+
+        full = self.goals_set >= cfg.goals_per_episode
+        episode_end = faulted | invalid | ((skipped | bob_end) & full)
+        to_alice = bob_end & ~full
+        alice_again = skipped & ~full
+        if goal_set.any():
+            write_rows(self.alice_state, goal_set.nonzero().squeeze(-1), state)
+        if bob_end.any():
+            write_rows(self.bob_state, bob_end.nonzero().squeeze(-1), state)
+        self._count(alice_end, goal_set, skipped, bob_end, success, episode_end, faulted, alice_reward, ready)
+        self._change_turns(to_bob, to_alice, alice_again, episode_end)
+
+        return StepInfo(
+            role=role,
+            reward=reward,
+            turn_end=faulted | alice_end | bob_end,
+            episode_end=episode_end,
+            alice_reward=alice_reward,
+            alice_reward_ready=ready,
+            goal_set=goal_set,
+            goal_pos=self.goal_pos.clone(),
+            goal_quat=self.goal_quat.clone(),
+            bob_failed=timeout | skipped,
+            bob_success=success,
+            faulted=faulted,
+        )
+
+    def _store_goal(self, goal_set: torch.Tensor, state: SimState, out_of_zone: torch.Tensor) -> None:
+        """Keep the goals Alice just set (and their images) as the envs' current goals."""
+        if not goal_set.any():
+            return
+        self.goal_pos = torch.where(goal_set.view(-1, 1, 1), state.obj_pos, self.goal_pos)
+        self.goal_quat = torch.where(goal_set.view(-1, 1, 1), state.obj_quat, self.goal_quat)
+        self.goal_out_of_zone = torch.where(goal_set, out_of_zone, self.goal_out_of_zone)
+        self.has_goal |= goal_set
+        self.goals_set += goal_set.long()
+        if self.goal_image is not None:
+            img = self.world.render_goal()
+            self.goal_image = torch.where(goal_set.view(-1, 1, 1, 1), img, self.goal_image)
+
+    def _alice_reward(self, bob_end: torch.Tensor, skipped: torch.Tensor, timeout: torch.Tensor) -> torch.Tensor:
+        """(N,) Alice's reward for her current goal where it is decided (Bob's turn over or skipped)."""
+        valid = bob_end | skipped
+        failed = timeout | skipped
+        if self.config.reward.variant == "timestep":
+            bob_steps = torch.where(failed, self.bob_timeout, self.turn_step)
+            r = alice_timestep_reward(valid, self.goal_out_of_zone, bob_steps, self.config.alice_steps,
+                                      self.config.reward.time_scale)
+        else:
+            r = alice_goal_reward(valid, self.goal_out_of_zone, failed)
+        return r.float()
+
+    def _change_turns(self, to_bob: torch.Tensor, to_alice: torch.Tensor,
+                      alice_again: torch.Tensor, new_episode: torch.Tensor) -> None:
+        """Swap the next role's snapshot into each env whose turn changed, in one set_state call."""
+        parts: list[tuple[torch.Tensor, SimState]] = []
+        bob_ids = to_bob.nonzero().squeeze(-1)
+        alice_ids = to_alice.nonzero().squeeze(-1)
+        new_ids = new_episode.nonzero().squeeze(-1)
+        if bob_ids.numel():
+            parts.append((bob_ids, self.bob_state.index(bob_ids)))
+        if alice_ids.numel():
+            parts.append((alice_ids, self.alice_state.index(alice_ids)))
+        if new_ids.numel():
+            s0 = self.world.sample_initial(new_ids.numel())
+            parts.append((new_ids, s0))
+        if parts:
+            ids, rows = stack_rows(parts)
+            self.sim.set_state(rows, ids)
+        if new_ids.numel():
+            fresh = self.sim.get_state().index(new_ids)
+            write_rows(self.alice_state, new_ids, fresh)
+            write_rows(self.bob_state, new_ids, fresh)
+            self.goals_set[new_ids] = 0
+            self.bob_out[new_ids] = False
+            self.has_goal[new_ids] = False
+        changed = to_bob | to_alice | alice_again | new_episode
+        self.turn_step[changed] = 0
+        self.role[to_bob] = BOB
+        self.role[to_alice | new_episode] = ALICE
+        # Alice's turn starts from her own snapshot: validation compares against it.
+        starts = to_alice | alice_again | new_episode
+        self.start_pos = torch.where(starts.view(-1, 1, 1), self.alice_state.obj_pos, self.start_pos)
+        self.start_quat = torch.where(starts.view(-1, 1, 1), self.alice_state.obj_quat, self.start_quat)
+        if bob_ids.numel():
+            b = self.bob_state
+            self.bob_timeout = torch.where(to_bob, self._timeout(b), self.bob_timeout)
+            at_start = objects_at_goal(b.obj_pos, b.obj_quat, self.goal_pos, self.goal_quat, b.obj_mask,
+                                       self.config.goal)
+            self.prev_at_goal = torch.where(to_bob.unsqueeze(-1), at_start, self.prev_at_goal)
+            self.bob_return[to_bob] = 0.0
+
+    # -- metrics --------------------------------------------------------------------------
+
+    def _count(self, alice_end: torch.Tensor, goal_set: torch.Tensor, skipped: torch.Tensor,
+               bob_end: torch.Tensor, success: torch.Tensor, episode_end: torch.Tensor, faulted: torch.Tensor,
+               alice_reward: torch.Tensor, ready: torch.Tensor) -> None:
+        ended = episode_end & ~faulted
+        f = torch.float64
+        self._counts += torch.stack([
+            alice_end.sum(), goal_set.sum(), (goal_set & self.goal_out_of_zone).sum(), bob_end.sum(),
+            success.sum(), skipped.sum(), ended.sum(), self.goals_set[ended].sum(), faulted.sum(),
+            alice_reward[ready].to(f).sum(), ready.sum(), self.bob_return[bob_end].to(f).sum(),
+            self.turn_step[bob_end].sum(),
+        ]).to(f)
+
+    def metrics(self) -> dict[str, float]:
+        """Rates since the last call (then cleared); a rate with nothing counted yet is 0.
+
+        success_rate = Bob's successes / goals Bob played (the paper's total_successes /
+        total_goals: skipped goals are not played); goal_validity = valid goals / Alice's turns;
+        out_of_zone_rate = out-of-zone goals / valid goals; goals_per_episode over episodes that
+        ended without a fault; bob_reward_mean is per Bob turn, alice_reward_mean per decided goal.
+        """
+        c = dict(zip(_COUNTERS, self._counts.tolist(), strict=True))
+        self._counts.zero_()
+
+        def rate(a: float, b: float) -> float:
+            return a / b if b else 0.0
+
+        return {
+            "success_rate": rate(c["bob_successes"], c["bob_turns"]),
+            "goal_validity": rate(c["valid_goals"], c["alice_turns"]),
+            "out_of_zone_rate": rate(c["out_of_zone"], c["valid_goals"]),
+            "goals_per_episode": rate(c["episode_goals"], c["episodes"]),
+            "episodes": c["episodes"],
+            "alice_reward_mean": rate(c["alice_reward_sum"], c["alice_rewards"]),
+            "bob_reward_mean": rate(c["bob_return_sum"], c["bob_turns"]),
+            "bob_turn_length": rate(c["bob_turn_steps"], c["bob_turns"]),
+            "bob_goals": c["bob_turns"],
+            "skipped_goals": c["skipped"],
+            "faults": c["faults"],
+        }

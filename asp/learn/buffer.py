@@ -1,0 +1,160 @@
+"""One role's experience, packed per env in that role's own time, turned into PPO storage per update.
+
+Every env is in its own phase, and Alice's reward for a goal arrives only after Bob has tried
+it, possibly many updates-worth of steps later. So each env's column holds only the steps that
+role took, back to back: Alice's last step is always the last one written, whatever Bob did
+since. A turn becomes trainable once its rewards are final (Bob: at his turn's end; Alice: when
+her goal is resolved). Each update trains on the final, untrained steps; columns then shift
+left by whole BPTT chunks so that unfinished turns wait for the next update with their LSTM
+state intact. Turns are episodic for GAE (done at each turn's end), as in Algorithm 2, while the
+LSTM memory runs on across the turns of an episode.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from asp.game.observations import Obs
+from asp.learn.networks import AgentState
+from asp.learn.storage import RolloutStorage
+
+
+class RoleBuffer:
+    """Packed per-env columns of one role's steps, with LSTM states at BPTT chunk starts."""
+
+    def __init__(self, capacity: int, num_envs: int, robot_dim: int, num_objects: int, object_dim: int,
+                 bptt: int, lstm_sizes: tuple[int, int], device: torch.device) -> None:
+        self.bptt = bptt
+        self.cap = -(-capacity // bptt) * bptt
+        self.num_envs = num_envs
+        self.dims = (robot_dim, num_objects, object_dim)
+        self.device = device
+        c, n, dev = self.cap, num_envs, device
+        self.obs: Obs = {
+            "robot": torch.zeros(c, n, robot_dim, device=dev),
+            "objects": torch.zeros(c, n, num_objects, object_dim, device=dev),
+            "obj_mask": torch.zeros(c, n, num_objects, dtype=torch.bool, device=dev),
+        }
+        self.actions = torch.zeros(c, n, 6, dtype=torch.long, device=dev)
+        self.logp = torch.zeros(c, n, device=dev)
+        self.values = torch.zeros(c, n, device=dev)
+        self.rewards = torch.zeros(c, n, device=dev)
+        self.dones = torch.zeros(c, n, dtype=torch.bool, device=dev)
+        self.starts = torch.zeros(c, n, dtype=torch.bool, device=dev)
+        self.trained = torch.zeros(c, n, dtype=torch.bool, device=dev)
+        pi, vf = lstm_sizes
+        chunks = c // bptt
+        self.chunk_state = AgentState(torch.zeros(chunks, n, pi, device=dev), torch.zeros(chunks, n, pi, device=dev),
+                                      torch.zeros(chunks, n, vf, device=dev), torch.zeros(chunks, n, vf, device=dev))
+        self.pos = torch.zeros(n, dtype=torch.long, device=dev)
+        self.final = torch.zeros(n, dtype=torch.long, device=dev)
+        self._cols = torch.arange(n, device=dev)
+
+    def add(self, ids: Tensor, obs: Obs, actions: Tensor, logp: Tensor, values: Tensor, starts: Tensor,
+            state_before: AgentState) -> None:
+        """Append one step for envs `ids` (rows of obs etc. are those envs' rows)."""
+        p = self.pos[ids].clamp(max=self.cap - 1)
+        ci, at_chunk = p // self.bptt, ((p % self.bptt) == 0).unsqueeze(-1)
+        for buf, row in zip(self.chunk_state, state_before, strict=True):
+            buf[ci, ids] = torch.where(at_chunk, row, buf[ci, ids])
+        for key, buf in self.obs.items():
+            buf[p, ids] = obs[key].to(buf.dtype)
+        self.actions[p, ids] = actions
+        self.logp[p, ids] = logp
+        self.values[p, ids] = values
+        self.rewards[p, ids] = 0.0
+        self.dones[p, ids] = False
+        self.starts[p, ids] = starts
+        self.trained[p, ids] = False
+        self.pos[ids] += 1
+
+    def _last(self, ids: Tensor) -> tuple[Tensor, Tensor]:
+        ids = ids[self.pos[ids] > 0]
+        return self.pos[ids] - 1, ids
+
+    def add_reward(self, ids: Tensor, rewards: Tensor) -> None:
+        """Add rewards (len(ids),) onto each env's latest step (Alice's goal reward, Bob's step reward)."""
+        keep = self.pos[ids] > 0
+        p, e = self._last(ids)
+        self.rewards[p, e] += rewards[keep].to(self.rewards.dtype)
+
+    def end_turn(self, ids: Tensor) -> None:
+        """Mark each env's latest step as the end of its turn (no bootstrapping past it)."""
+        p, e = self._last(ids)
+        self.dones[p, e] = True
+
+    def finalize(self, ids: Tensor) -> None:
+        """Every step written so far for these envs has its final reward: trainable."""
+        self.final[ids] = self.pos[ids]
+
+    def segment(self, ids: Tensor, start: Tensor, length: int) -> tuple[Obs, Tensor]:
+        """Obs and actions (length, len(ids), ...) of each env's steps from `start` (an ABC demonstration)."""
+        rows = start.unsqueeze(0) + torch.arange(length, device=self.device).unsqueeze(1)
+        cols = ids.unsqueeze(0).expand_as(rows)
+        return {k: v[rows, cols] for k, v in self.obs.items()}, self.actions[rows, cols]
+
+    def trainable(self) -> Tensor:
+        """bool (cap, N): final steps not yet used by an update."""
+        t = torch.arange(self.cap, device=self.device).unsqueeze(1)
+        return (t < self.final.unsqueeze(0)) & ~self.trained
+
+    def storage(self, gamma: float, lam: float) -> RolloutStorage | None:
+        """The trainable steps as (bptt, chunks) PPO storage with GAE filled in; None if there are none."""
+        from asp.learn.losses import gae
+
+        if int(self.pos.max()) > self.cap:
+            raise RuntimeError(f"role buffer overflowed its {self.cap} steps: update more often (--rollout-steps)")
+        mask = self.trainable()
+        if not bool(mask.any()):
+            return None
+        adv, ret = gae(self.rewards, self.values, self.dones, torch.zeros(self.num_envs, device=self.device),
+                       gamma, lam, mask)
+        nc, length = self.cap // self.bptt, self.bptt
+
+        def chunked(x: Tensor) -> Tensor:
+            y = x.reshape(nc, length, self.num_envs, *x.shape[2:]).transpose(0, 1)
+            return y.reshape(length, nc * self.num_envs, *x.shape[2:])
+
+        keep = chunked(mask).any(0).nonzero().squeeze(-1)
+        robot_dim, k, obj_dim = self.dims
+        st = RolloutStorage(length, keep.numel(), robot_dim, k, obj_dim, device=self.device)
+        st.obs = {key: chunked(v)[:, keep] for key, v in self.obs.items()}
+        for name, x in (("actions", self.actions), ("logp", self.logp), ("values", self.values),
+                        ("rewards", self.rewards), ("dones", self.dones), ("starts", self.starts),
+                        ("mask", mask), ("advantages", adv), ("returns", ret)):
+            setattr(st, name, chunked(x)[:, keep])
+        st.initial_state = AgentState(*(s.reshape(nc * self.num_envs, -1)[keep] for s in self.chunk_state))
+        st.step = length
+        st.has_returns = True
+        st.contiguous = True
+        return st
+
+    def advance(self) -> Tensor:
+        """After an update: mark the used steps and drop whole chunks before each env's final step.
+
+        Returns each env's shift (subtract it from positions kept outside the buffer).
+        """
+        self.trained |= self.trainable()
+        shift = (self.final // self.bptt) * self.bptt
+        if not bool(shift.any()):
+            return shift
+        rows = (torch.arange(self.cap, device=self.device).unsqueeze(1) + shift.unsqueeze(0)).clamp(max=self.cap - 1)
+        cols = self._cols.unsqueeze(0).expand_as(rows)
+        for key in list(self.obs):
+            self.obs[key] = self.obs[key][rows, cols]
+        for name in ("actions", "logp", "values", "rewards", "dones", "starts", "trained"):
+            setattr(self, name, getattr(self, name)[rows, cols])
+        crow = (torch.arange(self.cap // self.bptt, device=self.device).unsqueeze(1)
+                + (shift // self.bptt).unsqueeze(0)).clamp(max=self.cap // self.bptt - 1)
+        ccol = self._cols.unsqueeze(0).expand_as(crow)
+        self.chunk_state = AgentState(*(s[crow, ccol] for s in self.chunk_state))
+        self.pos -= shift
+        self.final -= shift
+        return shift
+
+    def clear(self) -> None:
+        """Forget everything (fresh episodes everywhere, e.g. at a checkpoint)."""
+        self.pos.zero_()
+        self.final.zero_()
+        self.trained.fill_(True)

@@ -1,0 +1,117 @@
+"""Training configuration (`asp train --help` is generated from these field docstrings) and presets."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from asp.learn.networks import NetworkConfig
+from asp.learn.ppo import PPOConfig
+
+
+@dataclass
+class TrainConfig:
+    """Asymmetric self-play training of Alice and Bob (PPO + ABC) on one backend."""
+
+    backend: str = "mujoco"
+    """physics engine: mujoco, warp or bullet"""
+    device: str = "auto"
+    """torch device of the worlds and networks: auto = cuda for warp when a GPU is present, else cpu"""
+    num_envs: int = 8
+    """worlds played in parallel (each its own self-play episode)"""
+    num_objects: int = 1
+    """blocks on the table during training"""
+    seed: int = 0
+    """seed of the worlds, the game, the networks and the action sampling"""
+    total_env_steps: int = 200_000
+    """stop after this many environment control steps (all envs together)"""
+    time_limit: float = 0.0
+    """seconds of wall-clock after which training stops cleanly with a checkpoint (0: none)"""
+    rollout_steps: int = 128
+    """control steps per env between updates"""
+    bptt: int = 32
+    """truncated backpropagation-through-time length (chunks of one role's steps)"""
+    alice_steps: int = 100
+    """Alice's turn length T (paper: 100)"""
+    bob_steps_per_object: int = 200
+    """Bob's timeout per object (paper: 200)"""
+    goals_per_episode: int = 5
+    """goals per episode (paper: 5); 1 is the paper's "single goal" ablation"""
+    abc: bool = True
+    """train Bob with Alice behavioural cloning; False is the "no ABC" ablation"""
+    demo_filter: bool = True
+    """ABC only on goals Bob failed (paper); False is the "no demonstration filter" ablation"""
+    alice_reward: str = "game"
+    """Alice's reward: game (paper, +5 when Bob fails) or timestep (Sukhbaatar et al.'s time-based variant)"""
+    opponent_share: float = 0.2
+    """share of games against a past version of the opponent (paper: 20%)"""
+    pool_size: int = 8
+    """past Alice and Bob snapshots kept for those games"""
+    pool_every: int = 10
+    """updates between snapshots added to the pool"""
+    eval_every: int = 10
+    """updates between holdout evaluations (0: never)"""
+    eval_holdouts: tuple[str, ...] = ("push-1",)
+    """holdouts evaluated during training"""
+    eval_episodes: int = 10
+    """episodes per holdout evaluation"""
+    eval_envs: int = 2
+    """worlds used by the holdout evaluation"""
+    checkpoint_every: int = 10
+    """updates between checkpoints (always one at the end)"""
+    run_dir: str = ""
+    """where logs and checkpoints go (default runs/<backend>-<preset>-<time>)"""
+    resume: str = ""
+    """a run directory to continue from its last checkpoint"""
+    preset: str = "custom"
+    """the preset these values started from (recorded in the run)"""
+    progress: bool = True
+    """show a progress bar"""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO and ABC hyperparameters (paper defaults)"""
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    """network sizes"""
+
+
+PRESETS: dict[str, dict[str, object]] = {
+    "smoke": dict(num_envs=4, total_env_steps=6_000, rollout_steps=64, alice_steps=20, bob_steps_per_object=40,
+                  goals_per_episode=2, eval_every=4, eval_episodes=4, checkpoint_every=4, pool_every=3,
+                  network=NetworkConfig(embed_size=64, hidden_size=64, lstm_size=64)),
+    "blocks1": dict(num_envs=4096, num_objects=1, total_env_steps=200_000_000, rollout_steps=128, eval_every=10,
+                    eval_episodes=100, eval_envs=100, eval_holdouts=("push-1", "flip", "pick-and-place")),
+    "blocks2": dict(num_envs=4096, num_objects=2, total_env_steps=500_000_000, rollout_steps=128, eval_every=10,
+                    eval_episodes=100, eval_envs=100, eval_holdouts=("push-2", "stack-2")),
+}
+
+
+def preset(name: str) -> TrainConfig:
+    """The TrainConfig of a named preset (smoke, blocks1, blocks2)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    return dataclasses.replace(TrainConfig(), preset=name, **PRESETS[name])
+
+
+def parse_train_args(argv: list[str]) -> TrainConfig:
+    """`asp train [--preset NAME] [overrides]`: the preset's values as defaults for tyro's parser."""
+    import tyro
+
+    name = "custom"
+    rest = list(argv)
+    for i, arg in enumerate(rest):
+        if arg == "--preset" and i + 1 < len(rest):
+            name = rest[i + 1]
+            del rest[i : i + 2]
+            break
+        if arg.startswith("--preset="):
+            name = arg.split("=", 1)[1]
+            del rest[i]
+            break
+    default = TrainConfig() if name == "custom" else preset(name)
+    cfg = tyro.cli(TrainConfig, default=default, args=rest, prog="asp train",
+                   description="Train Alice and Bob by asymmetric self-play. --preset {smoke,blocks1,blocks2} "
+                               "sets the defaults below.")
+    if cfg.alice_reward not in ("game", "timestep"):
+        raise ValueError(f"--alice-reward must be game or timestep, got {cfg.alice_reward!r}")
+    if not 0.0 <= cfg.opponent_share < 1.0:
+        raise ValueError(f"--opponent-share must be in [0, 1), got {cfg.opponent_share}")
+    return cfg

@@ -1,0 +1,48 @@
+"""Run logging: a progress bar, TensorBoard scalars and metrics.jsonl (the file `asp report` plots)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from tqdm import tqdm
+
+
+class RunLogger:
+    """One row per update to TensorBoard and metrics.jsonl (flushed each time, so a crash loses nothing)."""
+
+    def __init__(self, run_dir: Path, total_steps: int, start_steps: int = 0, progress: bool = True) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.run_dir = Path(run_dir)
+        self.writer = SummaryWriter(str(self.run_dir / "tb"))
+        self.file = open(self.run_dir / "metrics.jsonl", "a")  # noqa: SIM115
+        self.bar = tqdm(total=total_steps, initial=start_steps, unit="step", disable=not progress,
+                        dynamic_ncols=True)
+        self.steps = start_steps
+        self.last: dict[str, float] = {}
+
+    def log(self, update: int, env_steps: int, row: dict[str, float]) -> None:
+        """Record one update's metrics at `env_steps`."""
+        clean = {k: float(v) for k, v in row.items() if isinstance(v, (int, float)) and math.isfinite(float(v))}
+        for key, value in clean.items():
+            self.writer.add_scalar(key, value, env_steps)
+        self.file.write(json.dumps({"update": update, "env_steps": env_steps, **clean}) + "\n")
+        self.file.flush()
+        self.last = clean
+        self.bar.update(env_steps - self.steps)
+        self.steps = env_steps
+        shown = {"sps": clean.get("time/steps_per_s"), "succ": clean.get("game/success_rate"),
+                 "valid": clean.get("game/goal_validity")}
+        self.bar.set_postfix({k: f"{v:.3g}" for k, v in shown.items() if v is not None})
+
+    def note(self, text: str) -> None:
+        """A line above the progress bar."""
+        tqdm.write(text)
+
+    def close(self) -> None:
+        """Flush and close everything."""
+        self.bar.close()
+        self.writer.close()
+        self.file.close()

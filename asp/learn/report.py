@@ -1,0 +1,81 @@
+"""`asp report RUN_DIR`: PNG plots of a run from its metrics.jsonl."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+PLOTS = {
+    "holdout_success.png": ("Holdout success (Bob, zero-shot)", lambda k: k.startswith("eval/") and k.endswith("/success_rate")),
+    "rewards.png": ("Mean reward per goal", lambda k: k in ("game/alice_reward_mean", "game/bob_reward_mean")),
+    "goal_validity.png": ("Alice's goals", lambda k: k in ("game/goal_validity", "game/out_of_zone_rate",
+                                                           "game/success_rate")),
+    "throughput.png": ("Training throughput (env steps/s)", lambda k: k in ("time/steps_per_s",
+                                                                            "time/collect_steps_per_s")),
+    "losses.png": ("Losses", lambda k: k in ("bob/abc_loss", "alice/policy_loss", "bob/policy_loss")),
+}
+
+
+@dataclass
+class ReportConfig:
+    """Plot a training run."""
+
+    run_dir: tyro.conf.Positional[str]
+    """the run directory (holds metrics.jsonl)"""
+    out: str = ""
+    """where the PNGs go (default RUN_DIR/report)"""
+
+
+def read_metrics(run_dir: Path) -> list[dict[str, float]]:
+    """The rows of metrics.jsonl (a half-written last line from a crash is skipped)."""
+    path = Path(run_dir) / "metrics.jsonl"
+    if not path.exists():
+        raise ValueError(f"{run_dir}: no metrics.jsonl (is this a training run directory?)")
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return rows
+
+
+def write_report(cfg: ReportConfig) -> list[Path]:
+    """One PNG per plot in PLOTS, x = env steps (top axis: wall-clock minutes)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = read_metrics(Path(cfg.run_dir))
+    out = Path(cfg.out or Path(cfg.run_dir) / "report")
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for filename, (title, wanted) in PLOTS.items():
+        keys = sorted({k for r in rows for k in r if wanted(k)})
+        if not keys:
+            continue
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for key in keys:
+            pts = [(r["env_steps"], r[key]) for r in rows if key in r]
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o" if len(pts) < 30 else None,
+                    label=key.split("/", 1)[1] if key.startswith("eval/") else key)
+            if key.endswith("/success_rate") and key.startswith("eval/"):
+                base = key[: -len("success_rate")]
+                band = [(r["env_steps"], r[base + "ci99_low"], r[base + "ci99_high"]) for r in rows
+                        if base + "ci99_low" in r]
+                if band:
+                    ax.fill_between([b[0] for b in band], [b[1] for b in band], [b[2] for b in band], alpha=0.15)
+        ax.set_xlabel("environment steps")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / filename, dpi=110)
+        plt.close(fig)
+        written.append(out / filename)
+    print("wrote " + ", ".join(str(p) for p in written))
+    return written

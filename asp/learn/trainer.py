@@ -1,0 +1,322 @@
+"""The self-play runner: collect both roles' experience from the game, update Alice and Bob, log, checkpoint.
+
+Read top to bottom: `Trainer.collect_step` (both policies act where it is their turn, outcomes
+go into each role's buffer), `Trainer.update` (PPO for Alice; PPO + ABC for Bob), `train` (the
+loop with evaluation, logging, checkpoints and the time limit).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import math
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from asp.backends import make_backend
+from asp.game import (
+    ALICE,
+    BOB,
+    BOB_OBJECT_DIM,
+    OBJECT_DIM,
+    ROBOT_DIM,
+    GameConfig,
+    GoalConfig,
+    RewardConfig,
+    SelfPlayGame,
+    add_goal_features,
+)
+from asp.game.observations import Obs
+from asp.learn.buffer import RoleBuffer
+from asp.learn.checkpoint import load_checkpoint, save_checkpoint
+from asp.learn.config import TrainConfig
+from asp.learn.evaluate import HoldoutEvaluator
+from asp.learn.logger import RunLogger
+from asp.learn.networks import ActorCritic, AgentState, bins_to_actions
+from asp.learn.ppo import PPO
+from asp.learn.storage import DemoStorage
+from asp.scene import blocks
+
+OBS_KEYS = ("robot", "objects", "obj_mask")
+
+
+def resolve_device(backend: str, device: str) -> str:
+    """'auto' means the GPU for warp when there is one, else the CPU."""
+    if device != "auto":
+        return device
+    return "cuda" if backend == "warp" and torch.cuda.is_available() else "cpu"
+
+
+def _rows(obs: Obs, ids: Tensor) -> Obs:
+    return {k: obs[k][ids] for k in OBS_KEYS}
+
+
+def _set_rows(state: AgentState, ids: Tensor, new: AgentState) -> None:
+    for dst, src in zip(state, new, strict=True):
+        dst[ids] = src
+
+
+class Trainer:
+    """Owns the worlds, the game, both agents with their PPO, buffers, the opponent pool and counters."""
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        self.cfg = cfg
+        self.device = torch.device(resolve_device(cfg.backend, cfg.device))
+        torch.manual_seed(cfg.seed)
+        self.sim = make_backend(cfg.backend, blocks(cfg.num_objects), num_envs=cfg.num_envs, device=self.device,
+                                seed=cfg.seed)
+        self.game_config = GameConfig(
+            alice_steps=cfg.alice_steps, bob_steps_per_object=cfg.bob_steps_per_object,
+            goals_per_episode=cfg.goals_per_episode, goal=GoalConfig(symmetric=True),
+            reward=RewardConfig(variant=cfg.alice_reward))
+        self.game = SelfPlayGame(self.sim, self.game_config, seed=cfg.seed)
+        n, k = cfg.num_envs, cfg.num_objects
+        self.agents = {ALICE: ActorCritic(ROBOT_DIM, OBJECT_DIM, cfg.network).to(self.device),
+                       BOB: ActorCritic(ROBOT_DIM, BOB_OBJECT_DIM, cfg.network).to(self.device)}
+        self.ppo = {ALICE: PPO(self.agents[ALICE], dataclasses.replace(cfg.ppo, seed=cfg.seed)),
+                    BOB: PPO(self.agents[BOB], dataclasses.replace(cfg.ppo, seed=cfg.seed + 1))}
+        self.past = {r: copy.deepcopy(a) for r, a in self.agents.items()}
+        self.pool: list[dict[int, dict[str, Tensor]]] = []
+        self.rng = np.random.default_rng(cfg.seed)
+        self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
+        bob_timeout = cfg.bob_steps_per_object * k
+        capacity = cfg.rollout_steps + max(bob_timeout, 2 * cfg.alice_steps) + 2 * cfg.bptt
+        lstm = (cfg.network.lstm_size, cfg.network.lstm_size)
+        self.buffers = {ALICE: RoleBuffer(capacity, n, ROBOT_DIM, k, OBJECT_DIM, cfg.bptt, lstm, self.device),
+                        BOB: RoleBuffer(capacity, n, ROBOT_DIM, k, BOB_OBJECT_DIM, cfg.bptt, lstm, self.device)}
+        m = int(n * cfg.opponent_share / 2)
+        self.current = {r: torch.ones(n, dtype=torch.bool, device=self.device) for r in (ALICE, BOB)}
+        self.current[ALICE][n - 2 * m : n - m] = False
+        self.current[BOB][n - m :] = False
+        self.update_count = 0
+        self.env_steps = 0
+        self.start_episodes()
+
+    # -- episodes and bookkeeping ---------------------------------------------------------
+
+    def start_episodes(self) -> None:
+        """Fresh episodes everywhere and empty buffers (at start, and at every checkpoint)."""
+        n, dev, k = self.cfg.num_envs, self.device, self.cfg.num_objects
+        self.game.reset()
+        for buf in self.buffers.values():
+            buf.clear()
+        self.state = {r: a.initial_state(n, dev) for r, a in self.agents.items()}
+        self.past_state = {r: a.initial_state(n, dev) for r, a in self.past.items()}
+        self.fresh = {r: torch.ones(n, dtype=torch.bool, device=dev) for r in (ALICE, BOB)}
+        self.alice_turn_start = torch.zeros(n, dtype=torch.long, device=dev)
+        self.pending_goal = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.goal_pos = torch.zeros(n, k, 3, device=dev)
+        self.goal_quat = torch.zeros(n, k, 4, device=dev)
+        self.demos: list[tuple[Obs, Tensor]] = []
+
+    # -- collection -----------------------------------------------------------------------
+
+    @torch.no_grad()
+    def collect_step(self) -> None:
+        """One control step of every env: each acting role's policy (current or past) picks its action."""
+        obs = self.game.observe()
+        bins = torch.zeros(self.cfg.num_envs, 6, dtype=torch.long, device=self.device)
+        for role, role_obs in ((ALICE, obs.alice), (BOB, obs.bob)):
+            acting = obs.role == role
+            for current in (True, False):
+                ids = (acting & (self.current[role] == current)).nonzero().squeeze(-1)
+                if ids.numel() == 0:
+                    continue
+                agent = self.agents[role] if current else self.past[role]
+                states = self.state[role] if current else self.past_state[role]
+                o, before, starts = _rows(role_obs, ids), states.index(ids), self.fresh[role][ids]
+                a, logp, value, after = agent.act(o, before, starts, generator=self.generator)
+                _set_rows(states, ids, after)
+                bins[ids] = a
+                if current:
+                    self.buffers[role].add(ids, o, a, logp, value, starts, before)
+            self.fresh[role] &= ~acting
+        info = self.game.step(bins_to_actions(bins))
+        self.env_steps += self.cfg.num_envs
+        self._record(info)
+
+    def _record(self, info: object) -> None:
+        """Rewards, turn ends and ABC demonstrations of one step into the buffers."""
+        cfg, alice, bob = self.cfg, self.buffers[ALICE], self.buffers[BOB]
+        nz = lambda m: m.nonzero().squeeze(-1)  # noqa: E731
+        for role, buf in ((ALICE, alice), (BOB, bob)):
+            acted = nz((info.role == role) & self.current[role])
+            buf.add_reward(acted, info.reward[acted])
+            ended = nz((info.role == role) & info.turn_end & self.current[role])
+            buf.end_turn(ended)
+            if role == BOB:
+                buf.finalize(ended)
+            else:
+                self.alice_turn_start[ended] = (alice.pos[ended] - cfg.alice_steps).clamp(min=0)
+        set_ids = nz(info.goal_set)
+        self.goal_pos[set_ids] = info.goal_pos[set_ids].to(self.goal_pos.dtype)
+        self.goal_quat[set_ids] = info.goal_quat[set_ids].to(self.goal_quat.dtype)
+        resolved = info.alice_reward_ready & self.current[ALICE]
+        ready = nz(resolved)
+        alice.add_reward(ready, info.alice_reward[ready])
+        alice.finalize(ready)
+        demo = info.bob_failed if cfg.demo_filter else (resolved & self.pending_goal)
+        self.pending_goal = (self.pending_goal | info.goal_set) & ~info.alice_reward_ready
+        if cfg.abc:
+            self._add_demos(nz(demo & self.current[ALICE] & (alice.pos >= cfg.alice_steps)))
+        over = info.episode_end | info.faulted
+        for role, buf in ((ALICE, alice), (BOB, bob)):
+            ids = nz(over & self.current[role])
+            buf.end_turn(ids)
+            buf.finalize(ids)
+            self.fresh[role] |= over
+        self.pending_goal &= ~over
+
+    def _add_demos(self, ids: Tensor) -> None:
+        """Alice's trajectories of these envs' latest goals, relabelled with the goal as Bob would see it."""
+        if ids.numel() == 0:
+            return
+        obs, actions = self.buffers[ALICE].segment(ids, self.alice_turn_start[ids], self.cfg.alice_steps)
+        objects = add_goal_features(obs["objects"], None, None, self.goal_pos[ids], self.goal_quat[ids],
+                                    mask=obs["obj_mask"], symmetric=self.game_config.goal.symmetric)
+        self.demos.append(({"robot": obs["robot"], "objects": objects, "obj_mask": obs["obj_mask"]}, actions))
+
+    # -- update ---------------------------------------------------------------------------
+
+    def update(self) -> dict[str, float]:
+        """PPO on each role's final steps (Bob also ABC on the demos collected since the last update)."""
+        out: dict[str, float] = {}
+        for role, name in ((ALICE, "alice"), (BOB, "bob")):
+            ppo, buf = self.ppo[role], self.buffers[role]
+            storage = buf.storage(ppo.config.gamma, ppo.config.gae_lambda)
+            if storage is None:
+                continue
+            ppo.config.num_minibatches = max(1, min(self.cfg.ppo.num_minibatches, storage.num_envs))
+            demos = self._demo_storage() if role == BOB else None
+            metrics = ppo.update(storage, demos)
+            shift = buf.advance()
+            if role == ALICE:
+                self.alice_turn_start -= shift
+            out.update({f"{name}/{k}": v for k, v in metrics.items()})
+            out[f"{name}/steps"] = float(storage.mask.sum())
+            out[f"{name}/reward_per_step"] = float(storage.rewards[storage.mask].mean())
+        if self.cfg.abc:
+            out["bob/demos"] = float(sum(a.shape[1] for _, a in self.demos))
+        self.demos = []
+        self.update_count += 1
+        if self.cfg.pool_every and self.update_count % self.cfg.pool_every == 0:
+            self.pool.append({r: copy.deepcopy(a.state_dict()) for r, a in self.agents.items()})
+            del self.pool[: -self.cfg.pool_size]
+        self._pick_opponents()
+        return out
+
+    def _demo_storage(self) -> DemoStorage | None:
+        if not self.demos:
+            return None
+        obs = {k: torch.cat([o[k] for o, _ in self.demos], 1) for k in OBS_KEYS}
+        actions = torch.cat([a for _, a in self.demos], 1)
+        return DemoStorage(obs, actions, torch.ones(actions.shape[:2], dtype=torch.bool, device=self.device))
+
+    def _pick_opponents(self) -> None:
+        """Past versions for the 20% of games against an old opponent (current weights until the pool fills)."""
+        for role in (ALICE, BOB):
+            snap = self.pool[int(self.rng.integers(len(self.pool)))][role] if self.pool else \
+                self.agents[role].state_dict()
+            self.past[role].load_state_dict(snap)
+
+    # -- checkpoints ----------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, object]:
+        """Everything a resumed run needs to continue exactly."""
+        return {
+            "config": dataclasses.asdict(self.cfg),
+            "ppo": {r: p.state_dict() for r, p in self.ppo.items()},
+            "past": {r: a.state_dict() for r, a in self.past.items()},
+            "pool": self.pool,
+            "update_count": self.update_count,
+            "env_steps": self.env_steps,
+            "rng": self.rng.bit_generator.state,
+            "world_rng": self.game.world.rng.bit_generator.state,
+            "generator": self.generator.get_state(),
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        """Restore a checkpoint, then start fresh episodes exactly as the saving run did."""
+        for r, p in self.ppo.items():
+            p.load_state_dict(state["ppo"][r])
+        for r, a in self.past.items():
+            a.load_state_dict(state["past"][r])
+        self.pool = state["pool"]
+        self.update_count = int(state["update_count"])
+        self.env_steps = int(state["env_steps"])
+        self.rng.bit_generator.state = state["rng"]
+        self.game.world.rng.bit_generator.state = state["world_rng"]
+        self.generator.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        self.start_episodes()
+
+
+def _config_from_run(run_dir: Path, cli: TrainConfig) -> TrainConfig:
+    """The resumed run's own configuration; only the time limit and progress bar come from the command line."""
+    from asp.learn.checkpoint import config_from_dict
+
+    saved = config_from_dict(json.loads((run_dir / "config.json").read_text()))
+    return dataclasses.replace(saved, time_limit=cli.time_limit, progress=cli.progress, resume=str(run_dir),
+                               run_dir=str(run_dir))
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Run (or resume) a training; returns the run directory with logs, metrics and checkpoint.pt."""
+    if cfg.resume:
+        run_dir = Path(cfg.resume)
+        if not (run_dir / "checkpoint.pt").exists():
+            raise ValueError(f"--resume {run_dir}: no checkpoint.pt there")
+        cfg = _config_from_run(run_dir, cfg)
+    else:
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        run_dir = Path(cfg.run_dir or f"runs/{cfg.backend}-{cfg.preset}-{stamp}")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
+    trainer = Trainer(cfg)
+    if cfg.resume:
+        trainer.load_state_dict(load_checkpoint(run_dir / "checkpoint.pt", trainer.device))
+    logger = RunLogger(run_dir, cfg.total_env_steps, trainer.env_steps, cfg.progress)
+    evaluator = HoldoutEvaluator(cfg, trainer.device) if cfg.eval_every else None
+    stop = {"signal": None}
+    previous = signal.signal(signal.SIGTERM, lambda s, f: stop.update(signal=s))
+    start = time.perf_counter()
+    saved_at = trainer.update_count if cfg.resume else -1
+    try:
+        while trainer.env_steps < cfg.total_env_steps and stop["signal"] is None:
+            t0 = time.perf_counter()
+            for _ in range(cfg.rollout_steps):
+                trainer.collect_step()
+            t1 = time.perf_counter()
+            row = trainer.update()
+            t2 = time.perf_counter()
+            steps = cfg.rollout_steps * cfg.num_envs
+            row.update({f"game/{k}": v for k, v in trainer.game.metrics().items()})
+            row.update({"time/collect_s": t1 - t0, "time/update_s": t2 - t1,
+                        "time/collect_steps_per_s": steps / (t1 - t0), "time/steps_per_s": steps / (t2 - t0),
+                        "time/wall_s": time.perf_counter() - start})
+            if evaluator and trainer.update_count % cfg.eval_every == 0:
+                row.update(evaluator.run(trainer.agents[BOB], trainer.update_count))
+            logger.log(trainer.update_count, trainer.env_steps, row)
+            out_of_time = cfg.time_limit and time.perf_counter() - start > cfg.time_limit
+            if trainer.update_count % cfg.checkpoint_every == 0 or out_of_time:
+                save_checkpoint(run_dir / "checkpoint.pt", trainer.state_dict())
+                saved_at = trainer.update_count
+                trainer.start_episodes()
+            if out_of_time:
+                logger.note(f"time limit of {cfg.time_limit:.0f} s reached")
+                break
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        if trainer.update_count != saved_at:
+            save_checkpoint(run_dir / "checkpoint.pt", trainer.state_dict())
+        logger.close()
+    final = {k: v for k, v in logger.last.items() if k.startswith("eval/") and not math.isnan(v)}
+    logger.note(f"run directory: {run_dir}  (checkpoint.pt, metrics.jsonl, tb/)  final: {final}")
+    return run_dir

@@ -1,0 +1,72 @@
+"""`asp render`: Bob solving holdout goals, front | wrist | goal cameras side by side, as a GIF or MP4."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from asp.game import HoldoutGame, make_holdout_backend
+from asp.learn.evaluate import bob_policy, load_bob
+
+
+@dataclass
+class RenderConfig:
+    """A video of a checkpoint's Bob on one holdout."""
+
+    checkpoint: str
+    """checkpoint.pt of a run (or the run directory)"""
+    holdout: str = "push-1"
+    """holdout task name"""
+    out: str = "bob.gif"
+    """output file: .gif, or .mp4 (needs imageio-ffmpeg)"""
+    backend: str = "mujoco"
+    """physics engine"""
+    episodes: int = 1
+    """episodes recorded one after the other"""
+    image_size: int = 128
+    """square resolution of each camera"""
+    fps: int = 25
+    """frames per second (25 = real time at 0.04 s a control step)"""
+    max_steps: int = 2000
+    """stop after this many control steps"""
+    seed: int = 0
+    """seed of the holdout's initial states and goals"""
+    device: str = "auto"
+    """torch device (auto: cuda for warp when present)"""
+
+
+def render_video(cfg: RenderConfig) -> Path:
+    """Record the episodes and write the video; returns its path."""
+    import imageio.v2 as imageio
+
+    from asp.learn.trainer import resolve_device
+
+    out = Path(cfg.out)
+    if out.suffix not in (".gif", ".mp4"):
+        raise ValueError(f"--out must end in .gif or .mp4, got {out.name!r}")
+    device = torch.device(resolve_device(cfg.backend, cfg.device))
+    bob = load_bob(cfg.checkpoint, device)
+    sim = make_holdout_backend(cfg.holdout, cfg.backend, num_envs=1, device=device, seed=cfg.seed,
+                               image_size=(cfg.image_size, cfg.image_size))
+    game = HoldoutGame(sim, cfg.holdout, seed=cfg.seed, cameras=("front", "wrist"))
+    policy = bob_policy(bob, 1, device)
+    frames, start, episodes = [], torch.ones(1, dtype=torch.bool, device=device), 0
+    with torch.no_grad():
+        for _ in range(cfg.max_steps):
+            obs = game.observe().bob
+            frames.append(np.concatenate([obs[c][0].cpu().numpy() for c in ("front", "wrist", "goal")], 1))
+            info = game.step(policy(obs, start))
+            start = info.episode_end
+            episodes += int(info.episode_end[0])
+            if episodes >= cfg.episodes:
+                break
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.suffix == ".gif":
+        imageio.mimsave(out, frames, duration=1000 / cfg.fps, loop=0)
+    else:
+        imageio.mimsave(out, frames, fps=cfg.fps)
+    print(f"wrote {out} ({len(frames)} frames, {game.metrics()['success_rate']:.2f} success)")
+    return out
