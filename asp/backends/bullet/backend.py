@@ -7,8 +7,6 @@ take the PID force at every substep. Cameras use the TinyRenderer.
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import torch
 
@@ -31,7 +29,11 @@ STATE_ARRAYS = ("arm_qpos", "arm_qvel", "finger_qpos", "finger_qvel", "obj_pos",
 
 
 class BulletBackend:
-    """N worlds of one SceneSpec in PyBullet; `workers` > 1 spreads them over processes."""
+    """N worlds of one SceneSpec in PyBullet; `workers` > 1 spreads them over processes.
+
+    One process is the default: on 2 cores the per-step IK (in this process) dominates and the
+    pipe round trips ate what the second core gave (see worlds.py).
+    """
 
     def __init__(
         self,
@@ -39,7 +41,7 @@ class BulletBackend:
         num_envs: int = 1,
         device: str | torch.device = "cpu",
         seed: int = 0,
-        workers: int | None = None,
+        workers: int = 1,
         solver_iterations: int = 50,
     ):
         if num_envs < 1:
@@ -53,8 +55,6 @@ class BulletBackend:
         self.rng = np.random.default_rng(seed)
         self.targets = self.controller.home(num_envs)
         self.obj_mask = torch.ones(num_envs, spec.num_objects, dtype=torch.bool, device=self.device)
-        if workers is None:
-            workers = 1
         self.workers = max(1, min(workers, num_envs))
         if self.workers > 1:
             self.worlds: LocalWorlds | ProcessWorlds = ProcessWorlds(spec, num_envs, self.workers, solver_iterations)
@@ -142,8 +142,3 @@ class BulletBackend:
     def close(self) -> None:
         """Disconnect every physics client (and stop the workers)."""
         self.worlds.close()
-
-
-def default_workers(num_envs: int) -> int:
-    """Worker processes worth starting for num_envs worlds on this machine."""
-    return max(1, min(os.cpu_count() or 1, num_envs))

@@ -23,6 +23,8 @@ ARM_JOINTS = (0, 1, 2, 3, 4, 5)
 PALM, FINGER_LEFT, PAD_LEFT, FINGER_RIGHT, PAD_RIGHT = 6, 7, 8, 9, 10
 FINGER_JOINTS = (FINGER_LEFT, FINGER_RIGHT)
 FINGER_SIDE = {FINGER_LEFT: 0, PAD_LEFT: 0, FINGER_RIGHT: 1, PAD_RIGHT: 1}
+ROBOT_PARENTS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 7, 10)  # each link's parent, 1-based (0: the base)
+LINK_CLASS = (ARM,) * 6 + (GRIPPER,) * 5
 
 # MuJoCo's slide-joint armature on each finger, folded into the finger link's mass so that the
 # PID drives the same effective inertia along the slide (gravity is compensated either way).
@@ -44,6 +46,17 @@ class Part:
     pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
     quat: tuple[float, float, float, float] = IDENTITY
     rgba: tuple[float, float, float, float] = GREY
+
+
+@dataclass(frozen=True)
+class Link:
+    """One robot link: its parts and the joint that carries it (origin and axis in the parent link)."""
+
+    parts: list[Part]
+    pos: tuple[float, ...]
+    quat: tuple[float, ...]
+    joint: int
+    axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -141,54 +154,46 @@ def _shapes(cid: int, parts: list[Part], collide: bool = True) -> tuple[int, int
     return col, vis
 
 
-def arm_links(spec: SceneSpec) -> list[tuple[list[Part], tuple[float, ...], tuple[float, ...], int, tuple[float, ...]]]:
-    """Per robot link: parts, joint origin and orientation in the parent link, joint type, axis."""
+def robot_links(spec: SceneSpec) -> list[Link]:
+    """The mujoco model's bodies as links: 6 DH links, the palm, and per finger a slider and its pad."""
     arm, g = spec.arm, spec.gripper
     links = []
     pos, quat = (0.0, 0.0, 0.0), IDENTITY
     for i in range(6):
-        r = arm.link_radius[i]
-        m = arm.link_masses[i]
+        r, m = arm.link_radius[i], arm.link_masses[i]
         off = np.array([arm.a[i], 0.0, arm.d[i]])
         parts = [Part(pb.GEOM_CYLINDER, (r, r), 0.3 * m)]
         if np.linalg.norm(off) > 1e-6:
             parts.append(Part(pb.GEOM_CAPSULE, (0.8 * r, np.linalg.norm(off) / 2), 0.7 * m,
                               tuple(off / 2), z_to(off)))
-        links.append((parts, pos, quat, pb.JOINT_REVOLUTE, (0.0, 0.0, 1.0)))
+        links.append(Link(parts, pos, quat, pb.JOINT_REVOLUTE))
         pos = tuple(off)
         quat = (float(np.sin(arm.alpha[i] / 2)), 0.0, 0.0, float(np.cos(arm.alpha[i] / 2)))
-    px, py, pz = g.palm_half
-    links.append(([Part(pb.GEOM_BOX, g.palm_half, g.palm_mass, (0.0, 0.0, pz), rgba=DARK)],
-                  pos, quat, pb.JOINT_FIXED, (0.0, 0.0, 1.0)))
-    fx, fy, fz = g.finger_half
+    palm = Part(pb.GEOM_BOX, g.palm_half, g.palm_mass, (0.0, 0.0, g.palm_half[2]), rgba=DARK)
+    links.append(Link([palm], pos, quat, pb.JOINT_FIXED))
+    fx, _, fz = g.finger_half
     for sign in (1.0, -1.0):
         finger = Part(pb.GEOM_BOX, g.finger_half, g.finger_mass + FINGER_ARMATURE,
                       (sign * (fx + 2 * g.pad_half[0]), 0.0, fz), rgba=FINGER_RGBA)
-        links.append(([finger], (sign * g.finger_travel, 0.0, g.finger_base_z), IDENTITY,
-                      pb.JOINT_PRISMATIC, (-sign, 0.0, 0.0)))
-        links.append(([Part(pb.GEOM_BOX, g.pad_half, 0.01, rgba=PAD_RGBA)],
-                      (sign * g.pad_half[0], 0.0, g.tcp_offset - g.finger_base_z), IDENTITY,
-                      pb.JOINT_FIXED, (0.0, 0.0, 1.0)))
+        links.append(Link([finger], (sign * g.finger_travel, 0.0, g.finger_base_z), IDENTITY,
+                          pb.JOINT_PRISMATIC, (-sign, 0.0, 0.0)))
+        pad = Part(pb.GEOM_BOX, g.pad_half, 0.01, rgba=PAD_RGBA)
+        links.append(Link([pad], (sign * g.pad_half[0], 0.0, g.tcp_offset - g.finger_base_z), IDENTITY,
+                          pb.JOINT_FIXED))
     return links
-
-
-ROBOT_PARENTS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 7, 10)  # 1-based parents (0 = base): pads hang off fingers
-LINK_CLASS = (ARM,) * 6 + (GRIPPER,) * 5
 
 
 def _build_robot(cid: int, spec: SceneSpec) -> int:
     """The arm + gripper multibody, fixed at the arm's base pose."""
     arm, g = spec.arm, spec.gripper
-    links = arm_links(spec)
-    masses, cols, viss, poss, quats, ipos, iquat, inertias = [], [], [], [], [], [], [], []
-    for parts, pos, quat, _, _ in links:
-        mass, com, pquat, principal = mass_properties(parts)
-        col, vis = _shapes(cid, parts)
+    links = robot_links(spec)
+    masses, cols, viss, ipos, iquat, inertias = [], [], [], [], [], []
+    for link in links:
+        mass, com, pquat, principal = mass_properties(link.parts)
+        col, vis = _shapes(cid, link.parts)
         masses.append(mass)
         cols.append(col)
         viss.append(vis)
-        poss.append(list(pos))
-        quats.append(list(quat))
         ipos.append(com.tolist())
         iquat.append(list(pquat))
         inertias.append(principal)
@@ -196,9 +201,10 @@ def _build_robot(cid: int, spec: SceneSpec) -> int:
     robot = pb.createMultiBody(
         baseMass=0.0, basePosition=list(arm.base_pos), baseOrientation=[0, 0, np.sin(yaw / 2), np.cos(yaw / 2)],
         linkMasses=masses, linkCollisionShapeIndices=cols, linkVisualShapeIndices=viss,
-        linkPositions=poss, linkOrientations=quats, linkInertialFramePositions=ipos,
-        linkInertialFrameOrientations=iquat, linkParentIndices=list(ROBOT_PARENTS),
-        linkJointTypes=[lk[3] for lk in links], linkJointAxis=[list(lk[4]) for lk in links],
+        linkPositions=[list(lk.pos) for lk in links], linkOrientations=[list(lk.quat) for lk in links],
+        linkInertialFramePositions=ipos, linkInertialFrameOrientations=iquat,
+        linkParentIndices=list(ROBOT_PARENTS), linkJointTypes=[lk.joint for lk in links],
+        linkJointAxis=[list(lk.axis) for lk in links],
         physicsClientId=cid,
     )
     pb.changeDynamics(robot, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
@@ -296,7 +302,7 @@ def build_world(cid: int, spec: SceneSpec, solver_iterations: int = 50) -> World
         pedestal = _static_box(cid, (0.09, 0.09, ped / 2), (base[0], base[1], t.height + ped / 2), rgba, 1.0)
         hidden.append((pedestal, -1, rgba))
     robot = _build_robot(cid, spec)
-    for j, (parts, *_) in enumerate(arm_links(spec)):
-        hidden.append((robot, j, parts[0].rgba))
+    for j, link in enumerate(robot_links(spec)):
+        hidden.append((robot, j, link.parts[0].rgba))
     shapes = tuple(object_shapes(cid, obj) for obj in spec.objects)
     return World(cid, robot, shapes, table, tuple(hidden))

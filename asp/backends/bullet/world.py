@@ -7,6 +7,8 @@ object gets its weight as an applied force at every substep.
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 import pybullet as pb
 
@@ -45,6 +47,7 @@ class BulletWorld:
     def __init__(self, spec: SceneSpec, solver_iterations: int = 50):
         self.spec = spec
         self.cid = pb.connect(pb.DIRECT)
+        self._disconnect = weakref.finalize(self, pb.disconnect, physicsClientId=self.cid)
         self.w = build_world(self.cid, spec, solver_iterations)
         self.objects: list[int] = []
         self._respawn()
@@ -65,8 +68,8 @@ class BulletWorld:
         }
 
     def close(self) -> None:
-        """Disconnect the physics client."""
-        pb.disconnect(self.cid)
+        """Disconnect the physics client (also done when the world is garbage collected)."""
+        self._disconnect()
 
     # -- stepping -------------------------------------------------------------------------
 

@@ -7,6 +7,7 @@ each owning a contiguous chunk of worlds) do, at the cost of a pipe round trip p
 from __future__ import annotations
 
 import multiprocessing as mp
+import weakref
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -95,6 +96,7 @@ class ProcessWorlds:
             self.procs.append(proc)
         for conn in self.conns:
             conn.recv()
+        self._stop = weakref.finalize(self, _stop_workers, self.conns, self.procs)
 
     def _call(self, method: str, per_chunk: list[tuple[Any, ...]]) -> list[Any]:
         for conn, args in zip(self.conns, per_chunk, strict=True):
@@ -147,10 +149,14 @@ class ProcessWorlds:
         return {name: np.concatenate([p[name] for p in parts]) for name in names}
 
     def close(self) -> None:
-        """Stop the workers."""
-        for conn in self.conns:
-            conn.send(("close", ()))
-        for conn, proc in zip(self.conns, self.procs, strict=True):
-            conn.recv()
-            proc.join()
-        self.conns = []
+        """Stop the workers (also done when this object is garbage collected)."""
+        self._stop()
+
+
+def _stop_workers(conns: list[Connection], procs: list[mp.process.BaseProcess]) -> None:
+    """Ask every worker to close its worlds, then wait for it."""
+    for conn in conns:
+        conn.send(("close", ()))
+    for conn, proc in zip(conns, procs, strict=True):
+        conn.recv()
+        proc.join()

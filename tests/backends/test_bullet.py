@@ -1,0 +1,40 @@
+"""Bullet-only checks: worker processes change nothing but speed; importing asp loads no engine."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+
+import torch
+
+import asp
+from asp.backends.base import SimState
+from tests.conftest import skip_unless_backend
+
+SPEC = asp.scene.blocks(num_objects=2)
+
+
+def test_worker_processes_match_one_process() -> None:
+    skip_unless_backend("bullet")
+    runs = []
+    for workers in (1, 2):
+        sim = asp.make_backend("bullet", SPEC, num_envs=3, seed=5, workers=workers)
+        gen = torch.Generator().manual_seed(1)
+        for _ in range(4):
+            sim.step(torch.rand(3, 6, generator=gen) * 2 - 1)
+        sim.set_state(sim.get_state().index(torch.tensor([2])), env_ids=torch.tensor([0]))
+        runs.append((sim.get_state(), sim.tcp_pose(), sim.contacts(), sim.render(("front",))["front"]))
+        sim.close()
+    (s1, t1, c1, i1), (s2, t2, c2, i2) = runs
+    for f in dataclasses.fields(SimState):
+        assert torch.equal(getattr(s1, f.name), getattr(s2, f.name)), f.name
+    assert torch.equal(s1.obj_pos[0], s1.obj_pos[2])
+    assert all(torch.equal(a, b) for a, b in zip(t1, t2, strict=True))
+    assert torch.equal(c1.obj_table, c2.obj_table) and torch.equal(i1, i2)
+
+
+def test_importing_asp_loads_no_engine() -> None:
+    code = "import sys, asp, asp.consistency; print(sorted(m for m in ('pybullet', 'mujoco_warp', 'warp') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

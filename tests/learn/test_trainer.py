@@ -1,0 +1,125 @@
+"""The self-play runner on the mujoco backend: ABC relabelling, checkpoints, resume after SIGKILL."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from asp.game import ALICE, OBJECT_DIM
+from asp.learn.checkpoint import load_checkpoint, save_checkpoint
+from asp.learn.config import TrainConfig, preset
+from asp.learn.networks import NetworkConfig, bins_to_actions
+from asp.learn.trainer import Trainer
+from tests.game.helpers import SPOTS, place
+
+
+def tiny_config(**kw: object) -> TrainConfig:
+    """Two worlds, tiny turns and networks: a few seconds per update on two cores."""
+    base = dict(num_envs=2, rollout_steps=12, bptt=4, alice_steps=4, bob_steps_per_object=3, goals_per_episode=2,
+                eval_every=0, progress=False, opponent_share=0.0, pool_every=1,
+                network=NetworkConfig(embed_size=16, hidden_size=16, mlp_layers=1, lstm_size=8))
+    base.update(kw)
+    return dataclasses.replace(TrainConfig(), **base)
+
+
+def teleporting_alice(trainer: Trainer) -> list[tuple[int, torch.Tensor]]:
+    """Make every Alice turn set a valid goal (block 0 moved to a free spot on her last step); log her actions."""
+    game, taken = trainer.game, []
+    step = game.step
+
+    def wrapped(action: torch.Tensor):
+        alice = (game.role == ALICE).nonzero().flatten().tolist()
+        taken.extend((e, action[e].clone()) for e in alice)
+        last = ((game.role == ALICE) & (game.turn_step == trainer.cfg.alice_steps - 1)).nonzero().flatten()
+        place(trainer.sim, last.tolist(), 0, SPOTS[0])
+        return step(action)
+
+    game.step = wrapped
+    return taken
+
+
+def test_abc_demos_are_alices_turns_relabelled_with_her_goals() -> None:
+    trainer = Trainer(tiny_config())
+    taken = teleporting_alice(trainer)
+    for _ in range(12):
+        trainer.collect_step()
+    assert trainer.demos, "Bob (random, 3 steps) failed goals, so there must be demonstrations"
+    obs, actions = trainer.demos[0]
+    length = trainer.cfg.alice_steps
+    assert actions.shape[0] == length and obs["objects"].shape[-1] > OBJECT_DIM
+    goal = obs["objects"][..., OBJECT_DIM : OBJECT_DIM + 3]
+    spot = torch.tensor(SPOTS[0], dtype=goal.dtype)
+    assert torch.allclose(goal[..., 0, :2], spot.expand_as(goal[..., 0, :2]), atol=2e-3)
+    first_turn = [a for e, a in taken if e == 0][:length]
+    assert torch.allclose(bins_to_actions(actions[:, 0]), torch.stack(first_turn))
+
+
+def test_checkpoint_resume_gives_identical_next_update(tmp_path: Path) -> None:
+    cfg = tiny_config()
+    a = Trainer(cfg)
+    for _ in range(2):
+        for _ in range(cfg.rollout_steps):
+            a.collect_step()
+        a.update()
+    save_checkpoint(tmp_path / "checkpoint.pt", a.state_dict())
+    a.start_episodes()
+    b = Trainer(cfg)
+    b.load_state_dict(load_checkpoint(tmp_path / "checkpoint.pt"))
+    for t in (a, b):
+        for _ in range(cfg.rollout_steps):
+            t.collect_step()
+        t.update()
+    for role in a.agents:
+        for (name, pa), pb in zip(a.agents[role].state_dict().items(), b.agents[role].state_dict().values(),
+                                  strict=True):
+            assert torch.equal(pa, pb), f"role {role} {name} differs after resume"
+    assert a.update_count == b.update_count == 3 and len(a.pool) == len(b.pool) == 3
+
+
+def _train_command(run_dir: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "asp", "train", "--preset", "smoke", "--num-envs", "2", "--rollout-steps", "16",
+            "--alice-steps", "4", "--bob-steps-per-object", "4", "--total-env-steps", "192", "--eval-every", "0",
+            "--checkpoint-every", "1", "--no-progress", "--run-dir", str(run_dir), *extra]
+
+
+def test_a_run_killed_with_sigkill_resumes_from_its_last_checkpoint(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    proc = subprocess.Popen(_train_command(run), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while not (run / "checkpoint.pt").exists() or load_checkpoint(run / "checkpoint.pt")["update_count"] < 2:
+        assert proc.poll() is None, proc.stderr.read().decode()
+        assert time.time() < deadline, "no second checkpoint within 120 s"
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    killed_at = load_checkpoint(run / "checkpoint.pt")["update_count"]
+    done = subprocess.run([sys.executable, "-m", "asp", "train", "--resume", str(run), "--no-progress"], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    final = load_checkpoint(run / "checkpoint.pt")
+    assert final["env_steps"] >= 192 and final["update_count"] > killed_at
+    updates = [json.loads(line)["update"] for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert updates[-1] == final["update_count"] and killed_at + 1 in updates
+
+
+def test_presets_and_bad_options() -> None:
+    from asp.learn.config import parse_train_args
+
+    assert preset("smoke").num_envs < preset("blocks1").num_envs
+    cfg = parse_train_args(["--preset", "smoke", "--num-envs", "3", "--no-abc"])
+    assert cfg.num_envs == 3 and not cfg.abc and cfg.preset == "smoke"
+    for bad in (["--preset", "nope"], ["--alice-reward", "sometimes"]):
+        try:
+            parse_train_args(bad)
+        except (ValueError, SystemExit):
+            continue
+        raise AssertionError(f"{bad} was accepted")
