@@ -21,12 +21,12 @@ PLOTS = {
 
 @dataclass
 class ReportConfig:
-    """Plot a training run."""
+    """Plot a training run, or several overlaid (e.g. an ablation beside its baseline)."""
 
-    run_dir: tyro.conf.Positional[str]
-    """the run directory (holds metrics.jsonl)"""
+    run_dirs: tyro.conf.Positional[tuple[str, ...]]
+    """run directories (each holds metrics.jsonl)"""
     out: str = ""
-    """where the PNGs go (default RUN_DIR/report)"""
+    """where the PNGs go (default FIRST_RUN_DIR/report)"""
 
 
 def read_metrics(run_dir: Path) -> list[dict[str, float]]:
@@ -44,38 +44,46 @@ def read_metrics(run_dir: Path) -> list[dict[str, float]]:
 
 
 def write_report(cfg: ReportConfig) -> list[Path]:
-    """One PNG per plot in PLOTS, x = env steps (top axis: wall-clock minutes)."""
+    """One PNG per plot in PLOTS, x = env steps; with several runs each curve is labelled by its run."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = read_metrics(Path(cfg.run_dir))
-    out = Path(cfg.out or Path(cfg.run_dir) / "report")
+    if not cfg.run_dirs:
+        raise ValueError("give at least one run directory")
+    runs = {Path(d).name: read_metrics(Path(d)) for d in cfg.run_dirs}
+    out = Path(cfg.out or Path(cfg.run_dirs[0]) / "report")
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for filename, (title, wanted) in PLOTS.items():
-        keys = sorted({k for r in rows for k in r if wanted(k)})
-        if not keys:
-            continue
         fig, ax = plt.subplots(figsize=(7, 4))
-        for key in keys:
-            pts = [(r["env_steps"], r[key]) for r in rows if key in r]
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o" if len(pts) < 30 else None,
-                    label=key.split("/", 1)[1] if key.startswith("eval/") else key)
-            if key.endswith("/success_rate") and key.startswith("eval/"):
-                base = key[: -len("success_rate")]
-                band = [(r["env_steps"], r[base + "ci99_low"], r[base + "ci99_high"]) for r in rows
-                        if base + "ci99_low" in r]
-                if band:
-                    ax.fill_between([b[0] for b in band], [b[1] for b in band], [b[2] for b in band], alpha=0.15)
-        ax.set_xlabel("environment steps")
-        ax.set_title(title)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out / filename, dpi=110)
+        drawn = False
+        for run, rows in runs.items():
+            for key in sorted({k for r in rows for k in r if wanted(k)}):
+                label = key.split("/", 1)[1] if key.startswith("eval/") else key
+                _plot_series(ax, rows, key, f"{run}: {label}" if len(runs) > 1 else label)
+                drawn = True
+        if drawn:
+            ax.set_xlabel("environment steps")
+            ax.set_title(title)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8)
+            fig.tight_layout()
+            fig.savefig(out / filename, dpi=110)
+            written.append(out / filename)
         plt.close(fig)
-        written.append(out / filename)
     print("wrote " + ", ".join(str(p) for p in written))
     return written
+
+
+def _plot_series(ax: object, rows: list[dict[str, float]], key: str, label: str) -> None:
+    """One metric against env steps; holdout success rates get their 99% band."""
+    pts = [(r["env_steps"], r[key]) for r in rows if key in r]
+    line = ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o" if len(pts) < 30 else None, label=label)
+    if key.startswith("eval/") and key.endswith("/success_rate"):
+        base = key[: -len("success_rate")]
+        band = [(r["env_steps"], r[base + "ci99_low"], r[base + "ci99_high"]) for r in rows if base + "ci99_low" in r]
+        if band:
+            ax.fill_between([b[0] for b in band], [b[1] for b in band], [b[2] for b in band], alpha=0.15,
+                            color=line[0].get_color())
