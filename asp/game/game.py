@@ -11,6 +11,7 @@ own last state; at most `goals_per_episode` goals.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -303,15 +304,17 @@ class SelfPlayGame:
             self.turn_step[bob_end].sum(),
         ]).to(f)
 
-    def metrics(self) -> dict[str, float]:
+    def metrics(self, reduce: Callable[[torch.Tensor], torch.Tensor] | None = None) -> dict[str, float]:
         """Rates since the last call (then cleared); a rate with nothing counted yet is 0.
 
         success_rate = Bob's successes / goals Bob played (the paper's total_successes /
         total_goals: skipped goals are not played); goal_validity = valid goals / Alice's turns;
         out_of_zone_rate = out-of-zone goals / valid goals; goals_per_episode over episodes that
         ended without a fault; bob_reward_mean is per Bob turn, alice_reward_mean per decided goal.
+        With ``reduce`` (a sum over training processes) the counts, hence the rates, cover all of them.
         """
-        c = dict(zip(_COUNTERS, self._counts.tolist(), strict=True))
+        counts = self._counts if reduce is None else reduce(self._counts.clone())
+        c = dict(zip(_COUNTERS, counts.tolist(), strict=True))
         self._counts.zero_()
 
         def rate(a: float, b: float) -> float:

@@ -130,6 +130,17 @@ class RoleBuffer:
         st.contiguous = True
         return st
 
+    def empty_storage(self, columns: int) -> RolloutStorage:
+        """Storage of `columns` sequences with no valid step: a process with nothing to train still takes
+        the other processes' optimizer steps (zero loss, zero gradient), as DDP needs."""
+        robot_dim, k, obj_dim = self.dims
+        st = RolloutStorage(self.bptt, columns, robot_dim, k, obj_dim, device=self.device)
+        st.start(AgentState(*(torch.zeros(columns, s.shape[-1], device=self.device) for s in self.chunk_state)))
+        st.step = self.bptt
+        st.has_returns = True
+        st.contiguous = True
+        return st
+
     def advance(self) -> Tensor:
         """After an update: mark the used steps and drop whole chunks before each env's final step.
 

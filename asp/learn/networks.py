@@ -23,13 +23,16 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from asp.learn.normalizer import RunningNorm
+from asp.learn.normalizer import Reduce, RunningNorm
 
 Obs = dict[str, Tensor]
 """An observation batch: ``robot`` (..., Dr), ``objects`` (..., K, Do), ``obj_mask`` (..., K)."""
 
 LSTMState = tuple[Tensor, Tensor]
 """An LSTM state ``(h, c)``, each (B, H) (batch first, no layer axis)."""
+
+Demos = tuple[Obs, Tensor, Tensor, Tensor]
+"""Demonstrations for ABC: obs (L, M, ...), starts (L, M), actions (L, M, D), mask (L, M)."""
 
 
 def bins_to_actions(bins: Tensor, num_bins: int = 11) -> Tensor:
@@ -223,13 +226,13 @@ class _RecurrentNet(nn.Module):
         return zeros, zeros.clone()
 
     @torch.no_grad()
-    def update_normalizers(self, obs: Obs, mask: Tensor | None = None) -> None:
+    def update_normalizers(self, obs: Obs, mask: Tensor | None = None, reduce: Reduce | None = None) -> None:
         """Fold obs (any leading dims) into the normalizers, skipping masked rows and padding."""
         robot, objects, obj_mask = obs["robot"], obs["objects"], obs["obj_mask"]
         row_mask = None if mask is None else mask.to(torch.bool)
-        self.robot_norm.update(robot, row_mask)
+        self.robot_norm.update(robot, row_mask, reduce)
         obj_rows = obj_mask if row_mask is None else obj_mask & row_mask.unsqueeze(-1)
-        self.object_norm.update(objects, obj_rows)
+        self.object_norm.update(objects, obj_rows, reduce)
 
     def _memory(self, obs_seq: Obs, state: LSTMState, done_seq: Tensor,
                 mask_seq: Tensor | None) -> tuple[Tensor, LSTMState]:
@@ -367,8 +370,24 @@ class ActorCritic(nn.Module):
                                                mask)
         return logp, entropy, value
 
+    def forward(self, obs_seq: Obs, state0: AgentState, dones_seq: Tensor, actions: Tensor,
+                mask: Tensor | None = None, demos: Demos | None = None
+                ) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
+        """All one PPO (+ ABC) minibatch needs in one call, so that DDP sees one forward per backward.
+
+        Returns ``evaluate_sequence``'s logp, entropy and value, and the policy's log-likelihood
+        (L, M) of the demonstrated actions when ``demos`` are given (else None).
+        """
+        logp, entropy, value = self.evaluate_sequence(obs_seq, state0, dones_seq, actions, mask)
+        if demos is None:
+            return logp, entropy, value, None
+        demo_obs, demo_starts, demo_actions, demo_mask = demos
+        fresh = self.initial_state(demo_mask.shape[1], demo_mask.device)
+        demo_logp, _ = self.policy_sequence(demo_obs, fresh, demo_starts, demo_actions, demo_mask)
+        return logp, entropy, value, demo_logp
+
     @torch.no_grad()
-    def update_normalizers(self, obs: Obs, mask: Tensor | None = None) -> None:
+    def update_normalizers(self, obs: Obs, mask: Tensor | None = None, reduce: Reduce | None = None) -> None:
         """Fold observations into both networks' normalizers (rows with mask False are skipped)."""
-        self.policy.update_normalizers(obs, mask)
-        self.value.update_normalizers(obs, mask)
+        self.policy.update_normalizers(obs, mask, reduce)
+        self.value.update_normalizers(obs, mask, reduce)

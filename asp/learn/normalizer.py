@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import Tensor, nn
+
+Reduce = Callable[[Tensor], Tensor]
+"""Sums a tensor over all training processes (an all-reduce); every process gets the same result."""
 
 
 class RunningNorm(nn.Module):
@@ -40,14 +45,24 @@ class RunningNorm(nn.Module):
         return rows[mask.reshape(-1).to(torch.bool)]
 
     @torch.no_grad()
-    def update(self, x: Tensor, mask: Tensor | None = None) -> None:
-        """Merge the rows of ``x`` (..., dim) into the statistics, skipping rows with mask False."""
+    def update(self, x: Tensor, mask: Tensor | None = None, reduce: Reduce | None = None) -> None:
+        """Merge the rows of ``x`` (..., dim) into the statistics, skipping rows with mask False.
+
+        With ``reduce`` (a sum over processes) the batch is every process's rows together, so
+        that the normalizers of data-parallel processes stay identical.
+        """
         rows = self._rows(x, mask).to(torch.float64)
-        n = rows.shape[0]
+        stats = torch.cat([rows.new_tensor([rows.shape[0]]), rows.sum(0)])
+        if reduce is not None:
+            stats = reduce(stats)
+        n = float(stats[0])
         if n == 0:
             return
-        batch_mean = rows.mean(0)
-        batch_var = rows.var(0, unbiased=False)
+        batch_mean = stats[1:] / n
+        squares = (rows - batch_mean).square().sum(0)
+        if reduce is not None:
+            squares = reduce(squares)
+        batch_var = squares / n
         total = self.count + n
         delta = batch_mean - self.mean
         m2 = self.var * self.count + batch_var * n + delta.square() * self.count * n / total

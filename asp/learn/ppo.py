@@ -15,6 +15,7 @@ from torch import Tensor, nn
 
 from asp.learn.losses import abc_loss, masked_mean, ppo_policy_loss, value_loss
 from asp.learn.networks import ActorCritic
+from asp.learn.normalizer import Reduce
 from asp.learn.storage import DemoStorage, RolloutStorage
 
 
@@ -70,6 +71,10 @@ class PPO:
         self.generator = torch.Generator()
         self.generator.manual_seed(self.config.seed)
         self.num_updates = 0
+        self.model: nn.Module = agent
+        """what each minibatch's forward goes through: the agent, or its DDP wrapper across processes"""
+        self.reduce: Reduce | None = None
+        """sum over processes for the normalizer statistics (None: a single process)"""
 
     def compute_returns(self, storage: RolloutStorage, last_value: Tensor) -> None:
         """Fill the storage's advantages and returns with this config's gamma and lambda."""
@@ -84,9 +89,13 @@ class PPO:
         demos.logp = torch.where(demos.mask, logp, torch.zeros_like(logp))
         return demos.logp
 
-    def update(self, storage: RolloutStorage,
-               demos: DemoStorage | None = None) -> dict[str, float]:
-        """Run epochs x minibatches of PPO (plus ABC if demos are given); return mean metrics."""
+    def update(self, storage: RolloutStorage, demos: DemoStorage | None = None,
+               abc_scale: float = 1.0) -> dict[str, float]:
+        """Run epochs x minibatches of PPO (plus ABC if demos are given); return mean metrics.
+
+        ``abc_scale`` multiplies the ABC term: processes / processes with demos under DDP, whose
+        gradient average would otherwise count the processes without demos as zeros.
+        """
         cfg = self.config
         start = time.perf_counter()
         if demos is not None and demos.logp is None:
@@ -97,8 +106,10 @@ class PPO:
             demo_batches = [] if demos is None else \
                 list(demos.minibatches(cfg.num_minibatches, self.generator))
             for i, mb in enumerate(storage.minibatches(cfg.num_minibatches, self.generator)):
-                logp, entropy, value = self.agent.evaluate_sequence(
-                    mb.obs, mb.initial_state, mb.starts, mb.actions, mb.lstm_mask)
+                db = demo_batches[i % len(demo_batches)] if demo_batches else None
+                logp, entropy, value, demo_logp = self.model(
+                    mb.obs, mb.initial_state, mb.starts, mb.actions, mb.lstm_mask,
+                    None if db is None else (db.obs, db.starts, db.actions, db.mask))
                 adv = mb.advantages
                 if cfg.normalize_advantages:
                     mean = masked_mean(adv, mb.mask)
@@ -111,13 +122,9 @@ class PPO:
                 ent = masked_mean(entropy, mb.mask)
                 loss = pg_loss - cfg.ent_coef * ent + cfg.vf_coef * v_loss
                 metrics = {"policy_loss": pg_loss, "value_loss": v_loss, "entropy": ent}
-                if demo_batches:
-                    db = demo_batches[i % len(demo_batches)]
-                    state = self.agent.initial_state(db.mask.shape[1], db.mask.device)
-                    demo_logp, _ = self.agent.policy_sequence(db.obs, state, db.starts,
-                                                              db.actions, db.mask)
+                if db is not None:
                     abc = abc_loss(demo_logp, db.logp, cfg.abc_clip, cfg.abc_clipped, db.mask)
-                    loss = loss + cfg.abc_weight * abc
+                    loss = loss + cfg.abc_weight * abc_scale * abc
                     metrics["abc_loss"] = abc
                     metrics["demo_logp"] = masked_mean(demo_logp, db.mask)
                 self.optimizer.zero_grad(set_to_none=True)
@@ -136,7 +143,7 @@ class PPO:
                     sums[key] = sums.get(key, 0.0) + float(val.detach())
                 steps += 1
         if cfg.update_normalizers:
-            self.agent.update_normalizers(storage.obs, storage.mask)
+            self.agent.update_normalizers(storage.obs, storage.mask, self.reduce)
         self.num_updates += 1
         out = {key: val / max(steps, 1) for key, val in sums.items()}
         out["explained_variance"] = _explained_variance(storage)
