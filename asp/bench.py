@@ -38,6 +38,8 @@ class BenchConfig:
     """batch size for the camera benchmark (0: the largest of num_envs)"""
     render_steps: int = 10
     """timed render calls per resolution"""
+    threads: str = ""
+    """mujoco only: comma-separated worker-thread counts to compare (empty: all cores)"""
 
 
 def machine() -> str:
@@ -133,27 +135,32 @@ def raw_warp_rate(sim: object, steps: int) -> float:
 
 
 def bench_steps(cfg: BenchConfig) -> list[dict[str, float | int | str]]:
-    """One row per batch size: control steps/s, physics steps/s, and the engine-alone rate."""
+    """One row per batch size (and thread count): control steps/s, physics steps/s, the engine-alone rate."""
     device = _resolve_device(cfg)
     spec = blocks(cfg.num_objects)
+    threads = [int(x) for x in cfg.threads.split(",") if x] if cfg.backend == "mujoco" else []
+    raw_one_core = raw_mujoco_rate(spec, spec.timing.substeps, max(2, cfg.steps // 5)) \
+        if cfg.raw and cfg.backend == "mujoco" else 0.0
     rows = []
     for n in [int(x) for x in cfg.num_envs.split(",") if x]:
-        sim = make_backend(cfg.backend, spec, num_envs=n, device=device)
-        dt = time_steps(sim, cfg.steps, sim.device)
-        row: dict[str, float | int | str] = {
-            "backend": cfg.backend, "num_envs": n, "device": str(sim.device),
-            "ms_per_step": dt * 1e3, "control_steps_per_s": n / dt,
-            "physics_steps_per_s": n * spec.timing.substeps / dt,
-        }
-        if cfg.raw and cfg.backend == "warp":
-            raw = raw_warp_rate(sim, cfg.steps)
-            row["raw_physics_steps_per_s"] = raw
-            row["ratio_to_raw"] = row["physics_steps_per_s"] / raw
-        elif cfg.raw and cfg.backend == "mujoco":
-            raw = raw_mujoco_rate(spec, spec.timing.substeps, max(1, cfg.steps // 5))
-            row["raw_physics_steps_per_s_one_core"] = raw
-        rows.append(row)
-        del sim
+        for t in threads or [0]:
+            kwargs = {"num_threads": t} if t else {}
+            sim = make_backend(cfg.backend, spec, num_envs=n, device=device, **kwargs)
+            dt = time_steps(sim, cfg.steps, sim.device)
+            row: dict[str, float | int | str] = {"backend": cfg.backend, "num_envs": n, "device": str(sim.device)}
+            if cfg.backend == "mujoco":
+                row["threads"] = sim.num_threads
+            row.update({"ms_per_step": dt * 1e3, "control_steps_per_s": n / dt,
+                        "physics_steps_per_s": n * spec.timing.substeps / dt})
+            if cfg.raw and cfg.backend == "warp":
+                raw = raw_warp_rate(sim, cfg.steps)
+                row["raw_physics_steps_per_s"] = raw
+                row["ratio_to_raw"] = row["physics_steps_per_s"] / raw
+            elif raw_one_core:
+                row["raw_mj_step_per_s_x_threads"] = raw_one_core * sim.num_threads
+                row["ratio_to_raw"] = row["physics_steps_per_s"] / (raw_one_core * sim.num_threads)
+            rows.append(row)
+            del sim
     return rows
 
 

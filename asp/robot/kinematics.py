@@ -146,14 +146,22 @@ class ArmKinematics:
         q0: torch.Tensor,
         iterations: int = 12,
         damping: float = 1e-3,
+        tolerance: float = 1e-9,
     ) -> torch.Tensor:
-        """Damped-least-squares IK from q0 towards the TCP pose (pos, rot); joint limits kept."""
+        """Damped-least-squares IK from q0 towards the TCP pose (pos, rot); joint limits kept.
+
+        Stops early once every world's pose error is below `tolerance` (m and rad): warm-started
+        from the last solution, a control step's move converges in a few iterations, and each
+        iteration is dozens of small batched ops (about 0.4 ms on a CPU core).
+        """
         q = q0.to(torch.float64).clone()
         pos, rot = pos.to(torch.float64), rot.to(torch.float64)
         eye = torch.eye(6, dtype=torch.float64, device=q.device) * damping**2
         for _ in range(iterations):
             jac, p, r = self.jacobian(q)
             err = torch.cat([pos - p, rotation_error(rot, r)], -1)
+            if tolerance > 0 and float(err.abs().max()) < tolerance:
+                break
             jjt = jac @ jac.transpose(1, 2) + eye
             dq = (jac.transpose(1, 2) @ torch.linalg.solve(jjt, err.unsqueeze(-1))).squeeze(-1)
             q = torch.minimum(torch.maximum(q + dq.clamp(-0.5, 0.5), self.low), self.high)
