@@ -161,6 +161,7 @@ def _build_gripper(s: mujoco.MjSpec, flange_parent: mujoco.MjsBody, pos: np.ndar
         finger.add_joint(
             name=f"finger_{side}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[-sign, 0, 0],
             range=[0.0, g.finger_travel], armature=0.1, damping=g.finger_damping,
+            solref_limit=[0.004, 1.0], solimp_limit=[0.95, 0.99, 0.001, 0.5, 2.0],
         )
         finger.add_geom(name=f"finger_{side}", type=GEOM.mjGEOM_BOX,
                         pos=[sign * (fx + 2 * g.pad_half[0]), 0, fz], size=[fx, fy, fz],
