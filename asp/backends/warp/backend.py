@@ -97,8 +97,8 @@ class WarpBackend:
         self.njmax = njmax or int(6 * self.nconmax + 64)
         with wp.ScopedDevice(self.wp_device):
             self.m = mjw.put_model(self.mjm)
+            # A fresh MjData (no contacts yet): reset() below sets every world and runs forward.
             mjd = mujoco.MjData(self.mjm)
-            mujoco.mj_forward(self.mjm, mjd)
             self.d = mjw.put_data(self.mjm, mjd, nworld=num_envs, nconmax=self.nconmax, njmax=self.njmax)
             self._pid_integral = wp.zeros((num_envs, 2), dtype=float)
             self._grip_target = wp.zeros(num_envs, dtype=float)
