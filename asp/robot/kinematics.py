@@ -97,29 +97,29 @@ class ArmKinematics:
         self.base_pos = torch.tensor(arm.base_pos, dtype=dt, device=self.device)
         self.base_rot = rot_z(torch.tensor(arm.base_yaw, dtype=dt, device=self.device))
         self.tcp_offset = gripper.tcp_offset
-        self._static = [self._static_transform(i) for i in range(6)]
-
-    def _static_transform(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """Rotation and translation of Tz(d_i) Tx(a_i) Rx(alpha_i)."""
-        t = torch.stack([self.a[i], torch.zeros_like(self.a[i]), self.d[i]])
-        return rot_x(self.alpha[i]), t
+        self._cos_alpha, self._sin_alpha = torch.cos(self.alpha), torch.sin(self.alpha)
 
     def frames(self, q: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        """Joint-axis frames: rotations and origins before each joint, then the flange."""
+        """Joint-axis frames: rotations and origins before each joint, then the flange.
+
+        Each joint's Rz(q) Tz(d) Tx(a) Rx(alpha) is built for all six joints in one stack (the
+        standard DH matrix), so a call is a handful of batched ops, not dozens.
+        """
         q = q.to(torch.float64)
         b = q.shape[0]
+        c, s = torch.cos(q), torch.sin(q)
+        ca, sa = self._cos_alpha.expand(b, 6), self._sin_alpha.expand(b, 6)
+        zero = torch.zeros_like(c)
+        link_rot = torch.stack([c, -s * ca, s * sa, s, c * ca, -c * sa, zero, sa, ca], -1).reshape(b, 6, 3, 3)
+        link_pos = torch.stack([self.a * c, self.a * s, self.d.expand(b, 6)], -1)
         rot = self.base_rot.expand(b, 3, 3)
         pos = self.base_pos.expand(b, 3)
-        rots, poss = [], []
+        rots, poss = [rot], [pos]
         for i in range(6):
+            pos = pos + (rot @ link_pos[:, i].unsqueeze(-1)).squeeze(-1)
+            rot = rot @ link_rot[:, i]
             rots.append(rot)
             poss.append(pos)
-            rot = rot @ rot_z(q[:, i])
-            srot, st = self._static[i]
-            pos = pos + (rot @ st.unsqueeze(-1)).squeeze(-1)
-            rot = rot @ srot
-        rots.append(rot)
-        poss.append(pos)
         return rots, poss
 
     def tcp(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -133,11 +133,10 @@ class ArmKinematics:
         rots, poss = self.frames(q)
         tcp_rot = rots[-1]
         tcp_pos = poss[-1] + tcp_rot[:, :, 2] * self.tcp_offset
-        cols = []
-        for i in range(6):
-            z = rots[i][:, :, 2]
-            cols.append(torch.cat([torch.linalg.cross(z, tcp_pos - poss[i]), z], -1))
-        return torch.stack(cols, -1), tcp_pos, tcp_rot
+        z = torch.stack([r[:, :, 2] for r in rots[:6]], 1)
+        origins = torch.stack(poss[:6], 1)
+        lin = torch.linalg.cross(z, tcp_pos.unsqueeze(1) - origins, dim=-1)
+        return torch.cat([lin, z], -1).transpose(1, 2), tcp_pos, tcp_rot
 
     def ik(
         self,
