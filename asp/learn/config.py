@@ -24,7 +24,7 @@ class TrainConfig:
     seed: int = 0
     """seed of the worlds, the game, the networks and the action sampling"""
     total_env_steps: int = 200_000
-    """stop after this many environment control steps (all envs together)"""
+    """stop after this many environment control steps (all envs of all processes together)"""
     time_limit: float = 0.0
     """seconds of wall-clock after which training stops cleanly with a checkpoint (0: none)"""
     rollout_steps: int = 128
@@ -67,6 +67,10 @@ class TrainConfig:
     """the preset these values started from (recorded in the run)"""
     progress: bool = True
     """show a progress bar"""
+    distributed: bool = False
+    """data-parallel over torchrun's processes (torchrun --nproc-per-node N -m asp train --distributed ...): one per GPU (NCCL) or CPU share (gloo), each with its own num_envs worlds and seed, DDP averaging the gradients; rank 0 logs, evaluates and checkpoints"""
+    dist_timeout: float = 300.0
+    """seconds a distributed rank waits for the others before the job fails (a dead or hung rank); must exceed rank 0's holdout evaluation and checkpoint time"""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     """PPO and ABC hyperparameters (paper defaults)"""
     network: NetworkConfig = field(default_factory=NetworkConfig)

@@ -46,3 +46,19 @@ class RunLogger:
         self.bar.close()
         self.writer.close()
         self.file.close()
+
+
+class QuietLogger:
+    """The logger of ranks other than 0 in a distributed run: rank 0 alone writes."""
+
+    def __init__(self) -> None:
+        self.last: dict[str, float] = {}
+
+    def log(self, update: int, env_steps: int, row: dict[str, float]) -> None:
+        """Nothing: rank 0 logs."""
+
+    def note(self, text: str) -> None:
+        """Nothing: rank 0 prints."""
+
+    def close(self) -> None:
+        """Nothing to close."""

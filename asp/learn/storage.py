@@ -61,7 +61,7 @@ def _env_splits(num: int, num_minibatches: int, generator: torch.Generator | Non
     if num_minibatches > num:
         raise ValueError(f"cannot split {num} sequences into {num_minibatches} minibatches")
     perm = torch.randperm(num, generator=generator)
-    return [chunk.to(device) for chunk in torch.chunk(perm, num_minibatches)]
+    return [chunk.to(device) for chunk in torch.tensor_split(perm, num_minibatches)]
 
 
 class RolloutStorage:

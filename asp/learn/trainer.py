@@ -2,7 +2,8 @@
 
 Read top to bottom: `Trainer.collect_step` (both policies act where it is their turn, outcomes
 go into each role's buffer), `Trainer.update` (PPO for Alice; PPO + ABC for Bob), `train` (the
-loop with evaluation, logging, checkpoints and the time limit).
+loop with evaluation, logging, checkpoints and the time limit). With --distributed every torchrun
+process runs this same loop on its own worlds, in step with the others (asp.learn.distributed).
 """
 
 from __future__ import annotations
@@ -36,8 +37,9 @@ from asp.game.observations import Obs
 from asp.learn.buffer import RoleBuffer
 from asp.learn.checkpoint import load_checkpoint, save_checkpoint
 from asp.learn.config import TrainConfig
+from asp.learn.distributed import Context, probe, processes
 from asp.learn.evaluate import HoldoutEvaluator
-from asp.learn.logger import RunLogger
+from asp.learn.logger import QuietLogger, RunLogger
 from asp.learn.networks import ActorCritic, AgentState, bins_to_actions
 from asp.learn.ppo import PPO
 from asp.learn.storage import DemoStorage
@@ -63,28 +65,38 @@ def _set_rows(state: AgentState, ids: Tensor, new: AgentState) -> None:
 
 
 class Trainer:
-    """Owns the worlds, the game, both agents with their PPO, buffers, the opponent pool and counters."""
+    """Owns the worlds, the game, both agents with their PPO, buffers, the opponent pool and counters.
 
-    def __init__(self, cfg: TrainConfig) -> None:
+    Under several processes (ctx) the worlds, game and sampling use the seed cfg.seed + rank, the
+    networks cfg.seed on every rank.
+    """
+
+    def __init__(self, cfg: TrainConfig, ctx: Context | None = None) -> None:
         self.cfg = cfg
-        self.device = torch.device(resolve_device(cfg.backend, cfg.device))
+        self.ctx = ctx or Context()
+        self.device = self.ctx.device or torch.device(resolve_device(cfg.backend, cfg.device))
+        seed = cfg.seed + self.ctx.rank
         torch.manual_seed(cfg.seed)
         self.sim = make_backend(cfg.backend, blocks(cfg.num_objects), num_envs=cfg.num_envs, device=self.device,
-                                seed=cfg.seed)
+                                seed=seed)
         self.game_config = GameConfig(
             alice_steps=cfg.alice_steps, bob_steps_per_object=cfg.bob_steps_per_object,
             goals_per_episode=cfg.goals_per_episode, goal=GoalConfig(symmetric=True),
             reward=RewardConfig(variant=cfg.alice_reward))
-        self.game = SelfPlayGame(self.sim, self.game_config, seed=cfg.seed)
+        self.game = SelfPlayGame(self.sim, self.game_config, seed=seed)
         n, k = cfg.num_envs, cfg.num_objects
         self.agents = {ALICE: ActorCritic(ROBOT_DIM, OBJECT_DIM, cfg.network).to(self.device),
                        BOB: ActorCritic(ROBOT_DIM, BOB_OBJECT_DIM, cfg.network).to(self.device)}
-        self.ppo = {ALICE: PPO(self.agents[ALICE], dataclasses.replace(cfg.ppo, seed=cfg.seed)),
-                    BOB: PPO(self.agents[BOB], dataclasses.replace(cfg.ppo, seed=cfg.seed + 1))}
+        shuffle = cfg.seed + 2 * self.ctx.rank
+        self.ppo = {ALICE: PPO(self.agents[ALICE], dataclasses.replace(cfg.ppo, seed=shuffle)),
+                    BOB: PPO(self.agents[BOB], dataclasses.replace(cfg.ppo, seed=shuffle + 1))}
+        for role, ppo in self.ppo.items():
+            ppo.model, ppo.reduce = self.ctx.wrap(self.agents[role]), self.ctx.reduce
         self.past = {r: copy.deepcopy(a) for r, a in self.agents.items()}
+        self.past_pick = {ALICE: -1, BOB: -1}
         self.pool: list[dict[int, dict[str, Tensor]]] = []
-        self.rng = np.random.default_rng(cfg.seed)
-        self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(seed)
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
         bob_timeout = cfg.bob_steps_per_object * k
         capacity = cfg.rollout_steps + max(bob_timeout, 2 * cfg.alice_steps) + 2 * cfg.bptt
         lstm = (cfg.network.lstm_size, cfg.network.lstm_size)
@@ -138,7 +150,7 @@ class Trainer:
                     self.buffers[role].add(ids, o, a, logp, value, starts, before)
             self.fresh[role] &= ~acting
         info = self.game.step(bins_to_actions(bins))
-        self.env_steps += self.cfg.num_envs
+        self.env_steps += self.cfg.num_envs * self.ctx.world_size
         self._record(info)
 
     def _record(self, info: object) -> None:
@@ -185,16 +197,26 @@ class Trainer:
     # -- update ---------------------------------------------------------------------------
 
     def update(self) -> dict[str, float]:
-        """PPO on each role's final steps (Bob also ABC on the demos collected since the last update)."""
+        """PPO on each role's final steps (Bob also ABC on the demos collected since the last update).
+
+        Under several processes all ranks take the same number of optimizer steps: a role is
+        trained when any rank has steps for it, with the minibatch count all can split into, and
+        a rank with none runs the same steps on an empty storage (zero gradient).
+        """
         out: dict[str, float] = {}
         for role, name in ((ALICE, "alice"), (BOB, "bob")):
             ppo, buf = self.ppo[role], self.buffers[role]
             storage = buf.storage(ppo.config.gamma, ppo.config.gae_lambda)
+            columns = self.ctx.min(None if storage is None else storage.num_envs)
+            if columns is None:
+                continue
+            ppo.config.num_minibatches = max(1, min(self.cfg.ppo.num_minibatches, columns))
+            demos = self._demo_storage() if role == BOB else None
+            abc_scale = self.ctx.world_size / max(1, self.ctx.count(demos is not None)) if role == BOB else 1.0
+            trained = storage if storage is not None else buf.empty_storage(ppo.config.num_minibatches)
+            metrics = ppo.update(trained, demos, abc_scale)
             if storage is None:
                 continue
-            ppo.config.num_minibatches = max(1, min(self.cfg.ppo.num_minibatches, storage.num_envs))
-            demos = self._demo_storage() if role == BOB else None
-            metrics = ppo.update(storage, demos)
             shift = buf.advance()
             if role == ALICE:
                 self.alice_turn_start -= shift
@@ -221,29 +243,48 @@ class Trainer:
     def _pick_opponents(self) -> None:
         """Past versions for the 20% of games against an old opponent (current weights until the pool fills)."""
         for role in (ALICE, BOB):
-            snap = self.pool[int(self.rng.integers(len(self.pool)))][role] if self.pool else \
-                self.agents[role].state_dict()
-            self.past[role].load_state_dict(snap)
+            self.past_pick[role] = int(self.rng.integers(len(self.pool))) if self.pool else -1
+            self._load_past(role)
+
+    def _load_past(self, role: int) -> None:
+        pick = self.past_pick[role]
+        self.past[role].load_state_dict(self.pool[pick][role] if pick >= 0 else self.agents[role].state_dict())
 
     # -- checkpoints ----------------------------------------------------------------------
 
     def state_dict(self) -> dict[str, object]:
-        """Everything a resumed run needs to continue exactly."""
-        return {
+        """Everything a resumed run needs to continue exactly.
+
+        The top level is rank 0's view (a complete single-process checkpoint); under several
+        processes "ranks" adds every rank's own random streams and opponent picks, gathered to
+        rank 0 (a collective: every rank calls this).
+        """
+        state = {
             "config": dataclasses.asdict(self.cfg),
             "ppo": {r: p.state_dict() for r, p in self.ppo.items()},
             "past": {r: a.state_dict() for r, a in self.past.items()},
             "pool": self.pool,
             "update_count": self.update_count,
             "env_steps": self.env_steps,
-            "rng": self.rng.bit_generator.state,
-            "world_rng": self.game.world.rng.bit_generator.state,
-            "generator": self.generator.get_state(),
-            "torch_rng": torch.get_rng_state(),
+            **self._rank_state(),
         }
+        if self.ctx.active:
+            state["ranks"] = self.ctx.gather(self._rank_state())
+        return state
+
+    def _rank_state(self) -> dict[str, object]:
+        """What differs between ranks: random streams and the opponents picked (the weights are shared)."""
+        return {"rng": self.rng.bit_generator.state, "world_rng": self.game.world.rng.bit_generator.state,
+                "generator": self.generator.get_state(), "torch_rng": torch.get_rng_state(),
+                "shuffle": {r: p.generator.get_state() for r, p in self.ppo.items()},
+                "past_pick": dict(self.past_pick)}
 
     def load_state_dict(self, state: dict[str, object]) -> None:
-        """Restore a checkpoint, then start fresh episodes exactly as the saving run did."""
+        """Restore a checkpoint, then start fresh episodes exactly as the saving run did.
+
+        Rank r > 0 takes its own entry of "ranks"; where the checkpoint has none (written by fewer
+        processes) it keeps the fresh streams of seed cfg.seed + r.
+        """
         for r, p in self.ppo.items():
             p.load_state_dict(state["ppo"][r])
         for r, a in self.past.items():
@@ -251,20 +292,49 @@ class Trainer:
         self.pool = state["pool"]
         self.update_count = int(state["update_count"])
         self.env_steps = int(state["env_steps"])
-        self.rng.bit_generator.state = state["rng"]
-        self.game.world.rng.bit_generator.state = state["world_rng"]
-        self.generator.set_state(state["generator"])
-        torch.set_rng_state(state["torch_rng"])
+        ranks = state.get("ranks") or []
+        if self.ctx.rank == 0:
+            self._load_rank_state(state)
+        elif self.ctx.rank < len(ranks):
+            self._load_rank_state(ranks[self.ctx.rank])
         self.start_episodes()
+
+    def _load_rank_state(self, own: dict[str, object]) -> None:
+        self.rng.bit_generator.state = own["rng"]
+        self.game.world.rng.bit_generator.state = own["world_rng"]
+        self.generator.set_state(own["generator"])
+        torch.set_rng_state(own["torch_rng"])
+        for r, g in own.get("shuffle", {}).items():
+            self.ppo[r].generator.set_state(g)
+        for r, pick in own.get("past_pick", {}).items():
+            self.past_pick[r] = pick
+            self._load_past(r)
 
 
 def _config_from_run(run_dir: Path, cli: TrainConfig) -> TrainConfig:
-    """The resumed run's own configuration; only the time limit and progress bar come from the command line."""
+    """The resumed run's own configuration; the time limit, progress bar and process setup come from the command line."""
     from asp.learn.checkpoint import config_from_dict
 
     saved = config_from_dict(json.loads((run_dir / "config.json").read_text()))
     return dataclasses.replace(saved, time_limit=cli.time_limit, progress=cli.progress, resume=str(run_dir),
-                               run_dir=str(run_dir))
+                               run_dir=str(run_dir), distributed=cli.distributed, dist_timeout=cli.dist_timeout)
+
+
+def _new_run_dir(cfg: TrainConfig, ctx: Context) -> Path:
+    """Rank 0's run directory (made, with config.json, by rank 0 alone), the same on every rank."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    run_dir = Path(ctx.broadcast(cfg.run_dir or f"runs/{cfg.backend}-{cfg.preset}-{stamp}"))
+    if ctx.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
+    return run_dir
+
+
+def _save(trainer: Trainer, run_dir: Path) -> None:
+    """A checkpoint of the trainer, written by rank 0 (every rank takes part in gathering it)."""
+    state = trainer.state_dict()
+    if trainer.ctx.is_main:
+        save_checkpoint(run_dir / "checkpoint.pt", state)
 
 
 def train(cfg: TrainConfig) -> Path:
@@ -274,48 +344,55 @@ def train(cfg: TrainConfig) -> Path:
         if not (run_dir / "checkpoint.pt").exists():
             raise ValueError(f"--resume {run_dir}: no checkpoint.pt there")
         cfg = _config_from_run(run_dir, cfg)
-    else:
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        run_dir = Path(cfg.run_dir or f"runs/{cfg.backend}-{cfg.preset}-{stamp}")
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
-    trainer = Trainer(cfg)
+    with processes(cfg.distributed, resolve_device(cfg.backend, cfg.device), cfg.dist_timeout) as ctx:
+        return _run(cfg, ctx, run_dir if cfg.resume else _new_run_dir(cfg, ctx))
+
+
+def _run(cfg: TrainConfig, ctx: Context, run_dir: Path) -> Path:
+    """The training loop; under several processes every rank runs it in step and agrees when to stop."""
+    trainer = Trainer(cfg, ctx)
     if cfg.resume:
         trainer.load_state_dict(load_checkpoint(run_dir / "checkpoint.pt", trainer.device))
-    logger = RunLogger(run_dir, cfg.total_env_steps, trainer.env_steps, cfg.progress)
-    evaluator = HoldoutEvaluator(cfg, trainer.device) if cfg.eval_every else None
+    logger = RunLogger(run_dir, cfg.total_env_steps, trainer.env_steps, cfg.progress) if ctx.is_main \
+        else QuietLogger()
+    evaluator = HoldoutEvaluator(cfg, trainer.device) if cfg.eval_every and ctx.is_main else None
     stop = {"signal": None}
     previous = signal.signal(signal.SIGTERM, lambda s, f: stop.update(signal=s))
     start = time.perf_counter()
     saved_at = trainer.update_count if cfg.resume else -1
+    finished = False
     try:
-        while trainer.env_steps < cfg.total_env_steps and stop["signal"] is None:
+        while trainer.env_steps < cfg.total_env_steps:
             t0 = time.perf_counter()
             for _ in range(cfg.rollout_steps):
                 trainer.collect_step()
             t1 = time.perf_counter()
             row = trainer.update()
+            probe(ctx, run_dir, trainer.update_count, trainer.agents)
             t2 = time.perf_counter()
-            steps = cfg.rollout_steps * cfg.num_envs
-            row.update({f"game/{k}": v for k, v in trainer.game.metrics().items()})
+            steps = cfg.rollout_steps * cfg.num_envs * ctx.world_size
+            row.update({f"game/{k}": v for k, v in trainer.game.metrics(ctx.reduce).items()})
             row.update({"time/collect_s": t1 - t0, "time/update_s": t2 - t1,
                         "time/collect_steps_per_s": steps / (t1 - t0), "time/steps_per_s": steps / (t2 - t0),
                         "time/wall_s": time.perf_counter() - start})
             if evaluator and trainer.update_count % cfg.eval_every == 0:
                 row.update(evaluator.run(trainer.agents[BOB], trainer.update_count))
             logger.log(trainer.update_count, trainer.env_steps, row)
-            out_of_time = cfg.time_limit and time.perf_counter() - start > cfg.time_limit
-            if trainer.update_count % cfg.checkpoint_every == 0 or out_of_time:
-                save_checkpoint(run_dir / "checkpoint.pt", trainer.state_dict())
+            out_of_time, signalled = ctx.agree(bool(cfg.time_limit) and time.perf_counter() - start > cfg.time_limit,
+                                               stop["signal"] is not None)
+            if trainer.update_count % cfg.checkpoint_every == 0 or out_of_time or signalled:
+                _save(trainer, run_dir)
                 saved_at = trainer.update_count
                 trainer.start_episodes()
-            if out_of_time:
-                logger.note(f"time limit of {cfg.time_limit:.0f} s reached")
+            if out_of_time or signalled:
+                logger.note(f"time limit of {cfg.time_limit:.0f} s reached" if out_of_time else "stopped by SIGTERM")
                 break
+        finished = True
     finally:
         signal.signal(signal.SIGTERM, previous)
-        if trainer.update_count != saved_at:
-            save_checkpoint(run_dir / "checkpoint.pt", trainer.state_dict())
+        # After a failure other ranks may be gone: a lone process still saves, ranks cannot gather.
+        if trainer.update_count != saved_at and (finished or not ctx.active):
+            _save(trainer, run_dir)
         logger.close()
     final = {k: v for k, v in logger.last.items() if k.startswith("eval/") and not math.isnan(v)}
     logger.note(f"run directory: {run_dir}  (checkpoint.pt, metrics.jsonl, tb/)  final: {final}")

@@ -183,3 +183,24 @@ def test_bad_observation_raises(make_obs, tiny: NetworkConfig) -> None:
     del obs["obj_mask"]
     with pytest.raises(ValueError, match="obj_mask"):
         agent.act(obs, agent.initial_state(2), torch.zeros(2, dtype=torch.bool))
+
+
+def test_forward_is_evaluate_sequence_plus_the_demo_likelihood(make_obs, tiny: NetworkConfig) -> None:
+    """The one call PPO makes per minibatch (what DDP wraps) returns what the separate methods do."""
+    torch.manual_seed(0)
+    agent = ActorCritic(5, 4, tiny)
+    g = torch.Generator().manual_seed(3)
+    obs, dones = make_obs((6, 3), seed=1), torch.rand(6, 3, generator=g) < 0.2
+    actions = torch.randint(0, 11, (6, 3, 6), generator=g)
+    state = agent.initial_state(3)
+    demo_obs, demo_starts = make_obs((4, 2), seed=2), torch.zeros(4, 2, dtype=torch.bool)
+    demo_starts[0] = True
+    demo_actions, demo_mask = torch.randint(0, 11, (4, 2, 6), generator=g), torch.ones(4, 2, dtype=torch.bool)
+    demo_mask[3, 1] = False
+    *out, none = agent(obs, state, dones, actions)
+    assert none is None
+    for got, want in zip(out, agent.evaluate_sequence(obs, state, dones, actions), strict=True):
+        torch.testing.assert_close(got, want)
+    *_, demo_logp = agent(obs, state, dones, actions, None, (demo_obs, demo_starts, demo_actions, demo_mask))
+    want, _ = agent.policy_sequence(demo_obs, agent.initial_state(2), demo_starts, demo_actions, demo_mask)
+    torch.testing.assert_close(demo_logp, want)

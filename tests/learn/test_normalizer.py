@@ -52,3 +52,19 @@ def test_state_dict_round_trip() -> None:
     x = torch.randn(4, 3)
     torch.testing.assert_close(a(x), b(x))
     assert b.count.item() == 20
+
+
+def test_reduce_merges_the_batches_of_every_process() -> None:
+    """Two processes holding the same rows (a reduce that doubles) give the statistics of both batches together."""
+    g = torch.Generator().manual_seed(2)
+    x = torch.randn(10, 3, generator=g) * 4.0 + 1.0
+    mask = torch.ones(10, dtype=torch.bool)
+    mask[7] = False
+    shared, alone = RunningNorm(3), RunningNorm(3)
+    for norm in (shared, alone):
+        norm.update(x[:4])
+    shared.update(x[4:], mask[4:], reduce=lambda t: 2 * t)
+    alone.update(torch.cat([x[4:], x[4:]]), torch.cat([mask[4:], mask[4:]]))
+    torch.testing.assert_close(shared.mean, alone.mean)
+    torch.testing.assert_close(shared.var, alone.var)
+    assert shared.count.item() == alone.count.item() == 4 + 2 * 5

@@ -120,3 +120,10 @@ def test_demo_storage_pads_steps_and_objects() -> None:
     demos.logp = torch.zeros(4, 2)
     ids = sorted(i for b in demos.minibatches(4) for i in b.demo_ids.tolist())
     assert ids == [0, 1]
+
+
+def test_split_gives_exactly_the_minibatches_asked_for(make_obs) -> None:
+    """Processes under DDP must take equal optimizer steps: 5 envs into 4 is 4 minibatches (torch.chunk gave 3)."""
+    st = _filled(make_obs, n=5)
+    st.compute_returns(torch.zeros(5))
+    assert [len(mb.env_ids) for mb in st.minibatches(4)] == [2, 1, 1, 1]

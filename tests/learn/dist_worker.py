@@ -1,0 +1,36 @@
+"""A torchrun worker for test_distributed: two trainers in step although only rank 0's Bob ever plays.
+
+Rank 0's Alice always sets a valid goal (so its Bob plays and gets ABC demos); rank 1's random
+Alice of 4 steps never does, so rank 1 has no Bob steps and no demos. Rank 0 writes, per update,
+every rank's metrics row and weight digest as JSON to argv[1].
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from asp.learn.distributed import digest, processes
+from asp.learn.trainer import Trainer
+from tests.learn.test_trainer import teleporting_alice, tiny_config
+
+
+def main(out: Path, updates: int) -> None:
+    """Run `updates` updates on every rank; rank 0 writes what every rank saw."""
+    with processes(True, "cpu", 60.0) as ctx:
+        trainer = Trainer(tiny_config(), ctx)
+        if ctx.rank == 0:
+            teleporting_alice(trainer)
+        log = []
+        for _ in range(updates):
+            for _ in range(trainer.cfg.rollout_steps):
+                trainer.collect_step()
+            row = trainer.update()
+            log.append(ctx.gather({"row": row, "digest": digest(trainer.agents)}))
+        if ctx.is_main:
+            out.write_text(json.dumps(log))
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]), int(sys.argv[2]))

@@ -1,0 +1,95 @@
+"""Training over two torchrun processes (gloo on the CPU): ranks stay bit-identical, a dead rank ends the job."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from asp.learn.checkpoint import load_checkpoint
+from asp.learn.distributed import DIGEST_ENV, FAIL_ENV
+from asp.learn.trainer import train
+from tests.learn.test_trainer import tiny_config
+
+ROOT = Path(__file__).resolve().parents[2]
+UPDATES = 5
+STEPS_PER_UPDATE = 2 * 2 * 12
+"""ranks x worlds per rank x rollout steps"""
+TINY = ["--backend", "mujoco", "--preset", "smoke", "--num-envs", "2", "--rollout-steps", "12", "--bptt", "4",
+        "--alice-steps", "4", "--bob-steps-per-object", "3", "--goals-per-episode", "2", "--eval-every", "0",
+        "--opponent-share", "0", "--pool-every", "1", "--checkpoint-every", "1", "--network.embed-size", "16",
+        "--network.hidden-size", "16", "--network.mlp-layers", "1", "--network.lstm-size", "8",
+        "--total-env-steps", str(UPDATES * STEPS_PER_UPDATE)]
+
+
+def _torchrun(*args: str, timeout: float = 120, **env: str) -> subprocess.CompletedProcess[str]:
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", *args]
+    full_env = {**os.environ, "PYTHONPATH": str(ROOT), "MUJOCO_GL": "egl", DIGEST_ENV: "1", **env}
+    return subprocess.run(cmd, env=full_env, capture_output=True, text=True, timeout=timeout)
+
+
+def _train(run: Path, *extra: str, **env: str) -> subprocess.CompletedProcess[str]:
+    return _torchrun("-m", "asp", "train", "--distributed", "--no-progress", "--run-dir", str(run), *TINY, *extra,
+                     **env)
+
+
+def _digests(run: Path, rank: int) -> dict[int, str]:
+    lines = (run / "digests" / f"rank{rank}.txt").read_text().split("\n")
+    return {int(u): h for u, h in (line.split() for line in lines if line)}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An uninterrupted two-rank run of UPDATES updates, checkpointing after each."""
+    run = tmp_path_factory.mktemp("distributed") / "reference"
+    done = _train(run)
+    assert done.returncode == 0, done.stderr
+    return run
+
+
+def test_both_ranks_hold_identical_weights_and_normalizers_after_every_update(reference: Path) -> None:
+    digests = _digests(reference, 0)
+    assert list(digests) == list(range(1, UPDATES + 1))
+    assert _digests(reference, 1) == digests
+    assert len(set(digests.values())) == UPDATES, "every update changes the weights"
+    rows = [json.loads(line) for line in (reference / "metrics.jsonl").read_text().splitlines()]
+    assert [r["env_steps"] for r in rows] == [STEPS_PER_UPDATE * (u + 1) for u in range(UPDATES)]
+    state = load_checkpoint(reference / "checkpoint.pt")
+    assert len(state["ranks"]) == 2 and state["ranks"][0]["world_rng"] != state["ranks"][1]["world_rng"]
+    count = state["ppo"][0]["agent"]["policy.robot_norm.count"].item()
+    assert count > sum(r["alice/steps"] for r in rows), "the normalizers count both ranks' steps"
+
+
+def test_a_dead_rank_ends_the_job_and_the_run_resumes_exactly(tmp_path: Path, reference: Path) -> None:
+    run = tmp_path / "run"
+    start = time.perf_counter()
+    failed = _train(run, **{FAIL_ENV: "1:3"})
+    assert failed.returncode != 0 and time.perf_counter() - start < 120
+    assert "rank 1 of 2 failed: RuntimeError: ASP_DIST_FAIL_AT: rank 1 fails at update 3 on purpose" in failed.stderr
+    assert load_checkpoint(run / "checkpoint.pt")["update_count"] == 2
+    resumed = _torchrun("-m", "asp", "train", "--distributed", "--no-progress", "--resume", str(run))
+    assert resumed.returncode == 0, resumed.stderr
+    assert _digests(run, 0) == _digests(run, 1) == _digests(reference, 0)
+
+
+def test_ranks_stay_in_step_when_only_rank_0_has_bob_steps_and_demos(tmp_path: Path) -> None:
+    out = tmp_path / "log.json"
+    done = _torchrun("-m", "tests.learn.dist_worker", str(out), "3")
+    assert done.returncode == 0, done.stderr
+    for update in json.loads(out.read_text()):
+        rank0, rank1 = update
+        assert rank0["digest"] == rank1["digest"]
+        assert rank0["row"]["bob/steps"] > 0 and rank0["row"]["bob/demos"] > 0 and "bob/abc_loss" in rank0["row"]
+        assert "bob/steps" not in rank1["row"] and rank1["row"]["bob/demos"] == 0
+
+
+def test_distributed_outside_torchrun_says_how_to_launch(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    for key in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
+        monkeypatch.delenv(key, raising=False)
+    with pytest.raises(RuntimeError, match="torchrun --nproc-per-node"):
+        train(tiny_config(distributed=True, run_dir=str(tmp_path / "run")))
