@@ -57,8 +57,9 @@ class TrainConfig:
     """episodes per holdout evaluation"""
     eval_envs: int = 2
     """worlds used by the holdout evaluation"""
-    checkpoint_every: int = 10
-    """updates between checkpoints (always one at the end)"""
+    checkpoint_every: int = 50
+    """updates between checkpoints (always one at the end); each starts fresh episodes in every world,
+    so that a resumed run continues exactly as the uninterrupted one would"""
     run_dir: str = ""
     """where logs and checkpoints go (default runs/<backend>-<preset>-<time>)"""
     resume: str = ""

@@ -62,3 +62,20 @@ class QuietLogger:
 
     def close(self) -> None:
         """Nothing to close."""
+
+
+def truncate_metrics(run_dir: Path, last_update: int) -> None:
+    """Drop metrics.jsonl rows past a resumed checkpoint, so that a killed run's replayed updates are not doubled."""
+    path = Path(run_dir) / "metrics.jsonl"
+    if not path.exists():
+        return
+    keep = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line)["update"] <= last_update:
+                keep.append(line)
+        except (json.JSONDecodeError, KeyError):
+            continue
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(line + "\n" for line in keep))
+    tmp.replace(path)

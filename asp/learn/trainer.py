@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from asp.backends import make_backend
 from asp.game import (
@@ -39,7 +39,7 @@ from asp.learn.checkpoint import load_checkpoint, save_checkpoint
 from asp.learn.config import TrainConfig
 from asp.learn.distributed import Context, probe, processes
 from asp.learn.evaluate import HoldoutEvaluator
-from asp.learn.logger import QuietLogger, RunLogger
+from asp.learn.logger import QuietLogger, RunLogger, truncate_metrics
 from asp.learn.networks import ActorCritic, AgentState, bins_to_actions
 from asp.learn.ppo import PPO
 from asp.learn.storage import DemoStorage
@@ -173,7 +173,7 @@ class Trainer:
         ready = nz(resolved)
         alice.add_reward(ready, info.alice_reward[ready])
         alice.finalize(ready)
-        demo = info.bob_failed if cfg.demo_filter else (resolved & self.pending_goal)
+        demo = info.bob_failed if cfg.demo_filter else (resolved & (self.pending_goal | info.goal_set))
         self.pending_goal = (self.pending_goal | info.goal_set) & ~info.alice_reward_ready
         if cfg.abc:
             self._add_demos(nz(demo & self.current[ALICE] & (alice.pos >= cfg.alice_steps)))
@@ -249,6 +249,9 @@ class Trainer:
     def _load_past(self, role: int) -> None:
         pick = self.past_pick[role]
         self.past[role].load_state_dict(self.pool[pick][role] if pick >= 0 else self.agents[role].state_dict())
+        for module in self.past[role].modules():
+            if isinstance(module, nn.LSTM):
+                module.flatten_parameters()
 
     # -- checkpoints ----------------------------------------------------------------------
 
@@ -344,15 +347,19 @@ def train(cfg: TrainConfig) -> Path:
         if not (run_dir / "checkpoint.pt").exists():
             raise ValueError(f"--resume {run_dir}: no checkpoint.pt there")
         cfg = _config_from_run(run_dir, cfg)
+    entry = time.perf_counter()
     with processes(cfg.distributed, resolve_device(cfg.backend, cfg.device), cfg.dist_timeout) as ctx:
-        return _run(cfg, ctx, run_dir if cfg.resume else _new_run_dir(cfg, ctx))
+        return _run(cfg, ctx, run_dir if cfg.resume else _new_run_dir(cfg, ctx), entry)
 
 
-def _run(cfg: TrainConfig, ctx: Context, run_dir: Path) -> Path:
+def _run(cfg: TrainConfig, ctx: Context, run_dir: Path, entry: float) -> Path:
     """The training loop; under several processes every rank runs it in step and agrees when to stop."""
     trainer = Trainer(cfg, ctx)
     if cfg.resume:
-        trainer.load_state_dict(load_checkpoint(run_dir / "checkpoint.pt", trainer.device))
+        # On the CPU: random-generator states must stay CPU tensors; load_state_dict moves the rest.
+        trainer.load_state_dict(load_checkpoint(run_dir / "checkpoint.pt"))
+        if ctx.is_main:
+            truncate_metrics(run_dir, trainer.update_count)
     logger = RunLogger(run_dir, cfg.total_env_steps, trainer.env_steps, cfg.progress) if ctx.is_main \
         else QuietLogger()
     evaluator = HoldoutEvaluator(cfg, trainer.device) if cfg.eval_every and ctx.is_main else None
@@ -378,8 +385,10 @@ def _run(cfg: TrainConfig, ctx: Context, run_dir: Path) -> Path:
             if evaluator and trainer.update_count % cfg.eval_every == 0:
                 row.update(evaluator.run(trainer.agents[BOB], trainer.update_count))
             logger.log(trainer.update_count, trainer.env_steps, row)
-            out_of_time, signalled = ctx.agree(bool(cfg.time_limit) and time.perf_counter() - start > cfg.time_limit,
-                                               stop["signal"] is not None)
+            # Stop when the next iteration would end past the limit, counted from the command's start.
+            now = time.perf_counter()
+            late = bool(cfg.time_limit) and now - entry + (now - t0) > cfg.time_limit
+            out_of_time, signalled = ctx.agree(late, stop["signal"] is not None)
             if trainer.update_count % cfg.checkpoint_every == 0 or out_of_time or signalled:
                 _save(trainer, run_dir)
                 saved_at = trainer.update_count
@@ -388,10 +397,15 @@ def _run(cfg: TrainConfig, ctx: Context, run_dir: Path) -> Path:
                 logger.note(f"time limit of {cfg.time_limit:.0f} s reached" if out_of_time else "stopped by SIGTERM")
                 break
         finished = True
+    except KeyboardInterrupt:
+        if ctx.active:
+            raise
+        finished = True
+        logger.note("interrupted")
     finally:
         signal.signal(signal.SIGTERM, previous)
-        # After a failure other ranks may be gone: a lone process still saves, ranks cannot gather.
-        if trainer.update_count != saved_at and (finished or not ctx.active):
+        # Only a clean stop writes a checkpoint: after an error the last periodic one stands.
+        if trainer.update_count != saved_at and finished:
             _save(trainer, run_dir)
         logger.close()
     final = {k: v for k, v in logger.last.items() if k.startswith("eval/") and not math.isnan(v)}

@@ -109,6 +109,7 @@ def test_a_run_killed_with_sigkill_resumes_from_its_last_checkpoint(tmp_path: Pa
     assert final["env_steps"] >= 192 and final["update_count"] > killed_at
     updates = [json.loads(line)["update"] for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert updates[-1] == final["update_count"] and killed_at + 1 in updates
+    assert updates == sorted(set(updates)), "a resumed run must not repeat the killed run's rows"
 
 
 def test_presets_and_bad_options() -> None:
