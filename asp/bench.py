@@ -11,7 +11,7 @@ import mujoco
 import torch
 
 from asp.backends import make_backend
-from asp.scene import SceneSpec, blocks
+from asp.scene import blocks
 
 
 @dataclass(frozen=True)
@@ -92,17 +92,16 @@ def time_steps(sim: object, steps: int, device: torch.device) -> float:
     return (time.perf_counter() - t0) / steps
 
 
-def raw_mujoco_rate(spec: SceneSpec, substeps: int, steps: int) -> float:
-    """Physics steps/s of bare mj_step on one core, no asp code around it."""
-    from asp.backends.mujoco.model import build_model
-
-    m = build_model(spec)
-    d = mujoco.MjData(m)
-    mujoco.mj_forward(m, d)
-    n = steps * substeps
+def raw_mujoco_rate(sim: object, steps: int) -> float:
+    """Physics steps/s of bare mj_step on one core, no asp code around it, from world 0's current state."""
+    src = sim.datas[0]
+    d = mujoco.MjData(sim.model)
+    d.qpos[:], d.qvel[:], d.ctrl[:] = src.qpos, src.qvel, src.ctrl
+    mujoco.mj_forward(sim.model, d)
+    n = steps * sim.spec.timing.substeps
     t0 = time.perf_counter()
     for _ in range(n):
-        mujoco.mj_step(m, d)
+        mujoco.mj_step(sim.model, d)
     return n / (time.perf_counter() - t0)
 
 
@@ -139,8 +138,6 @@ def bench_steps(cfg: BenchConfig) -> list[dict[str, float | int | str]]:
     device = _resolve_device(cfg)
     spec = blocks(cfg.num_objects)
     threads = [int(x) for x in cfg.threads.split(",") if x] if cfg.backend == "mujoco" else []
-    raw_one_core = raw_mujoco_rate(spec, spec.timing.substeps, max(2, cfg.steps // 5)) \
-        if cfg.raw and cfg.backend == "mujoco" else 0.0
     rows = []
     for n in [int(x) for x in cfg.num_envs.split(",") if x]:
         for t in threads or [0]:
@@ -156,9 +153,10 @@ def bench_steps(cfg: BenchConfig) -> list[dict[str, float | int | str]]:
                 raw = raw_warp_rate(sim, cfg.steps)
                 row["raw_physics_steps_per_s"] = raw
                 row["ratio_to_raw"] = row["physics_steps_per_s"] / raw
-            elif raw_one_core:
-                row["raw_mj_step_per_s_x_threads"] = raw_one_core * sim.num_threads
-                row["ratio_to_raw"] = row["physics_steps_per_s"] / (raw_one_core * sim.num_threads)
+            elif cfg.raw and cfg.backend == "mujoco":
+                raw = raw_mujoco_rate(sim, cfg.steps) * sim.num_threads
+                row["raw_mj_step_per_s_x_threads"] = raw
+                row["ratio_to_raw"] = row["physics_steps_per_s"] / raw
             rows.append(row)
             del sim
     return rows
