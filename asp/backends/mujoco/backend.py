@@ -72,7 +72,10 @@ class MujocoBackend:
         self.pid_integral = np.zeros((num_envs, 2))
         self.obj_mask = torch.ones(num_envs, spec.num_objects, dtype=torch.bool, device=self.device)
         self._faults = np.zeros(num_envs, dtype=bool)
-        threads = num_threads or os.cpu_count() or 1
+        # One thread per 16 worlds at most: below that the GIL hand-offs of the per-substep loop
+        # cost more than a second core gives (measured on 2 cores: 8 worlds 5.6 ms on one thread,
+        # 8.2 ms on two; 32 worlds 24.8 ms and 20.3 ms).
+        threads = num_threads or max(1, min(os.cpu_count() or 1, num_envs // 16))
         self.num_threads = max(1, min(threads, num_envs))
         self._pool = ThreadPoolExecutor(self.num_threads) if self.num_threads > 1 else None
         self._chunks = np.array_split(np.arange(num_envs), self.num_threads)
