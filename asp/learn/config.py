@@ -21,6 +21,9 @@ class TrainConfig:
     """worlds played in parallel (each its own self-play episode)"""
     num_objects: int = 1
     """blocks on the table during training"""
+    lettered: bool = False
+    """lettered blocks with goals compared in full rotation (what the flip holdout asks); plain blocks
+    compare rotations up to the cube's 24 symmetries"""
     seed: int = 0
     """seed of the worlds, the game, the networks and the action sampling"""
     total_env_steps: int = 200_000

@@ -77,11 +77,11 @@ class Trainer:
         self.device = self.ctx.device or torch.device(resolve_device(cfg.backend, cfg.device))
         seed = cfg.seed + self.ctx.rank
         torch.manual_seed(cfg.seed)
-        self.sim = make_backend(cfg.backend, blocks(cfg.num_objects), num_envs=cfg.num_envs, device=self.device,
+        self.sim = make_backend(cfg.backend, blocks(cfg.num_objects, lettered=cfg.lettered), num_envs=cfg.num_envs, device=self.device,
                                 seed=seed)
         self.game_config = GameConfig(
             alice_steps=cfg.alice_steps, bob_steps_per_object=cfg.bob_steps_per_object,
-            goals_per_episode=cfg.goals_per_episode, goal=GoalConfig(symmetric=True),
+            goals_per_episode=cfg.goals_per_episode, goal=GoalConfig(symmetric=not cfg.lettered),
             reward=RewardConfig(variant=cfg.alice_reward))
         self.game = SelfPlayGame(self.sim, self.game_config, seed=seed)
         n, k = cfg.num_envs, cfg.num_objects

@@ -112,6 +112,12 @@ def test_a_run_killed_with_sigkill_resumes_from_its_last_checkpoint(tmp_path: Pa
     assert updates == sorted(set(updates)), "a resumed run must not repeat the killed run's rows"
 
 
+def test_lettered_training_compares_full_rotations() -> None:
+    plain, lettered = Trainer(tiny_config()), Trainer(tiny_config(lettered=True))
+    assert plain.game_config.goal.symmetric and not lettered.game_config.goal.symmetric
+    assert lettered.sim.spec.objects[0].lettered and not plain.sim.spec.objects[0].lettered
+
+
 def test_presets_and_bad_options() -> None:
     from asp.learn.config import parse_train_args
 
