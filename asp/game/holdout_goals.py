@@ -13,8 +13,9 @@ import numpy as np
 import torch
 
 from asp.game.holdouts import Holdout
-from asp.game.rotations import CUBE_ROTATIONS, quat_from_axis_angle, quat_from_yaw, quat_mul, quat_to_matrix
+from asp.game.rotations import CUBE_ROTATIONS
 from asp.objects import sample_placement
+from asp.quaternions import quat_from_axis_angle, quat_from_yaw, quat_mul, quat_to_matrix
 from asp.scene import SceneSpec
 
 F64 = torch.float64

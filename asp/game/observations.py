@@ -22,7 +22,8 @@ from __future__ import annotations
 import torch
 
 from asp.backends.base import Contacts, SimState
-from asp.game.rotations import quat_canonical, relative_rotation
+from asp.game.rotations import relative_rotation
+from asp.quaternions import quat_canonical
 from asp.robot.kinematics import ArmKinematics
 from asp.scene import SceneSpec
 

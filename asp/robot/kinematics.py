@@ -16,13 +16,6 @@ from asp.scene import ArmSpec, GripperSpec
 R_DOWN = ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0))
 
 
-def rot_x(angle: torch.Tensor) -> torch.Tensor:
-    """(..., 3, 3) rotations about x."""
-    c, s = torch.cos(angle), torch.sin(angle)
-    o, z = torch.ones_like(c), torch.zeros_like(c)
-    return torch.stack([o, z, z, z, c, -s, z, s, c], -1).reshape(*angle.shape, 3, 3)
-
-
 def rot_y(angle: torch.Tensor) -> torch.Tensor:
     """(..., 3, 3) rotations about y."""
     c, s = torch.cos(angle), torch.sin(angle)
@@ -35,32 +28,6 @@ def rot_z(angle: torch.Tensor) -> torch.Tensor:
     c, s = torch.cos(angle), torch.sin(angle)
     o, z = torch.ones_like(c), torch.zeros_like(c)
     return torch.stack([c, -s, z, s, c, z, z, z, o], -1).reshape(*angle.shape, 3, 3)
-
-
-def mat_to_quat(m: torch.Tensor) -> torch.Tensor:
-    """(..., 3, 3) rotation matrices to (..., 4) unit quaternions (w, x, y, z), w >= 0."""
-    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
-    q = torch.stack(
-        [
-            (1 + m00 + m11 + m22),
-            (1 + m00 - m11 - m22),
-            (1 - m00 + m11 - m22),
-            (1 - m00 - m11 + m22),
-        ],
-        -1,
-    ).clamp_min(0.0).sqrt() / 2
-    signs = torch.stack(
-        [
-            torch.ones_like(m00),
-            torch.sign(m[..., 2, 1] - m[..., 1, 2]),
-            torch.sign(m[..., 0, 2] - m[..., 2, 0]),
-            torch.sign(m[..., 1, 0] - m[..., 0, 1]),
-        ],
-        -1,
-    )
-    signs = torch.where(signs == 0, torch.ones_like(signs), signs)
-    q = q * signs
-    return q / q.norm(dim=-1, keepdim=True)
 
 
 def rotation_error(r_des: torch.Tensor, r_cur: torch.Tensor) -> torch.Tensor:

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from asp.game.goals import GoalCode, GoalConfig, all_at_goal, objects_at_goal, validate_goal
-from asp.game.rotations import quat_from_axis_angle, quat_from_yaw, quat_mul
+from asp.quaternions import quat_from_axis_angle, quat_from_yaw, quat_mul
 from asp.scene import TableSpec
 
 F64 = torch.float64

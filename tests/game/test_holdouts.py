@@ -15,15 +15,14 @@ import torch
 from asp.game.goals import GoalConfig, validate_goal
 from asp.game.holdout_goals import resting_pose, sample_goals
 from asp.game.holdouts import holdout_names, load_holdout, parse_holdout
-from asp.game.rotations import (
-    CUBE_ROTATIONS,
+from asp.game.rotations import CUBE_ROTATIONS, rotation_distance
+from asp.objects import sample_placement
+from asp.quaternions import (
     quat_from_axis_angle,
     quat_from_yaw,
     quat_mul,
     quat_to_matrix,
-    rotation_distance,
 )
-from asp.objects import sample_placement
 
 F64 = torch.float64
 GOOD = json.loads((resources.files("asp.game") / "holdouts" / "push-2.json").read_text())

@@ -16,7 +16,8 @@ from asp.game.observations import (
     ObservationBuilder,
     add_goal_features,
 )
-from asp.game.rotations import quat_angle, quat_from_yaw, rotation_distance
+from asp.game.rotations import quat_angle, rotation_distance
+from asp.quaternions import quat_from_yaw
 
 SPEC = asp.scene.blocks(num_objects=3)
 

@@ -8,17 +8,15 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from asp.game.rotations import (
-    CUBE_ROTATIONS,
+from asp.game.rotations import CUBE_ROTATIONS, quat_angle, rotation_distance
+from asp.quaternions import (
     matrix_to_quat,
-    quat_angle,
     quat_from_axis_angle,
     quat_from_yaw,
     quat_mul,
     quat_normalize,
     quat_rotate,
     quat_to_matrix,
-    rotation_distance,
 )
 
 F64 = torch.float64

@@ -27,8 +27,8 @@ from asp.backends.base import (
 )
 from asp.backends.initial import initial_state
 from asp.backends.mujoco.model import ROBOT_GROUP, build_model, model_index
+from asp.quaternions import matrix_to_quat, quat_conj, quat_rotate
 from asp.robot.controller import ControlTargets, TCPController
-from asp.robot.kinematics import mat_to_quat
 from asp.scene import SceneSpec
 
 MAX_SPEED = 50.0
@@ -57,13 +57,6 @@ def _gripper_pid(
     i = wp.clamp(integral[w, f] + err * dt, -ilimit, ilimit)
     integral[w, f] = i
     ctrl[w, cadr[f]] = wp.clamp(kp * err + ki * i - kd * qvel[w, vadr[f]], -flimit, flimit)
-
-
-def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Rotate vectors v (..., 3) by unit quaternions q (..., 4, wxyz)."""
-    w, u = q[..., :1], q[..., 1:]
-    t = 2 * torch.linalg.cross(u, v)
-    return v + w * t + torch.linalg.cross(u, t)
 
 
 class WarpBackend:
@@ -232,7 +225,7 @@ class WarpBackend:
         f32 = torch.float32
         quat = s.obj_quat.to(f32)
         quat = quat / quat.norm(dim=-1, keepdim=True)
-        local_w = quat_rotate(quat * torch.tensor([1.0, -1, -1, -1], device=self.device), s.obj_angvel.to(f32))
+        local_w = quat_rotate(quat_conj(quat), s.obj_angvel.to(f32))
         rows = ids[:, None]
         self.qpos[rows, self._arm_q] = s.arm_qpos.to(f32)
         self.qvel[rows, self._arm_v] = s.arm_qvel.to(f32)
@@ -280,7 +273,7 @@ class WarpBackend:
     def tcp_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
         """TCP position (N, 3) and quaternion (N, 4, wxyz) from the TCP site."""
         sid = self.idx.tcp_site
-        return self.site_xpos[:, sid].clone(), mat_to_quat(self.site_xmat[:, sid])
+        return self.site_xpos[:, sid].clone(), matrix_to_quat(self.site_xmat[:, sid])
 
     def _context(self, goal: bool) -> object:
         key = "goal" if goal else "views"
