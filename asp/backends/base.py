@@ -56,14 +56,6 @@ class SimState:
         """A deep copy, safe against later in-place writes."""
         return SimState(**{f.name: getattr(self, f.name).clone() for f in fields(self)})
 
-    def replace_envs(self, env_ids: torch.Tensor, other: SimState) -> SimState:
-        """A copy with the given envs' rows taken from `other` (a sub-batch of len(env_ids))."""
-        out = {}
-        for f in fields(self):
-            t = getattr(self, f.name).clone()
-            t[env_ids] = getattr(other, f.name).to(t.device, t.dtype)
-            out[f.name] = t
-        return SimState(**out)
 
 
 def state_shapes(num_envs: int, num_objects: int) -> dict[str, tuple[int, ...]]:

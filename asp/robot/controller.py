@@ -6,6 +6,7 @@ and only servos its joints to the returned targets.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -22,6 +23,15 @@ class ControlTargets:
     tcp_target_rot: torch.Tensor
     gripper_target: torch.Tensor
     arm_target: torch.Tensor
+
+    def replace_envs(self, env_ids: torch.Tensor, new: ControlTargets) -> ControlTargets:
+        """A copy with the rows env_ids taken from `new` (a sub-batch of len(env_ids)), as set_state needs."""
+        fields = {}
+        for f in dataclasses.fields(self):
+            t = getattr(self, f.name).clone()
+            t[env_ids] = getattr(new, f.name).to(t.device, t.dtype)
+            fields[f.name] = t
+        return ControlTargets(**fields)
 
 
 class TCPController:

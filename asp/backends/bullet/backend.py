@@ -88,14 +88,6 @@ class BulletBackend:
         self.set_state(initial_state(self.controller, self.rng, ids.numel()), ids)
         return self.get_state()
 
-    def _set_targets(self, ids: torch.Tensor, new: ControlTargets) -> None:
-        fields = {}
-        for name in ("tcp_target_pos", "tcp_target_rot", "gripper_target", "arm_target"):
-            t = getattr(self.targets, name).clone()
-            t[ids] = getattr(new, name).to(t.device, t.dtype)
-            fields[name] = t
-        self.targets = ControlTargets(**fields)
-
     def get_state(self) -> SimState:
         """A float64 snapshot of every world."""
         s = self.worlds.get()
@@ -119,7 +111,7 @@ class BulletBackend:
         self.worlds.set(ids_np, arrays, state.arm_target.detach().double().cpu().numpy())
         self._faults[ids_np] = False
         self.obj_mask[ids] = state.obj_mask.to(self.device)
-        self._set_targets(ids, ControlTargets(
+        self.targets = self.targets.replace_envs(ids, ControlTargets(
             state.tcp_target_pos, state.tcp_target_rot, state.gripper_target, state.arm_target))
 
     # -- sensing --------------------------------------------------------------------------

@@ -128,15 +128,6 @@ class MujocoBackend:
         self.set_state(initial_state(self.controller, self.rng, ids.numel()), ids)
         return self.get_state()
 
-    def _set_targets(self, ids: torch.Tensor, new: ControlTargets) -> None:
-        old = self.targets
-        fields = {}
-        for name in ("tcp_target_pos", "tcp_target_rot", "gripper_target", "arm_target"):
-            t = getattr(old, name).clone()
-            t[ids] = getattr(new, name).to(t.device, t.dtype)
-            fields[name] = t
-        self.targets = ControlTargets(**fields)
-
     def get_state(self) -> SimState:
         """A float64 snapshot of every world; restoring it and replaying the same actions is deterministic."""
         ix = self.idx
@@ -199,7 +190,7 @@ class MujocoBackend:
             self.pid_integral[e] = s["pid_integral"][j]
             self._faults[e] = False
         self.obj_mask[ids] = state.obj_mask.to(self.device)
-        self._set_targets(ids, ControlTargets(
+        self.targets = self.targets.replace_envs(ids, ControlTargets(
             state.tcp_target_pos, state.tcp_target_rot, state.gripper_target, state.arm_target))
 
     # -- sensing --------------------------------------------------------------------------

@@ -239,13 +239,8 @@ class WarpBackend:
         self.pid_integral[ids] = s.pid_integral.to(f32)
         self.obj_mask[ids] = s.obj_mask
         self._faults[ids] = False
-        new = ControlTargets(s.tcp_target_pos, s.tcp_target_rot, s.gripper_target, s.arm_target)
-        fields = {}
-        for name in ("tcp_target_pos", "tcp_target_rot", "gripper_target", "arm_target"):
-            t = getattr(self.targets, name).clone()
-            t[ids] = getattr(new, name).to(t.dtype)
-            fields[name] = t
-        self.targets = ControlTargets(**fields)
+        self.targets = self.targets.replace_envs(
+            ids, ControlTargets(s.tcp_target_pos, s.tcp_target_rot, s.gripper_target, s.arm_target))
         mjw.forward(self.m, self.d)
 
     # -- sensing --------------------------------------------------------------------------
