@@ -93,23 +93,6 @@ def _place(state: SimState, env: int, xy: list[tuple[float, float]], spec: Scene
         state.obj_quat[env, k] = torch.tensor([1.0, 0.0, 0.0, 0.0])
 
 
-def _push(spec: SceneSpec, tcp: torch.Tensor, obj: torch.Tensor) -> list[torch.Tensor]:
-    """Push a block 10 cm along +y with the closed fingers' flat side, starting just short of it.
-
-    A cube with friction 1 pushed by a full face is on the edge of tipping, so the push is slow
-    (5 cm/s) and starts 1.4 cm away: a hard impact makes the outcome hang on rounding.
-    """
-    d = torch.tensor([[0.0, 1.0, 0.0]])
-    behind = obj - d * (spec.objects[0].half_size[1] + PUSH_GAP)
-    dist = PUSH_DISTANCE + PUSH_GAP - spec.gripper.finger_half[1]
-    steps = int(dist / (spec.control.pos_step * PUSH_SPEED)) + 2
-    up = torch.tensor([[0.0, 0.0, 0.1]])
-    return scripted.waypoint_actions(spec, tcp, [
-        scripted.Waypoint(behind + up, 1.0, 14), scripted.Waypoint(behind, 1.0, 12, 0.5),
-        scripted.Waypoint(behind + d * dist, 1.0, steps, PUSH_SPEED), scripted.Waypoint(behind + d * dist, 1.0, 10),
-    ])
-
-
 def plan(spec: SceneSpec) -> Plan:
     """The five scenarios' start state (one world each) and open-loop actions."""
     state = initial_state(TCPController(spec), np.random.default_rng(0), len(SCENARIOS))
@@ -131,7 +114,8 @@ def plan(spec: SceneSpec) -> Plan:
     grip = scripted.waypoint_actions(spec, tcp, [
         scripted.Waypoint(tcp, 1.0, GRIP_STEPS), scripted.Waypoint(tcp, -1.0, GRIP_STEPS)])
     tcp, obj = one(2)
-    push = _push(spec, tcp, obj[:, 0])
+    push = scripted.push(spec, tcp, obj[:, 0], torch.tensor([[0.0, 1.0, 0.0]]), PUSH_DISTANCE, gap=PUSH_GAP,
+                         speed=PUSH_SPEED, hold_steps=10)
     tcp, obj = one(3)
     lift = scripted.pick_and_lift(spec, tcp, obj[:, 0], lift=0.15, hold_steps=10)
     tcp, obj = one(4)

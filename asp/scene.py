@@ -33,6 +33,22 @@ FACE_MARK_COLOURS: tuple[tuple[float, float, float, float], ...] = (
 )
 
 
+def face_marks(half: float) -> list[tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]]:
+    """(position, half-size, rgba) of the six off-centre face marks of a lettered cube of half-size `half`.
+
+    Off-centre, so that a face's turn shows too; one layout for every engine's model.
+    """
+    marks = []
+    for face in range(6):
+        axis, sign = face // 2, 1.0 - 2.0 * (face % 2)
+        u, v = (axis + 1) % 3, (axis + 2) % 3
+        pos, size = [0.0] * 3, [0.0] * 3
+        pos[axis], pos[u] = sign * (half + 0.0005), 0.35 * half
+        size[axis], size[u], size[v] = 0.001, 0.45 * half, 0.75 * half
+        marks.append((tuple(pos), tuple(size), FACE_MARK_COLOURS[face]))
+    return marks
+
+
 @dataclass(frozen=True)
 class TableSpec:
     """The table top and the placement area on it, in the world frame (z up, metres)."""

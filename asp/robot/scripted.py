@@ -56,18 +56,23 @@ def pick_and_lift(
 
 
 def push(
-    spec: SceneSpec, start: torch.Tensor, obj_pos: torch.Tensor, direction: torch.Tensor, distance: float
+    spec: SceneSpec, start: torch.Tensor, obj_pos: torch.Tensor, direction: torch.Tensor, distance: float,
+    gap: float = 0.03, speed: float = 0.25, hold_steps: int = 15,
 ) -> list[torch.Tensor]:
-    """Lower the closed gripper behind a block and push it `distance` metres along `direction`."""
+    """Lower the closed gripper `gap` metres behind a block and push it `distance` metres along `direction`.
+
+    `speed` scales the TCP step while pushing: a cube pushed on a full face is close to tipping, so
+    a slow, short approach keeps the outcome from hanging on the impact.
+    """
     d = direction.float() / direction.float().norm(dim=-1, keepdim=True)
-    behind = obj_pos.float() - d * (spec.objects[0].half_size[0] + 0.03)
+    behind = obj_pos.float() - d * (spec.objects[0].half_size[0] + gap)
     behind[:, 2] = obj_pos[:, 2]
     above = behind.clone()
     above[:, 2] += 0.1
-    end = behind + d * distance
-    slow = 0.25
-    push_steps = int(distance / (spec.control.pos_step * slow)) + 2
+    travel = distance + gap - spec.gripper.finger_half[1]
+    end = behind + d * travel
+    push_steps = int(travel / (spec.control.pos_step * speed)) + 2
     return waypoint_actions(spec, start, [
-        Waypoint(above, 1.0, 14), Waypoint(behind, 1.0, 12, 0.5), Waypoint(end, 1.0, push_steps, slow),
-        Waypoint(end, 1.0, 15),
+        Waypoint(above, 1.0, 14), Waypoint(behind, 1.0, 12, 0.5), Waypoint(end, 1.0, push_steps, speed),
+        Waypoint(end, 1.0, hold_steps),
     ])

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
-from asp.scene import FACE_MARK_COLOURS, ObjectSpec, SceneSpec
+from asp.scene import ObjectSpec, SceneSpec, face_marks
 
 # Collision classes (the mujoco model's bits); MASKS says which classes each one touches.
 TABLE, OBJECT, ARM, GRIPPER = 1, 2, 4, 8
@@ -239,17 +239,8 @@ def _static_box(cid: int, half: tuple[float, ...], pos: tuple[float, ...], rgba:
 
 
 def _face_marks(obj: ObjectSpec) -> list[Part]:
-    """One off-centre coloured mark per face, as the mujoco model's lettered blocks."""
-    h = obj.half_size[0]
-    marks = []
-    for face in range(6):
-        axis, sign = face // 2, 1.0 - 2.0 * (face % 2)
-        u, v = (axis + 1) % 3, (axis + 2) % 3
-        pos, size = np.zeros(3), np.zeros(3)
-        pos[axis], pos[u] = sign * (h + 0.0005), 0.35 * h
-        size[axis], size[u], size[v] = 0.001, 0.45 * h, 0.75 * h
-        marks.append(Part(pb.GEOM_BOX, tuple(size), 0.0, tuple(pos), rgba=FACE_MARK_COLOURS[face]))
-    return marks
+    """The scene's face marks, as in the mujoco model's lettered blocks."""
+    return [Part(pb.GEOM_BOX, size, 0.0, pos, rgba=rgba) for pos, size, rgba in face_marks(obj.half_size[0])]
 
 
 def object_shapes(cid: int, obj: ObjectSpec) -> tuple[int, int]:

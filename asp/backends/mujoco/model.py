@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from asp.scene import FACE_MARK_COLOURS, CameraSpec, ObjectSpec, SceneSpec
+from asp.scene import CameraSpec, ObjectSpec, SceneSpec, face_marks
 
 # Collision bits: (contype & other.conaffinity) or (other.contype & conaffinity) collides.
 TABLE, OBJECT, ARM, GRIPPER = 1, 2, 4, 8
@@ -45,18 +45,10 @@ def _add_camera(body: mujoco.MjsBody, cam: CameraSpec) -> None:
 
 
 def _add_face_marks(body: mujoco.MjsBody, obj: ObjectSpec) -> None:
-    """One off-centre coloured mark per face, so every face and its turn can be told apart."""
-    h = obj.half_size[0]
-    for face in range(6):
-        axis, sign = face // 2, 1.0 - 2.0 * (face % 2)
-        u, v = (axis + 1) % 3, (axis + 2) % 3
-        pos, size = np.zeros(3), np.zeros(3)
-        pos[axis], pos[u] = sign * (h + 0.0005), 0.35 * h
-        size[axis], size[u], size[v] = 0.001, 0.45 * h, 0.75 * h
-        body.add_geom(
-            type=GEOM.mjGEOM_BOX, pos=pos, size=size, rgba=FACE_MARK_COLOURS[face],
-            contype=0, conaffinity=0, density=0.0, group=1,
-        )
+    """The scene's face marks as visual-only boxes (group 1), so every face and its turn can be told apart."""
+    for pos, size, rgba in face_marks(obj.half_size[0]):
+        body.add_geom(type=GEOM.mjGEOM_BOX, pos=pos, size=size, rgba=rgba, contype=0, conaffinity=0,
+                      density=0.0, group=1)
 
 
 def build_spec(spec: SceneSpec) -> mujoco.MjSpec:
