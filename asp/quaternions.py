@@ -26,7 +26,7 @@ def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 def quat_conj(q: torch.Tensor) -> torch.Tensor:
     """Conjugate (the inverse of a unit quaternion) of (..., 4)."""
-    return q * torch.tensor([1.0, -1.0, -1.0, -1.0], dtype=q.dtype, device=q.device)
+    return torch.cat([q[..., :1], -q[..., 1:]], -1)
 
 
 def quat_normalize(q: torch.Tensor) -> torch.Tensor:

@@ -6,6 +6,8 @@ the table -> invalid; valid but an object outside the placement area -> out-of-z
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import NamedTuple
@@ -74,10 +76,19 @@ def all_at_goal(at_goal: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return (at_goal | ~mask).all(-1)
 
 
+def _constant(values: Sequence[float], like: torch.Tensor) -> torch.Tensor:
+    """A scene constant as a tensor beside `like`, made once per device and dtype (no copy every step)."""
+    return _cached_constant(tuple(float(v) for v in values), like.dtype, like.device)
+
+
+@functools.cache
+def _cached_constant(values: tuple[float, ...], dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    return torch.as_tensor(values, dtype=dtype, device=device)
+
+
 def off_table(obj_pos: torch.Tensor, mask: torch.Tensor, table: TableSpec, cfg: GoalConfig) -> torch.Tensor:
     """(N, K) bool: real objects below 0.75 of the table height or outside the table top's x/y."""
-    low = torch.as_tensor(table.top_low, dtype=obj_pos.dtype, device=obj_pos.device)
-    high = torch.as_tensor(table.top_high, dtype=obj_pos.dtype, device=obj_pos.device)
+    low, high = _constant(table.top_low, obj_pos), _constant(table.top_high, obj_pos)
     xy = obj_pos[..., :2]
     out = (obj_pos[..., 2] < cfg.off_table_height * table.height) | ((xy < low) | (xy > high)).any(-1)
     return out & mask
@@ -85,8 +96,8 @@ def off_table(obj_pos: torch.Tensor, mask: torch.Tensor, table: TableSpec, cfg: 
 
 def outside_area(obj_pos: torch.Tensor, mask: torch.Tensor, table: TableSpec, cfg: GoalConfig) -> torch.Tensor:
     """(N, K) bool: real objects whose centre lies outside the 3-D placement area (plus margin)."""
-    low = torch.as_tensor(table.area_low, dtype=obj_pos.dtype, device=obj_pos.device) - cfg.zone_margin
-    high = torch.as_tensor(table.area_high, dtype=obj_pos.dtype, device=obj_pos.device) + cfg.zone_margin
+    low = _constant(table.area_low, obj_pos) - cfg.zone_margin
+    high = _constant(table.area_high, obj_pos) + cfg.zone_margin
     return ((obj_pos < low) | (obj_pos > high)).any(-1) & mask
 
 

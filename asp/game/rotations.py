@@ -7,6 +7,7 @@ any multiple of 90 degrees about its axes.
 
 from __future__ import annotations
 
+import functools
 import itertools
 
 import torch
@@ -31,6 +32,12 @@ CUBE_ROTATIONS: torch.Tensor = matrix_to_quat(_cube_rotation_matrices())
 """float64 (24, 4): the proper rotations of a cube as unit quaternions (w >= 0), identity first."""
 
 
+@functools.cache
+def _cube_rotations_inverse(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """The conjugates of CUBE_ROTATIONS on a device, made once instead of copied at every step."""
+    return quat_conj(CUBE_ROTATIONS.to(device, dtype))
+
+
 def quat_angle(q: torch.Tensor) -> torch.Tensor:
     """Rotation angle in [0, pi] of unit quaternions (...): 2 acos|w|, computed stably by atan2."""
     return 2 * torch.atan2(q[..., 1:].norm(dim=-1), q[..., 0].abs())
@@ -43,8 +50,7 @@ def relative_rotation(q_a: torch.Tensor, q_b: torch.Tensor, symmetric: bool = Fa
     """
     rel = quat_mul(quat_conj(q_a), q_b)
     if symmetric:
-        sym = CUBE_ROTATIONS.to(rel.device, rel.dtype)
-        cands = quat_mul(quat_conj(sym), rel.unsqueeze(-2))
+        cands = quat_mul(_cube_rotations_inverse(rel.dtype, rel.device), rel.unsqueeze(-2))
         best = cands[..., 0].abs().argmax(-1)
         rel = torch.gather(cands, -2, best[..., None, None].expand(*best.shape, 1, 4)).squeeze(-2)
     return quat_canonical(rel)

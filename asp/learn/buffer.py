@@ -17,7 +17,7 @@ from torch import Tensor
 
 from asp.game.observations import Obs
 from asp.learn.networks import AgentState
-from asp.learn.storage import RolloutStorage
+from asp.learn.storage import RolloutStorage, obs_buffers
 
 
 class RoleBuffer:
@@ -31,11 +31,7 @@ class RoleBuffer:
         self.dims = (robot_dim, num_objects, object_dim)
         self.device = device
         c, n, dev = self.cap, num_envs, device
-        self.obs: Obs = {
-            "robot": torch.zeros(c, n, robot_dim, device=dev),
-            "objects": torch.zeros(c, n, num_objects, object_dim, device=dev),
-            "obj_mask": torch.zeros(c, n, num_objects, dtype=torch.bool, device=dev),
-        }
+        self.obs: Obs = obs_buffers(c, n, robot_dim, num_objects, object_dim, dev)
         self.actions = torch.zeros(c, n, 6, dtype=torch.long, device=dev)
         self.logp = torch.zeros(c, n, device=dev)
         self.values = torch.zeros(c, n, device=dev)

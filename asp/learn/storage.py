@@ -45,8 +45,9 @@ class Minibatch:
     """steps that advance the LSTM when replayed (None: every step, for sequences with no holes)"""
 
 
-def _obs_buffers(num_steps: int, num_envs: int, robot_dim: int, num_objects: int,
+def obs_buffers(num_steps: int, num_envs: int, robot_dim: int, num_objects: int,
                  object_dim: int, device: torch.device) -> Obs:
+    """Zeroed (T, N, ...) observation buffers of the layout every learner storage keeps."""
     return {
         "robot": torch.zeros(num_steps, num_envs, robot_dim, device=device),
         "objects": torch.zeros(num_steps, num_envs, num_objects, object_dim, device=device),
@@ -75,7 +76,7 @@ class RolloutStorage:
         self.num_envs = num_envs
         self.device = torch.device(device)
         t, n, dev = num_steps, num_envs, self.device
-        self.obs = _obs_buffers(t, n, robot_dim, num_objects, object_dim, dev)
+        self.obs = obs_buffers(t, n, robot_dim, num_objects, object_dim, dev)
         self.actions = torch.zeros(t, n, action_dims, dtype=torch.long, device=dev)
         self.logp = torch.zeros(t, n, device=dev)
         self.values = torch.zeros(t, n, device=dev)
@@ -247,7 +248,7 @@ class DemoStorage:
         first = trajectories[0]
         dev = first["actions"].device
         num = len(trajectories)
-        obs = _obs_buffers(length, num, first["robot"].shape[-1], k, first["objects"].shape[-1],
+        obs = obs_buffers(length, num, first["robot"].shape[-1], k, first["objects"].shape[-1],
                            dev)
         actions = torch.zeros(length, num, first["actions"].shape[-1], dtype=torch.long,
                               device=dev)

@@ -177,7 +177,7 @@ class Trainer:
         self.pending_goal = (self.pending_goal | info.goal_set) & ~info.alice_reward_ready
         if cfg.abc:
             self._add_demos(nz(demo & self.current[ALICE] & (alice.pos >= cfg.alice_steps)))
-        over = info.episode_end | info.faulted
+        over = info.episode_end  # a faulted world's episode ends too
         for role, buf in ((ALICE, alice), (BOB, bob)):
             ids = nz(over & self.current[role])
             buf.end_turn(ids)

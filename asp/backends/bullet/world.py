@@ -96,18 +96,20 @@ class BulletWorld:
         cid, robot, g = self.cid, self.w.robot, self.spec.gripper
         dt = self.spec.timing.timestep
         self.servo(arm_target)
-        target = np.full(2, grip)
-        integral = self.integral
+        # The PID on Python floats, as in the mujoco backend: numpy on 2-element arrays cost three times more.
+        target = float(grip)
+        ia, ib = self.integral.tolist()
         for _ in range(self.spec.timing.substeps):
             (q0, v0, *_), (q1, v1, *_) = pb.getJointStates(robot, self.finger_joints, physicsClientId=cid)
-            force, integral = pid_force(np.array([q0, q1]), np.array([v0, v1]), target, integral, dt, g)
-            pb.setJointMotorControlArray(robot, self.finger_joints, pb.TORQUE_CONTROL, forces=force.tolist(),
+            fa, ia = pid_force(q0, v0, target, ia, dt, g)
+            fb, ib = pid_force(q1, v1, target, ib, dt, g)
+            pb.setJointMotorControlArray(robot, self.finger_joints, pb.TORQUE_CONTROL, forces=[fa, fb],
                                          physicsClientId=cid)
             for body, weight in zip(self.objects, self.weights, strict=True):
                 com = pb.getBasePositionAndOrientation(body, physicsClientId=cid)[0]
                 pb.applyExternalForce(body, -1, weight, com, pb.WORLD_FRAME, physicsClientId=cid)
             pb.stepSimulation(physicsClientId=cid)
-        self.integral = integral
+        self.integral = np.array([ia, ib])
         if not self._stable():
             self.fault = True
 

@@ -80,6 +80,12 @@ class MujocoBackend:
         self._pool = ThreadPoolExecutor(self.num_threads) if self.num_threads > 1 else None
         self._chunks = np.array_split(np.arange(num_envs), self.num_threads)
         self._renderer: mujoco.Renderer | None = None
+        # Which object owns each geom, and which finger (0 left, 1 right): -1 for none.
+        self._geom_owner = np.full(self.model.ngeom, -1)
+        self._geom_owner[self.idx.obj_geom] = np.arange(spec.num_objects)
+        self._geom_side = np.full(self.model.ngeom, -1)
+        self._geom_side[self.idx.finger_geoms[0]] = 0
+        self._geom_side[self.idx.finger_geoms[1]] = 1
         self.reset()
 
     # -- stepping -------------------------------------------------------------------------
@@ -198,11 +204,7 @@ class MujocoBackend:
     def contacts(self) -> Contacts:
         """Object-finger and object-table contacts from each world's contact list."""
         ix, k = self.idx, self.spec.num_objects
-        owner = np.full(self.model.ngeom, -1)
-        owner[ix.obj_geom] = np.arange(k)
-        side = np.full(self.model.ngeom, -1)
-        side[ix.finger_geoms[0]] = 0
-        side[ix.finger_geoms[1]] = 1
+        owner, side = self._geom_owner, self._geom_side
         grip = np.zeros((self.num_envs, k, 2), dtype=bool)
         table = np.zeros((self.num_envs, k), dtype=bool)
         for e, d in enumerate(self.datas):
