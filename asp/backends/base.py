@@ -14,6 +14,11 @@ import torch
 from asp.scene import SceneSpec
 
 ACTION_DIM = 6
+MAX_SPEED = 50.0
+"""m/s or rad/s: a world moving faster than this is unstable and reported by faults()"""
+ENGINE_FIELDS = ("arm_qpos", "arm_qvel", "finger_qpos", "finger_qvel", "obj_pos", "obj_quat", "obj_linvel",
+                 "obj_angvel", "pid_integral")
+"""SimState fields a CPU engine keeps per world (the rest is the controller's targets and the mask)"""
 
 
 @dataclass(frozen=True)

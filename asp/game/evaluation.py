@@ -81,10 +81,6 @@ class HoldoutGame:
         self._counts = torch.zeros(len(_COUNTERS), dtype=torch.float64, device=dev)
         self.reset()
 
-    def seed(self, seed: int) -> None:
-        """Restart the generator behind initial states and goals."""
-        self.world.seed(seed)
-
     def reset(self, env_ids: torch.Tensor | None = None) -> None:
         """Start new episodes (fresh s0 and a first goal) in env_ids (default: every env)."""
         ids = torch.arange(self.num_envs, device=self.device) if env_ids is None else env_ids.to(self.device)

@@ -52,10 +52,6 @@ class World:
         self.builder = ObservationBuilder(sim.spec, self.device)
         self.rng = np.random.default_rng(seed)
 
-    def seed(self, seed: int) -> None:
-        """Restart the generator behind initial states and sampled goals."""
-        self.rng = np.random.default_rng(seed)
-
     def sample_initial(self, n: int) -> SimState:
         """n fresh initial states (robot at home, objects apart on the table)."""
         return initial_state(self.controller, self.rng, n)

@@ -6,8 +6,6 @@ where the TCP is for given joint angles, on any engine and device.
 
 from __future__ import annotations
 
-import math
-
 import torch
 
 from asp.scene import ArmSpec, GripperSpec
@@ -148,8 +146,3 @@ def home_qpos(arm: ArmSpec, gripper: GripperSpec, home_pos: tuple[float, float, 
     if err > 1e-5 or rotation_error(rot, r).norm().item() > 1e-5:
         raise ValueError(f"home pose {home_pos} is out of the arm's reach (error {err:.4f} m)")
     return q[0]
-
-
-def wrap_angle(x: torch.Tensor) -> torch.Tensor:
-    """Angles wrapped to [-pi, pi)."""
-    return torch.remainder(x + math.pi, 2 * math.pi) - math.pi

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from asp.backends.base import (
+    ENGINE_FIELDS,
     Contacts,
     SimState,
     check_action,
@@ -23,9 +24,6 @@ from asp.backends.bullet.worlds import LocalWorlds, ProcessWorlds
 from asp.backends.initial import initial_state
 from asp.robot.controller import ControlTargets, TCPController
 from asp.scene import SceneSpec
-
-STATE_ARRAYS = ("arm_qpos", "arm_qvel", "finger_qpos", "finger_qvel", "obj_pos", "obj_quat",
-                "obj_linvel", "obj_angvel", "pid_integral")
 
 
 class BulletBackend:
@@ -93,7 +91,7 @@ class BulletBackend:
         s = self.worlds.get()
         c = self.targets
         return SimState(
-            **{k: self._t(s[k]) for k in STATE_ARRAYS},
+            **{k: self._t(s[k]) for k in ENGINE_FIELDS},
             obj_mask=self.obj_mask.clone(),
             tcp_target_pos=c.tcp_target_pos.double().clone(),
             tcp_target_rot=c.tcp_target_rot.double().clone(),
@@ -106,7 +104,7 @@ class BulletBackend:
         ids = check_env_ids(env_ids, self.num_envs, self.device)
         state = state_subset(state, ids, self.num_envs)
         check_state(state, ids.numel(), self.spec.num_objects)
-        arrays = {k: getattr(state, k).detach().double().cpu().numpy() for k in STATE_ARRAYS}
+        arrays = {k: getattr(state, k).detach().double().cpu().numpy() for k in ENGINE_FIELDS}
         ids_np = ids.cpu().numpy()
         self.worlds.set(ids_np, arrays, state.arm_target.detach().double().cpu().numpy())
         self._faults[ids_np] = False

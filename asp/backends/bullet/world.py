@@ -12,6 +12,7 @@ import weakref
 import numpy as np
 import pybullet as pb
 
+from asp.backends.base import MAX_SPEED
 from asp.backends.bullet.model import (
     ARM_JOINTS,
     FINGER_JOINTS,
@@ -25,7 +26,6 @@ from asp.robot.gripper import pid_force
 from asp.scene import CameraSpec, SceneSpec
 
 GRAVITY = 9.81
-MAX_SPEED = 50.0  # m/s or rad/s: anything faster is an unstable world
 CONTACT_DISTANCE = 5e-4  # manifold points farther apart than this are not touching
 NEAR, FAR = 0.01, 5.0
 

@@ -27,10 +27,6 @@ class LocalWorlds:
         """Step every world; bool (n,) faults since their last set."""
         for w, a, g in zip(self.worlds, arm_target, grip, strict=True):
             w.step(a, float(g))
-        return self.faults()
-
-    def faults(self) -> np.ndarray:
-        """bool (n,)."""
         return np.array([w.fault for w in self.worlds], dtype=bool)
 
     def get(self) -> dict[str, np.ndarray]:
@@ -115,10 +111,6 @@ class ProcessWorlds:
     def step(self, arm_target: np.ndarray, grip: np.ndarray) -> np.ndarray:
         """Step every chunk in parallel; bool (n,) faults."""
         return np.concatenate(self._call("step", [(arm_target[c], grip[c]) for c in self.chunks]))
-
-    def faults(self) -> np.ndarray:
-        """bool (n,)."""
-        return np.concatenate(self._all("faults"))
 
     def get(self) -> dict[str, np.ndarray]:
         """Every world's state, stacked along a leading axis."""

@@ -14,6 +14,8 @@ import numpy as np
 import torch
 
 from asp.backends.base import (
+    ENGINE_FIELDS,
+    MAX_SPEED,
     Contacts,
     SimState,
     check_action,
@@ -27,8 +29,6 @@ from asp.backends.mujoco.model import ROBOT_GROUP, build_model, model_index
 from asp.robot.controller import ControlTargets, TCPController
 from asp.robot.gripper import pid_force
 from asp.scene import SceneSpec
-
-MAX_SPEED = 50.0  # m/s or rad/s: anything faster is an unstable world
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -172,9 +172,7 @@ class MujocoBackend:
         state = state_subset(state, ids, self.num_envs)
         check_state(state, ids.numel(), self.spec.num_objects)
         ix = self.idx
-        s = {f: getattr(state, f).detach().double().cpu().numpy() for f in (
-            "arm_qpos", "arm_qvel", "finger_qpos", "finger_qvel", "obj_pos", "obj_quat",
-            "obj_linvel", "obj_angvel", "pid_integral")}
+        s = {f: getattr(state, f).detach().double().cpu().numpy() for f in ENGINE_FIELDS}
         quat = s["obj_quat"] / np.linalg.norm(s["obj_quat"], axis=-1, keepdims=True)
         local_w = quat_rotate(quat_conj(quat), s["obj_angvel"])
         for j, e in enumerate(ids.tolist()):

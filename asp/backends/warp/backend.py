@@ -17,6 +17,7 @@ import torch
 import warp as wp
 
 from asp.backends.base import (
+    MAX_SPEED,
     Contacts,
     SimState,
     check_action,
@@ -30,8 +31,6 @@ from asp.backends.mujoco.model import ROBOT_GROUP, build_model, model_index
 from asp.quaternions import matrix_to_quat, quat_conj, quat_rotate
 from asp.robot.controller import ControlTargets, TCPController
 from asp.scene import SceneSpec
-
-MAX_SPEED = 50.0
 
 
 @wp.kernel
