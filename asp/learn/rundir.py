@@ -1,0 +1,142 @@
+"""One run owns its run directory: refuse a used one, hold a lock for the whole run, write files atomically."""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+LOCK = ".lock"
+CHECKPOINT = "checkpoint.pt"
+RUN_FILES = ("checkpoint.pt", "config.json", "metrics.jsonl", "metrics.bad.jsonl", "tb")
+"""what a training run writes: what --force clears before a new run starts in a used directory"""
+TMP_SUFFIX = ".tmp"
+
+
+def fsync_dir(path: Path) -> None:
+    """Make a rename inside `path` durable (the rename lives in the directory's own entry table)."""
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_open(path: Path, mode: str = "wb") -> Iterator[IO[Any]]:
+    """A file that replaces `path` only when the block succeeds: a crash or error leaves the old file intact.
+
+    The temporary file is unique (two writers never share it), fsynced before the rename, and the
+    directory is fsynced after it.
+    """
+    if mode not in ("wb", "w"):
+        raise ValueError(f"atomic_open writes whole files: mode must be 'wb' or 'w', got {mode!r}")
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
+    try:
+        with os.fdopen(fd, mode) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    fsync_dir(path.parent)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Replace `path` by `text` atomically (see atomic_open)."""
+    with atomic_open(path, "w") as f:
+        f.write(text)
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Replace `path` by `data` atomically (see atomic_open)."""
+    with atomic_open(path, "wb") as f:
+        f.write(data)
+
+
+def _contents(path: Path) -> list[str]:
+    return sorted(p.name for p in path.iterdir() if p.name != LOCK)
+
+
+def _lock(path: Path) -> IO[str]:
+    """The run directory's lock file, held exclusively (fails at once if another process holds it)."""
+    f = open(path / LOCK, "a+")  # noqa: SIM115
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        holder = f.read().strip() or "unknown"
+        f.close()
+        raise ValueError(f"another run holds {path / LOCK} (pid {holder}); wait for it to end or choose "
+                         f"another --run-dir") from None
+    f.seek(0)
+    f.truncate()
+    f.write(f"{os.getpid()}\n")
+    f.flush()
+    return f
+
+
+def _clear(path: Path) -> None:
+    """Remove what an earlier run wrote here (--force), and its leftover temporary files."""
+    for name in _contents(path):
+        p = path / name
+        if name in RUN_FILES or (name.startswith(".") and name.endswith(TMP_SUFFIX)):
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+
+
+@contextlib.contextmanager
+def claim_run_dir(path: Path, resume: bool = False, force: bool = False) -> Iterator[Path]:
+    """Own `path` for the whole block: refuse a used directory unless resuming or forced, and lock it.
+
+    A new run needs a missing or empty directory; `force` clears an earlier run's files first,
+    `resume` needs an existing one. A directory this call made is removed again if the block
+    raises before a checkpoint was written, so a failed start leaves nothing half made.
+    """
+    path = Path(path)
+    if resume and force:
+        raise ValueError("--resume and --force exclude each other: resume continues a run, force replaces it")
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"run directory {path} is a file, not a directory")
+    if resume and not path.is_dir():
+        raise FileNotFoundError(f"--resume {path}: no such run directory")
+    made = not path.exists()
+    path.mkdir(parents=True, exist_ok=True)
+    try:
+        lock = _lock(path)
+    except BaseException:
+        if made:
+            shutil.rmtree(path, ignore_errors=True)
+        raise
+    try:
+        used = _contents(path)
+        if used and not resume and not force:
+            raise ValueError(f"run directory {path} is not empty (it holds {', '.join(used[:5])}"
+                             f"{', ...' if len(used) > 5 else ''}); pass --resume {path} to continue that run, "
+                             f"--force to replace it, or choose another --run-dir")
+        if force:
+            _clear(path)
+        fresh = made or not used or force
+        try:
+            yield path
+        except BaseException:
+            if fresh and not (path / CHECKPOINT).exists():
+                if made:
+                    shutil.rmtree(path, ignore_errors=True)
+                else:
+                    _clear(path)
+            raise
+    finally:
+        fcntl.flock(lock, fcntl.LOCK_UN)
+        lock.close()
