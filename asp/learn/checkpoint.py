@@ -3,44 +3,125 @@
 from __future__ import annotations
 
 import dataclasses
-import os
+import json
+import warnings
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from asp.learn.config import TrainConfig
+from asp.learn.config import TrainConfig, preset
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
+from asp.learn.rundir import CHECKPOINT, atomic_open
+
+REQUIRED = ("config", "ppo", "past", "pool", "update_count", "env_steps")
+"""keys every training checkpoint has (Trainer.state_dict)"""
+RESUME_FROM_CLI = ("time_limit", "progress", "distributed", "dist_timeout")
+"""options of the command, not of the run: a resumed run always takes them from its command line"""
+RESUME_OPTIONS = ("total_env_steps", "eval_every", "eval_episodes", "eval_envs", "checkpoint_every")
+"""options a resume may change where given; any other that differs from the run's own is refused"""
+RESUME_IGNORED = ("resume", "run_dir", "preset")
 
 
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
-    """Write `state` to a temporary file beside `path`, fsync it, then rename it over `path`."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
+    """Write `state` to a unique temporary file beside `path`, fsync it, rename it over `path`, fsync the directory."""
+    with atomic_open(Path(path), "wb") as f:
         torch.save(state, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+
+
+def _damage(path: Path, error: Exception) -> str:
+    size = path.stat().st_size
+    if size == 0:
+        return "it is empty (0 bytes): the write that made it never finished"
+    detail = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    return f"it is truncated or corrupt ({size} bytes; torch.load: {detail[:200]})"
 
 
 def load_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict[str, Any]:
-    """Read a checkpoint onto `device`, with a clear error for a missing or foreign file."""
+    """Read a checkpoint (a file or a run directory's) onto `device`; a missing, damaged or foreign file is a ValueError naming it."""
     path = Path(path)
+    if path.is_dir():
+        path = path / CHECKPOINT
     if not path.exists():
         raise ValueError(f"no checkpoint at {path}")
-    state = torch.load(path, map_location=device, weights_only=False)
-    if not isinstance(state, dict) or "ppo" not in state or "config" not in state:
-        raise ValueError(f"{path} is not an asp training checkpoint")
+    try:
+        state = torch.load(path, map_location=device, weights_only=False)
+    except MemoryError:
+        raise
+    except Exception as e:
+        raise ValueError(f"cannot load checkpoint {path}: {_damage(path, e)}") from e
+    if not isinstance(state, dict):
+        raise ValueError(f"{path} is not an asp training checkpoint (it holds a {type(state).__name__}, not a dict)")
+    missing = [k for k in REQUIRED if k not in state]
+    if missing:
+        raise ValueError(f"{path} is not an asp training checkpoint (it lacks {', '.join(missing)})")
     return state
 
 
+def _known(cls: type) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)}
+
+
 def config_from_dict(data: dict[str, Any]) -> TrainConfig:
-    """A TrainConfig from its asdict() form (as in config.json and checkpoints)."""
-    data = dict(data)
-    data["ppo"] = PPOConfig(**data["ppo"])
-    data["network"] = NetworkConfig(**data["network"])
-    data["eval_holdouts"] = tuple(data["eval_holdouts"])
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
-    return TrainConfig(**{k: v for k, v in data.items() if k in known})
+    """A TrainConfig from its asdict() form (as in config.json and checkpoints); unknown keys of other versions are dropped."""
+    if not isinstance(data, dict):
+        raise ValueError(f"a training config must be a JSON object, got {type(data).__name__}")
+    data = {k: v for k, v in data.items() if k in _known(TrainConfig)}
+    for key, cls in (("ppo", PPOConfig), ("network", NetworkConfig)):
+        if key in data:
+            if not isinstance(data[key], dict):
+                raise ValueError(f"config field {key!r} must be an object, got {data[key]!r}")
+            data[key] = cls(**{k: v for k, v in data[key].items() if k in _known(cls)})
+    if "eval_holdouts" in data:
+        data["eval_holdouts"] = tuple(data["eval_holdouts"])
+    return TrainConfig(**data)
+
+
+def load_run_config(run_dir: Path) -> TrainConfig:
+    """A run's own config: config.json, or the checkpoint's copy when config.json is missing or damaged."""
+    run_dir = Path(run_dir)
+    path = run_dir / "config.json"
+    try:
+        return config_from_dict(json.loads(path.read_text()))
+    except FileNotFoundError:
+        problem = "is missing"
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, TypeError, ValueError) as e:
+        problem = f"is damaged ({e})"
+    cfg = config_from_dict(load_checkpoint(run_dir / CHECKPOINT)["config"])
+    warnings.warn(f"{path} {problem}; using the config saved in {run_dir / CHECKPOINT}", stacklevel=2)
+    return cfg
+
+
+def _flat(cfg: TrainConfig) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in dataclasses.asdict(cfg).items():
+        if isinstance(value, dict):
+            out.update({f"{key}.{k}": v for k, v in value.items()})
+        else:
+            out[key] = tuple(value) if isinstance(value, list) else value
+    return out
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def resume_config(saved: TrainConfig, cli: TrainConfig, run_dir: Path) -> TrainConfig:
+    """The resumed run's config: its own, with RESUME_FROM_CLI and the RESUME_OPTIONS given taken from `cli`.
+
+    An option counts as given where `cli` differs from its parser's defaults (the preset named in
+    `cli.preset`); one that is not a RESUME_OPTION must then equal the run's own value, else this
+    raises a ValueError naming it, so that no option is silently ignored.
+    """
+    default = _flat(TrainConfig() if cli.preset == "custom" else preset(cli.preset))
+    given = {k: v for k, v in _flat(cli).items() if v != default[k]}
+    own = _flat(saved)
+    refused = [f"{_flag(k)} {v!r} (the run has {own[k]!r})" for k, v in given.items()
+               if k not in RESUME_OPTIONS + RESUME_FROM_CLI + RESUME_IGNORED and v != own[k]]
+    if refused:
+        raise ValueError(f"--resume {run_dir}: a resumed run keeps its own options, cannot change "
+                         f"{'; '.join(refused)} (a resume may set {', '.join(map(_flag, RESUME_OPTIONS))})")
+    applied = {k: v for k, v in given.items() if k in RESUME_OPTIONS}
+    applied.update({k: getattr(cli, k) for k in RESUME_FROM_CLI})
+    return dataclasses.replace(saved, **applied, resume=str(run_dir), run_dir=str(run_dir))

@@ -4,9 +4,14 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from pathlib import Path
 
 from tqdm import tqdm
+
+from asp.learn.rundir import atomic_write_bytes
+
+BAD_METRICS = "metrics.bad.jsonl"
 
 
 class RunLogger:
@@ -64,18 +69,40 @@ class QuietLogger:
         """Nothing to close."""
 
 
-def truncate_metrics(run_dir: Path, last_update: int) -> None:
-    """Drop metrics.jsonl rows past a resumed checkpoint, so that a killed run's replayed updates are not doubled."""
+def parse_row(line: bytes) -> dict[str, float] | None:
+    """A metrics.jsonl row as RunLogger writes it (an object of numbers with an int update and env_steps), else None."""
+    try:
+        row = json.loads(line.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if not isinstance(row, dict) or not all(type(row.get(k)) is int for k in ("update", "env_steps")):
+        return None
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in row.values()):
+        return None
+    return row
+
+
+def truncate_metrics(run_dir: Path, last_update: int) -> int:
+    """Drop metrics.jsonl rows past a resumed checkpoint, so that a killed run's replayed updates are not doubled.
+
+    A damaged line (a half-written row, garbage) is not fatal: it is moved to metrics.bad.jsonl
+    with a warning. Returns how many lines were set aside.
+    """
     path = Path(run_dir) / "metrics.jsonl"
     if not path.exists():
-        return
-    keep = []
-    for line in path.read_text().splitlines():
-        try:
-            if json.loads(line)["update"] <= last_update:
-                keep.append(line)
-        except (json.JSONDecodeError, KeyError):
+        return 0
+    keep, bad = [], []
+    for line in path.read_bytes().splitlines():
+        if not line.strip():
             continue
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(line + "\n" for line in keep))
-    tmp.replace(path)
+        row = parse_row(line)
+        if row is None:
+            bad.append(line)
+        elif row["update"] <= last_update:
+            keep.append(line)
+    if bad:
+        with open(path.with_name(BAD_METRICS), "ab") as f:
+            f.write(b"".join(line + b"\n" for line in bad))
+        warnings.warn(f"{path}: {len(bad)} damaged line(s) moved to {path.with_name(BAD_METRICS)}", stacklevel=2)
+    atomic_write_bytes(path, b"".join(line + b"\n" for line in keep))
+    return len(bad)
