@@ -15,6 +15,7 @@ Two test hooks, read from the environment by every rank:
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import inspect
 import os
@@ -24,7 +25,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import timedelta
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import torch
 import torch.distributed as dist
@@ -167,13 +168,40 @@ def processes(enabled: bool, device: str, timeout_s: float) -> Iterator[Context]
         yield Context()
         return
     ctx = setup(device, timeout_s)
+    clean = False
     try:
         yield ctx
+        clean = True
     except Exception as err:
         print(failure_message(ctx, err), file=sys.stderr, flush=True)
         raise
     finally:
-        dist.destroy_process_group()
+        teardown(clean)
+
+
+def teardown(clean: bool) -> None:
+    """Free the process group so that no gloo thread outlives it.
+
+    DDP wrappers hold the group alive; collecting them first lets ``destroy_process_group`` join
+    its threads. After a clean run a barrier makes sure no rank still has a collective in flight.
+    """
+    gc.collect()
+    if clean:
+        dist.barrier()
+    dist.destroy_process_group()
+    gc.collect()
+
+
+def exit_rank(code: int = 0) -> NoReturn:
+    """End a torchrun rank at once, skipping interpreter finalisation.
+
+    A gloo worker thread that is still releasing a tensor when the interpreter finalises aborts
+    the process ("terminate called without an active exception", pytorch/pytorch#38228), which
+    turns a finished run into a failed one; a rank's work is done and flushed by now.
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def digest(modules: Mapping[Any, nn.Module]) -> str:

@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from asp.learn.distributed import digest, processes
+from asp.learn.distributed import digest, exit_rank, processes
 from asp.learn.trainer import Trainer
 from tests.learn.test_trainer import teleporting_alice, tiny_config
 
@@ -30,7 +30,9 @@ def main(out: Path, updates: int) -> None:
             log.append(ctx.gather({"row": row, "digest": digest(trainer.agents)}))
         if ctx.is_main:
             out.write_text(json.dumps(log))
+        del trainer
 
 
 if __name__ == "__main__":
     main(Path(sys.argv[1]), int(sys.argv[2]))
+    exit_rank(0)
