@@ -111,9 +111,11 @@ def load_bob(checkpoint: str, device: torch.device) -> ActorCritic:
 
 
 def run_eval(cfg: EvalConfig) -> dict[str, dict[str, float]]:
-    """Evaluate and print a table of success rates with 99% intervals."""
+    """Evaluate and print a table of success rates with 99% intervals (options checked before any work)."""
     from asp.learn.trainer import resolve_device
+    from asp.learn.validation import validate_eval_config
 
+    validate_eval_config(cfg)
     device = torch.device(resolve_device(cfg.backend, cfg.device))
     bob = load_bob(cfg.checkpoint, device)
     names = holdout_names() if cfg.all else [cfg.holdout]

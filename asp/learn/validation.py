@@ -1,0 +1,154 @@
+"""Option checks before any work: a bad value fails at once with a message naming the option, not later in a loop."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import torch
+
+from asp.backends import BACKENDS, available_backends
+from asp.backends.base import ACTION_DIM
+from asp.learn.config import PRESETS, TrainConfig
+from asp.scene import BLOCK_COLOURS
+
+if TYPE_CHECKING:
+    from asp.learn.evaluate import EvalConfig
+
+NUM_BINS = 11
+"""bins per action dimension that the action mapping (bins_to_actions) assumes"""
+
+
+class _Problems(list[str]):
+    """Every problem found, so that one message lists them all."""
+
+    def integer(self, option: str, value: object, low: int, high: int | None = None) -> None:
+        if isinstance(value, bool) or not isinstance(value, int) or value < low or (high is not None and value > high):
+            need = f">= {low}" if high is None else f"in {low}..{high}"
+            self.append(f"{option} must be an integer {need}, got {value!r}")
+
+    def real(self, option: str, value: object, low: float, high: float = math.inf, open_low: bool = False,
+             open_high: bool = False) -> None:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and not math.isnan(value)
+        ok = ok and (value > low if open_low else value >= low) and (value < high if open_high else value <= high)
+        if not ok:
+            interval = f"{'(' if open_low else '['}{low:g}, {high:g}{')' if open_high else ']'}"
+            self.append(f"{option} must be a number in {interval}, got {value!r}")
+
+    def choice(self, option: str, value: object, choices: tuple[str, ...] | list[str]) -> None:
+        if value not in choices:
+            self.append(f"{option} must be one of {', '.join(choices)}, got {value!r}")
+
+    def raise_any(self, what: str) -> None:
+        if self:
+            raise ValueError(f"invalid {what} option{'s' if len(self) > 1 else ''}: {'; '.join(self)}")
+
+
+def _backend(p: _Problems, backend: str, device: str) -> None:
+    p.choice("--backend", backend, tuple(BACKENDS))
+    if backend in BACKENDS and backend not in available_backends():
+        p.append(f"--backend {backend} needs the package {BACKENDS[backend][2]!r}: pip install 'asp[{backend}]'")
+    if device == "auto":
+        return
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        p.append(f"--device must be auto, cpu, cuda or cuda:N, got {device!r}")
+        return
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        p.append(f"--device {device}: no CUDA GPU is available here")
+    elif dev.type not in ("cpu", "cuda"):
+        p.append(f"--device must be auto, cpu, cuda or cuda:N, got {device!r}")
+
+
+def _holdouts(p: _Problems, option: str, names: tuple[str, ...]) -> None:
+    from asp.game.holdouts import load_holdout
+
+    if isinstance(names, str) or not names:
+        p.append(f"{option} must name at least one holdout, got {names!r}")
+        return
+    for name in names:
+        try:
+            load_holdout(name)
+        except ValueError as e:
+            p.append(f"{option}: {e}")
+
+
+def train_config_problems(cfg: TrainConfig) -> list[str]:
+    """Every invalid option of `cfg`, each a sentence naming its command-line flag."""
+    p = _Problems()
+    _backend(p, cfg.backend, cfg.device)
+    p.integer("--num-envs", cfg.num_envs, 1)
+    p.integer("--num-objects", cfg.num_objects, 1, len(BLOCK_COLOURS))
+    p.integer("--seed", cfg.seed, 0)
+    p.integer("--total-env-steps", cfg.total_env_steps, 1)
+    p.real("--time-limit", cfg.time_limit, 0.0, open_high=True)
+    for option, value in (("--rollout-steps", cfg.rollout_steps), ("--bptt", cfg.bptt),
+                          ("--alice-steps", cfg.alice_steps), ("--bob-steps-per-object", cfg.bob_steps_per_object),
+                          ("--goals-per-episode", cfg.goals_per_episode), ("--pool-size", cfg.pool_size),
+                          ("--checkpoint-every", cfg.checkpoint_every)):
+        p.integer(option, value, 1)
+    p.choice("--alice-reward", cfg.alice_reward, ("game", "timestep"))
+    p.real("--opponent-share", cfg.opponent_share, 0.0, 1.0, open_high=True)
+    p.integer("--pool-every", cfg.pool_every, 0)
+    p.integer("--eval-every", cfg.eval_every, 0)
+    p.integer("--eval-episodes", cfg.eval_episodes, 1)
+    p.integer("--eval-envs", cfg.eval_envs, 1)
+    if cfg.eval_every:
+        _holdouts(p, "--eval-holdouts", cfg.eval_holdouts)
+    p.real("--dist-timeout", cfg.dist_timeout, 0.0, open_low=True, open_high=True)
+    p.choice("--preset", cfg.preset, ("custom", *PRESETS))
+    _ppo(p, cfg)
+    _network(p, cfg)
+    return list(p)
+
+
+def _ppo(p: _Problems, cfg: TrainConfig) -> None:
+    c = cfg.ppo
+    p.real("--ppo.gamma", c.gamma, 0.0, 1.0)
+    p.real("--ppo.gae-lambda", c.gae_lambda, 0.0, 1.0)
+    p.real("--ppo.lr", c.lr, 0.0, open_low=True, open_high=True)
+    p.real("--ppo.adam-eps", c.adam_eps, 0.0, open_low=True, open_high=True)
+    p.integer("--ppo.update-epochs", c.update_epochs, 1)
+    p.integer("--ppo.num-minibatches", c.num_minibatches, 1)
+    p.real("--ppo.clip-coef", c.clip_coef, 0.0, open_low=True, open_high=True)
+    p.real("--ppo.abc-clip", c.abc_clip, 0.0, open_low=True, open_high=True)
+    p.real("--ppo.max-grad-norm", c.max_grad_norm, 0.0, open_low=True, open_high=True)
+    for option, value in (("--ppo.ent-coef", c.ent_coef), ("--ppo.vf-coef", c.vf_coef),
+                          ("--ppo.abc-weight", c.abc_weight)):
+        p.real(option, value, 0.0, open_high=True)
+
+
+def _network(p: _Problems, cfg: TrainConfig) -> None:
+    n = cfg.network
+    for option, value in (("--network.embed-size", n.embed_size), ("--network.hidden-size", n.hidden_size),
+                          ("--network.lstm-size", n.lstm_size), ("--network.encoder-layers", n.encoder_layers),
+                          ("--network.mlp-layers", n.mlp_layers)):
+        p.integer(option, value, 1)
+    if n.num_bins != NUM_BINS:
+        p.append(f"--network.num-bins must be {NUM_BINS} (the bins the action mapping uses), got {n.num_bins!r}")
+    if n.action_dims != ACTION_DIM:
+        p.append(f"--network.action-dims must be {ACTION_DIM} (the backend protocol's action size), "
+                 f"got {n.action_dims!r}")
+
+
+def validate_train_config(cfg: TrainConfig) -> None:
+    """Raise one ValueError listing every invalid training option, before any world or network is built."""
+    _Problems(train_config_problems(cfg)).raise_any("training")
+
+
+def validate_eval_config(cfg: EvalConfig) -> None:
+    """Raise one ValueError listing every invalid `asp eval` option (a missing checkpoint: FileNotFoundError)."""
+    path = Path(cfg.checkpoint)
+    if not (path / "checkpoint.pt" if path.is_dir() else path).is_file():
+        where = f"{path} holds no checkpoint.pt" if path.is_dir() else f"{path} does not exist"
+        raise FileNotFoundError(f"--checkpoint: {where}")
+    p = _Problems()
+    _backend(p, cfg.backend, cfg.device)
+    if not cfg.all:
+        _holdouts(p, "--holdout", (cfg.holdout,))
+    p.integer("--episodes", cfg.episodes, 1)
+    p.integer("--num-envs", cfg.num_envs, 1)
+    p.integer("--seed", cfg.seed, 0)
+    p.raise_any("eval")
