@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import sys
+import traceback
 from collections.abc import Callable
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -72,16 +73,37 @@ def usage() -> str:
     return "\n".join(lines)
 
 
+USER_ERRORS = (ValueError, FileNotFoundError)
+"""what a bad option, name or path raises: reported in one line (tyro's parse errors exit 2 by themselves)"""
+
+
+def _one_line(error: BaseException) -> str:
+    return " ".join(str(error).split()) or type(error).__name__
+
+
 def main(argv: list[str] | None = None) -> None:
-    """Dispatch to a subcommand; `asp --help` lists them."""
-    argv = sys.argv[1:] if argv is None else argv
+    """Dispatch to a subcommand; `asp --help` lists them; a user error is one line (`--debug` anywhere: the traceback)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
     if not argv or argv[0] in ("-h", "--help"):
         print(usage())
         return
     if argv[0] not in COMMANDS:
         print(f"asp: unknown command {argv[0]!r}\n\n{usage()}", file=sys.stderr)
         raise SystemExit(2)
-    COMMANDS[argv[0]][0](argv[1:])
+    try:
+        COMMANDS[argv[0]][0](argv[1:])
+    except KeyboardInterrupt:
+        if debug:
+            traceback.print_exc()
+        print("interrupted", file=sys.stderr)
+        raise SystemExit(130) from None
+    except USER_ERRORS as e:
+        if debug:
+            raise
+        print(f"asp {argv[0]}: error: {_one_line(e)}  (--debug shows the traceback)", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 if __name__ == "__main__":
