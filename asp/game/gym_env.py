@@ -21,7 +21,7 @@ from gymnasium.vector.utils import batch_space
 
 from asp.backends import make_backend
 from asp.game.evaluation import HoldoutGame
-from asp.game.holdouts import Holdout, load_holdout
+from asp.game.holdouts import Holdout, holdout_names, load_holdout
 from asp.game.observations import BOB_OBJECT_DIM, ROBOT_DIM, Obs
 
 NUM_BINS = 11
@@ -36,9 +36,14 @@ TASKS: dict[str, tuple[str, int]] = {
 
 
 def bins_to_action(bins: np.ndarray) -> torch.Tensor:
-    """float32 protocol actions of bin indices (..., 6): bin b -> -1 + 2 b / (NUM_BINS - 1)."""
-    b = np.asarray(bins, dtype=np.float32)
-    return torch.from_numpy(b * (2.0 / (NUM_BINS - 1)) - 1.0)
+    """float32 protocol actions of bin indices (..., 6): bin b -> -1 + 2 b / (NUM_BINS - 1); other values are refused."""
+    b = np.asarray(bins)
+    if b.shape[-1:] != (6,):
+        raise ValueError(f"action must hold 6 bin indices per world, got shape {b.shape}")
+    if not (np.issubdtype(b.dtype, np.integer) or np.issubdtype(b.dtype, np.floating)) or not np.isfinite(b).all() \
+            or (b != np.round(b)).any() or (b < 0).any() or (b >= NUM_BINS).any():
+        raise ValueError(f"action must be integer bins in 0..{NUM_BINS - 1}, got {np.array2string(b, threshold=24)}")
+    return torch.from_numpy(b.astype(np.float32) * (2.0 / (NUM_BINS - 1)) - 1.0)
 
 
 def observation_space(holdout: Holdout, cameras: tuple[str, ...], image_size: tuple[int, int]) -> spaces.Dict:
@@ -68,16 +73,63 @@ def to_numpy(obs: Obs) -> dict[str, np.ndarray]:
     return out
 
 
+def _is_int(value: object) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
 def _holdout(task: str, num_objects: int | None, bob_steps_per_object: int | None) -> Holdout:
     families = {fam: n for fam, n in TASKS.values()}
     if task not in families:
         raise ValueError(f"unknown task {task!r}; choose one of {sorted(families)}")
-    h = load_holdout(f"{task}-{num_objects or families[task]}")
+    if num_objects is None:
+        num_objects = families[task]
+    counts = sorted(int(n.rsplit("-", 1)[1]) for n in holdout_names() if n.rsplit("-", 1)[0] == task)
+    if not _is_int(num_objects) or num_objects not in counts:
+        raise ValueError(f"num_objects must be one of {counts} for task {task!r}, got {num_objects!r}")
+    h = load_holdout(f"{task}-{num_objects}")
     if bob_steps_per_object is not None:
-        if bob_steps_per_object < 1:
-            raise ValueError(f"bob_steps_per_object must be >= 1, got {bob_steps_per_object}")
-        h = replace(h, bob_steps_per_object=bob_steps_per_object)
+        if not _is_int(bob_steps_per_object) or bob_steps_per_object < 1:
+            raise ValueError(f"bob_steps_per_object must be an integer >= 1, got {bob_steps_per_object!r}")
+        h = replace(h, bob_steps_per_object=int(bob_steps_per_object))
     return h
+
+
+def _check_args(holdout: Holdout, cameras: tuple[str, ...], image_size: tuple[int, int], render_mode: str | None,
+                num_envs: int = 1) -> None:
+    """Refuse what the env would otherwise build wrongly or fail on later: no argument becomes a default."""
+    if not _is_int(num_envs) or num_envs < 1:
+        raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+    if render_mode is not None and render_mode != "rgb_array":
+        raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+    if not isinstance(image_size, (tuple, list)) or len(image_size) != 2 \
+            or not all(_is_int(v) and v >= 1 for v in image_size):
+        raise ValueError(f"image_size must be (height, width) in positive integers, got {image_size!r}")
+    known = tuple(c for c in holdout.scene().camera_names if c != "goal")
+    if isinstance(cameras, str) or not isinstance(cameras, (tuple, list)):
+        raise ValueError(f"cameras must be a tuple of camera names from {known}, got {cameras!r}")
+    for c in cameras:
+        if c not in known:
+            raise ValueError(f"cameras: unknown camera {c!r}; choose from {known} (the goal image comes with them)")
+    if len(set(cameras)) != len(cameras):
+        raise ValueError(f"cameras must be distinct, got {cameras!r}")
+
+
+def _check_options(options: dict[str, Any] | None) -> None:
+    if options:
+        raise ValueError(f"reset options: this env takes none, got {sorted(options)}")
+
+
+def _batch_seed(seed: int | list[int | None] | None, num_envs: int) -> int | None:
+    """One seed for the batch: an int, or the list [s, s + 1, ...] gymnasium makes of it; other lists are refused."""
+    if not isinstance(seed, (list, tuple)):
+        return seed
+    if len(seed) != num_envs:
+        raise ValueError(f"seed: a list needs one entry per world ({num_envs}), got {len(seed)}")
+    if all(s is None for s in seed):
+        return None
+    if not _is_int(seed[0]) or list(seed) != [seed[0] + i for i in range(num_envs)]:
+        raise ValueError(f"seed: the worlds share one generator, so a list must be [s, s + 1, ...], got {list(seed)}")
+    return int(seed[0])
 
 
 class BlockEnv(gym.Env):
@@ -88,9 +140,9 @@ class BlockEnv(gym.Env):
     def __init__(self, task: str = "push", num_objects: int | None = None, backend: str = "mujoco",
                  device: str = "cpu", cameras: tuple[str, ...] = (), image_size: tuple[int, int] = (64, 64),
                  render_mode: str | None = None, bob_steps_per_object: int | None = None):
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.holdout = _holdout(task, num_objects, bob_steps_per_object)
+        _check_args(self.holdout, cameras, image_size, render_mode)
+        image_size = (int(image_size[0]), int(image_size[1]))
         self.sim = make_backend(backend, self.holdout.scene(image_size=image_size), num_envs=1, device=device)
         self.game = HoldoutGame(self.sim, self.holdout, cameras=tuple(cameras), auto_reset=False)
         self.render_mode = render_mode
@@ -103,6 +155,7 @@ class BlockEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """A new episode at a fresh s0 with its first goal; `seed` makes it repeatable."""
+        _check_options(options)
         super().reset(seed=seed)
         self.game.world.rng = self.np_random
         self.game.reset()
@@ -110,7 +163,10 @@ class BlockEnv(gym.Env):
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         """One control step of Bob's binned action; terminated when the episode is over."""
-        info = self.game.step(bins_to_action(np.asarray(action)[None]))
+        action = np.asarray(action)
+        if action.shape != (6,):
+            raise ValueError(f"action must be 6 bin indices, shape (6,), got shape {action.shape}")
+        info = self.game.step(bins_to_action(action[None]))
         extra = {
             "success": bool(info.bob_success[0]),
             "failed": bool(info.bob_failed[0]),
@@ -143,10 +199,10 @@ class BlockVectorEnv(VectorEnv):
                  backend: str = "mujoco", device: str = "cpu", cameras: tuple[str, ...] = (),
                  image_size: tuple[int, int] = (64, 64), render_mode: str | None = None,
                  bob_steps_per_object: int | None = None):
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.holdout = _holdout(task, num_objects, bob_steps_per_object)
-        self.num_envs = num_envs
+        _check_args(self.holdout, cameras, image_size, render_mode, num_envs)
+        image_size = (int(image_size[0]), int(image_size[1]))
+        self.num_envs = int(num_envs)
         self.sim = make_backend(backend, self.holdout.scene(image_size=image_size), num_envs=num_envs, device=device)
         self.game = HoldoutGame(self.sim, self.holdout, cameras=tuple(cameras), auto_reset=False)
         self.render_mode = render_mode
@@ -159,9 +215,8 @@ class BlockVectorEnv(VectorEnv):
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
               ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """New episodes in every world; an int `seed` makes them repeatable."""
-        if isinstance(seed, list):
-            seed = seed[0]
-        super().reset(seed=seed)
+        _check_options(options)
+        super().reset(seed=_batch_seed(seed, self.num_envs))
         self.game.world.rng = self.np_random
         self.game.reset()
         self._needs_reset.zero_()
@@ -170,6 +225,9 @@ class BlockVectorEnv(VectorEnv):
     def step(self, actions: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray,
                                                   dict[str, Any]]:
         """One batched step; worlds whose episode ended last step restart instead (their action is unused)."""
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs, 6):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 6), got {actions.shape}")
         info = self.game.step(bins_to_action(actions))
         restart = self._needs_reset.clone()
         self.game.reset(restart.nonzero().squeeze(-1))

@@ -78,3 +78,57 @@ def test_vector_env_batches_one_backend_and_autoresets_next_step() -> None:
     assert not term.any() and (r == 0).all()
     assert not np.allclose(obs1["objects"], obs2["objects"]), "a new episode began"
     env.close()
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    (dict(num_objects=0), r"num_objects must be one of \[1, 2, 3, 4, 5, 6, 7, 8\] for task 'push', got 0"),
+    (dict(num_objects=9), "num_objects must be one of"),
+    (dict(task="stack", num_objects=1), r"num_objects must be one of \[2, 3, 4\] for task 'stack'"),
+    (dict(num_objects=1.0), "num_objects must be one of"),
+    (dict(bob_steps_per_object=0), "bob_steps_per_object must be an integer >= 1"),
+    (dict(bob_steps_per_object=2.5), "bob_steps_per_object must be an integer >= 1"),
+    (dict(cameras="front"), "cameras must be a tuple of camera names"),
+    (dict(cameras=("front", "goal")), "cameras: unknown camera 'goal'"),
+    (dict(cameras=("front", "front")), "cameras must be distinct"),
+    (dict(image_size=(0, 64)), "image_size must be"),
+    (dict(image_size=64), "image_size must be"),
+    (dict(render_mode="human"), "render_mode must be None or 'rgb_array'"),
+    (dict(backend="physx"), "unknown backend 'physx'"),
+])
+@pytest.mark.parametrize("cls", [BlockEnv, BlockVectorEnv])
+def test_invalid_arguments_are_refused_not_defaulted(cls: type, kwargs: dict[str, object], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        cls(**kwargs)
+
+
+def test_vector_env_refuses_a_bad_num_envs_and_seed_lists() -> None:
+    with pytest.raises(ValueError, match="num_envs must be an integer >= 1, got 0"):
+        BlockVectorEnv(num_envs=0)
+    env = BlockVectorEnv(num_envs=2, bob_steps_per_object=2)
+    obs, _ = env.reset(seed=[3, 4])
+    again, _ = env.reset(seed=3)
+    assert all(np.array_equal(obs[k], again[k]) for k in obs), "[s, s + 1] is the int seed s"
+    for seed, message in (([3, 9], r"must be \[s, s \+ 1, ...\]"), ([3], "one entry per world")):
+        with pytest.raises(ValueError, match=message):
+            env.reset(seed=seed)
+    with pytest.raises(ValueError, match="reset options: this env takes none"):
+        env.reset(options={"difficulty": 2})
+    with pytest.raises(ValueError, match=r"actions must have shape \(2, 6\)"):
+        env.step(np.full(6, 5))
+    env.close()
+
+
+@pytest.mark.parametrize("action", [np.array([0, 5, 11, 5, 5, 5]), np.array([-1, 5, 5, 5, 5, 5]),
+                                    np.array([0.5, 5, 5, 5, 5, 5]), np.array([np.nan, 5, 5, 5, 5, 5])])
+def test_out_of_range_bins_are_refused_not_clamped(action: np.ndarray) -> None:
+    with pytest.raises(ValueError, match=r"integer bins in 0\.\.10"):
+        bins_to_action(action)
+    env = BlockEnv()
+    env.reset(seed=0)
+    before = env.game.turn_step.clone()
+    with pytest.raises(ValueError, match="integer bins"):
+        env.step(action)
+    with pytest.raises(ValueError, match=r"shape \(6,\)"):
+        env.step(np.full((1, 6), 5))
+    assert torch.equal(env.game.turn_step, before), "a refused action takes no step"
+    env.close()
