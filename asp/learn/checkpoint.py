@@ -17,7 +17,7 @@ from asp.learn.rundir import CHECKPOINT, atomic_open
 
 REQUIRED = ("config", "ppo", "past", "pool", "update_count", "env_steps")
 """keys every training checkpoint has (Trainer.state_dict)"""
-RESUME_FROM_CLI = ("time_limit", "progress", "distributed", "dist_timeout")
+RESUME_FROM_CLI = ("time_limit", "progress", "distributed", "dist_timeout", "force")
 """options of the command, not of the run: a resumed run always takes them from its command line"""
 RESUME_OPTIONS = ("total_env_steps", "eval_every", "eval_episodes", "eval_envs", "checkpoint_every")
 """options a resume may change where given; any other that differs from the run's own is refused"""
@@ -123,5 +123,5 @@ def resume_config(saved: TrainConfig, cli: TrainConfig, run_dir: Path) -> TrainC
         raise ValueError(f"--resume {run_dir}: a resumed run keeps its own options, cannot change "
                          f"{'; '.join(refused)} (a resume may set {', '.join(map(_flag, RESUME_OPTIONS))})")
     applied = {k: v for k, v in given.items() if k in RESUME_OPTIONS}
-    applied.update({k: getattr(cli, k) for k in RESUME_FROM_CLI})
+    applied.update({k: getattr(cli, k) for k in RESUME_FROM_CLI if hasattr(cli, k)})
     return dataclasses.replace(saved, **applied, resume=str(run_dir), run_dir=str(run_dir))

@@ -9,7 +9,10 @@ import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from asp.learn.distributed import Context
 
 LOCK = ".lock"
 CHECKPOINT = "checkpoint.pt"
@@ -140,3 +143,21 @@ def claim_run_dir(path: Path, resume: bool = False, force: bool = False) -> Iter
     finally:
         fcntl.flock(lock, fcntl.LOCK_UN)
         lock.close()
+
+
+@contextlib.contextmanager
+def claim_run_dir_on_main(ctx: Context, path: Path, resume: bool = False, force: bool = False) -> Iterator[Path]:
+    """claim_run_dir on rank 0 only; a refusal is raised on every rank, so that none waits for a run that never starts."""
+    with contextlib.ExitStack() as stack:
+        error: BaseException | None = None
+        if ctx.is_main:
+            try:
+                stack.enter_context(claim_run_dir(path, resume, force))
+            except (ValueError, FileNotFoundError) as e:
+                error = e
+        shared = ctx.broadcast(None if error is None else (isinstance(error, FileNotFoundError), str(error)))
+        if error is not None:
+            raise error
+        if shared is not None:
+            raise (FileNotFoundError if shared[0] else ValueError)(shared[1])
+        yield Path(path)

@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 import asp.learn.rundir as rundir
-from asp.learn.rundir import atomic_open, atomic_write_text, claim_run_dir
+from asp.learn.distributed import Context
+from asp.learn.rundir import atomic_open, atomic_write_text, claim_run_dir, claim_run_dir_on_main
 
 
 def _used(path: Path) -> Path:
@@ -128,3 +129,33 @@ def test_the_directory_is_fsynced_after_the_rename(tmp_path: Path, monkeypatch: 
     assert seen == [(tmp_path, "new")]
     with pytest.raises(ValueError, match="whole files"), atomic_open(target, "a"):
         pass
+
+
+class _Rank:
+    """A Context stand-in for rank r, whose broadcast hands out rank 0's object (recorded by rank 0)."""
+
+    def __init__(self, rank: int, sent: list[object]) -> None:
+        self.is_main, self.sent = rank == 0, sent
+
+    def broadcast(self, obj: object) -> object:
+        if self.is_main:
+            self.sent.append(obj)
+        return self.sent[0]
+
+
+def test_only_rank_0_claims_and_every_rank_raises_its_refusal(tmp_path: Path) -> None:
+    run = _used(tmp_path / "run")
+    with claim_run_dir_on_main(Context(), run, resume=True) as claimed:
+        assert claimed == run and (run / ".lock").read_text().strip() == str(os.getpid())
+    sent: list[object] = []
+    with pytest.raises(ValueError, match="is not empty"), claim_run_dir_on_main(_Rank(0, sent), run):
+        pass
+    with pytest.raises(ValueError, match="is not empty"), claim_run_dir_on_main(_Rank(1, sent), run):
+        pass
+    missing: list[object] = []
+    with pytest.raises(FileNotFoundError), claim_run_dir_on_main(_Rank(0, missing), tmp_path / "x", resume=True):
+        pass
+    with pytest.raises(FileNotFoundError), claim_run_dir_on_main(_Rank(1, missing), tmp_path / "x", resume=True):
+        pass
+    with claim_run_dir_on_main(_Rank(1, [None]), tmp_path / "other"):
+        assert not (tmp_path / "other").exists(), "ranks other than 0 touch nothing"
