@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import torch
 
-from asp.robot.kinematics import ArmKinematics, home_qpos, tcp_rotation
+from asp.robot.ik import ClosedFormIK, home_qpos
 from asp.scene import SceneSpec
 
 
@@ -40,7 +40,7 @@ class TCPController:
     def __init__(self, spec: SceneSpec, device: torch.device | str = "cpu"):
         self.spec = spec
         self.device = torch.device(device)
-        self.kin = ArmKinematics(spec.arm, spec.gripper, self.device)
+        self.ik = ClosedFormIK(spec.arm, spec.gripper)
         t, c = spec.table, spec.control
         m = c.workspace_margin
         self.low = torch.tensor(
@@ -56,6 +56,9 @@ class TCPController:
         self.home_pos = (t.area_center_x, t.area_center_y, t.height + c.home_height)
         self.home_q = home_qpos(spec.arm, spec.gripper, self.home_pos).to(self.device)
         self.travel = spec.gripper.finger_travel
+        self.grip_step = c.gripper_step * self.travel
+        self.rot_step = torch.tensor([c.yaw_step, c.pitch_step], device=self.device)
+        self.rot_limit = torch.tensor([c.yaw_limit, c.pitch_limit], device=self.device)
 
     def home(self, n: int) -> ControlTargets:
         """Targets of the home pose: TCP over the placement area, pointing down, gripper open."""
@@ -69,19 +72,17 @@ class TCPController:
 
     def clip_pos(self, pos: torch.Tensor) -> torch.Tensor:
         """TCP positions clipped to the workspace box (never into the table)."""
-        return torch.minimum(torch.maximum(pos, self.low), self.high)
+        return pos.clamp(self.low, self.high)
 
     def apply(self, action: torch.Tensor, prev: ControlTargets) -> ControlTargets:
-        """New targets after one relative action; the IK warm-starts from the previous targets."""
-        c = self.spec.control
-        pos = self.clip_pos(prev.tcp_target_pos + action[:, 0:3] * c.pos_step)
-        yaw = (prev.tcp_target_rot[:, 0] + action[:, 3] * c.yaw_step).clamp(-c.yaw_limit, c.yaw_limit)
-        pitch = (prev.tcp_target_rot[:, 1] + action[:, 4] * c.pitch_step).clamp(
-            -c.pitch_limit, c.pitch_limit
-        )
-        grip = (prev.gripper_target + action[:, 5] * c.gripper_step * self.travel).clamp(
-            0.0, self.travel
-        )
-        rot = tcp_rotation(yaw.double(), pitch.double())
-        q = self.kin.ik(pos, rot, prev.arm_target, c.ik_iterations, c.ik_damping)
-        return ControlTargets(pos, torch.stack([yaw, pitch], -1), grip, q.to(torch.float32))
+        """New targets after one relative action; the IK takes the branch nearest the previous targets.
+
+        A handful of fused torch ops and the closed-form IK: at one world on a CPU the whole call
+        is tens of microseconds (bench/ik_cost.py).
+        """
+        pos = self.clip_pos(torch.add(prev.tcp_target_pos, action[:, 0:3], alpha=self.spec.control.pos_step))
+        rot = torch.addcmul(prev.tcp_target_rot, action[:, 3:5], self.rot_step)
+        rot = rot.clamp(-self.rot_limit, self.rot_limit)
+        grip = torch.add(prev.gripper_target, action[:, 5], alpha=self.grip_step).clamp(0.0, self.travel)
+        q = self.ik.yaw_pitch(pos, rot, prev.arm_target).to(self.device)
+        return ControlTargets(pos, rot, grip, q)

@@ -1,10 +1,12 @@
-"""Batched torch forward kinematics, Jacobian and damped-least-squares IK of the DH arm.
+"""Batched torch forward kinematics, Jacobian and reference damped-least-squares IK of the DH arm.
 
 Every backend builds its arm from the same DH table, so these functions are the one truth of
 where the TCP is for given joint angles, on any engine and device.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 
@@ -45,6 +47,12 @@ def tcp_rotation(yaw: torch.Tensor, pitch: torch.Tensor) -> torch.Tensor:
     """Gripper orientation for a wrist yaw (about world z) and tilt, pointing down at zero."""
     down = torch.tensor(R_DOWN, dtype=yaw.dtype, device=yaw.device)
     return rot_z(yaw) @ rot_y(pitch) @ down
+
+
+def tcp_rotation_floats(yaw: float, pitch: float) -> list[list[float]]:
+    """tcp_rotation of one world in plain floats, for the controller's small-batch CPU path."""
+    cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
+    return [[cy * cp, sy, -cy * sp], [sy * cp, -cy, -sy * sp], [-sp, 0.0, -cp]]
 
 
 class ArmKinematics:
@@ -103,7 +111,7 @@ class ArmKinematics:
         lin = torch.linalg.cross(z, tcp_pos.unsqueeze(1) - origins, dim=-1)
         return torch.cat([lin, z], -1).transpose(1, 2), tcp_pos, tcp_rot
 
-    def ik(
+    def dls_ik(
         self,
         pos: torch.Tensor,
         rot: torch.Tensor,
@@ -114,7 +122,8 @@ class ArmKinematics:
     ) -> torch.Tensor:
         """Damped-least-squares IK from q0 towards the TCP pose (pos, rot); joint limits kept.
 
-        Stops early once every world's pose error is below `tolerance` (m and rad): warm-started
+        The numerical reference the closed form (asp.robot.ik) is tested and timed against; no
+        controller uses it (bench/ik_cost.py: it is slower at every batch size). Stops early once every world's pose error is below `tolerance` (m and rad): warm-started
         from the last solution, a control step's move converges in a few iterations, and each
         iteration is dozens of small batched ops (about 0.4 ms on a CPU core).
         """
@@ -131,18 +140,3 @@ class ArmKinematics:
             q = torch.minimum(torch.maximum(q + dq.clamp(-0.5, 0.5), self.low), self.high)
         return q
 
-
-def home_qpos(arm: ArmSpec, gripper: GripperSpec, home_pos: tuple[float, float, float]) -> torch.Tensor:
-    """Joint angles (6,) that put the TCP at home_pos pointing straight down."""
-    kin = ArmKinematics(arm, gripper)
-    zero = torch.zeros(1, dtype=torch.float64)
-    rot = tcp_rotation(zero, zero)
-    pos = torch.tensor([home_pos], dtype=torch.float64)
-    q = torch.tensor([arm.seed_qpos], dtype=torch.float64)
-    for _ in range(5):
-        q = kin.ik(pos, rot, q, iterations=20, damping=1e-4)
-    p, r = kin.tcp(q)
-    err = (p - pos).norm().item()
-    if err > 1e-5 or rotation_error(rot, r).norm().item() > 1e-5:
-        raise ValueError(f"home pose {home_pos} is out of the arm's reach (error {err:.4f} m)")
-    return q[0]
