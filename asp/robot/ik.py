@@ -21,7 +21,7 @@ from asp.robot.kinematics import ArmKinematics, rotation_error, tcp_rotation, tc
 from asp.scene import ArmSpec, GripperSpec
 
 TAU = 2 * math.pi
-WRIST_EPS = 1e-9
+WRIST_EPS = 1e-10
 """|sin q5| below which the wrist is singular: q5 and q6 turn about one axis, so q6 keeps its target"""
 REACH_TOL = 1e-9
 """How far past 1 an acos argument may be (rounding at full stretch) and still count as reachable"""
@@ -80,44 +80,55 @@ def _limit_cost(q: float, lo: float, hi: float) -> float:
     return 0.0 if lo <= q <= hi else LIMIT_COST
 
 
+def _base_frame(g: URGeometry, pos: list[float], rot: list[list[float]]) -> tuple[float, ...]:
+    """The TCP axes n, o, a and the wrist centre w (12 floats) in the arm's DH base frame."""
+    cy, sy = math.cos(g.base_yaw), math.sin(g.base_yaw)
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rot
+    ax, ay = cy * r02 + sy * r12, cy * r12 - sy * r02
+    bx, by, bz = pos[0] - g.base_pos[0], pos[1] - g.base_pos[1], pos[2] - g.base_pos[2]
+    return (
+        cy * r00 + sy * r10, cy * r10 - sy * r00, r20,
+        cy * r01 + sy * r11, cy * r11 - sy * r01, r21,
+        ax, ay, r22,
+        cy * bx + sy * by - g.d6 * ax, cy * by - sy * bx - g.d6 * ay, bz - g.d6 * r22,
+    )  # fmt: skip
+
+
 def _solve_one(g: URGeometry, pos: list[float], rot: list[list[float]], prev: list[float]) -> list[float]:
-    """All 8 branches for one world in plain floats; the one nearest prev, or prev if none is usable."""
+    """All 8 branches for one world in plain floats; the one nearest prev, or prev if none is usable.
+
+    At the wrist singularity the two wrist branches coincide, so one keeps q6 at its previous
+    target and the other keeps q2 + q3 + q4 (the elbow's wrist position) at its previous value.
+    """
     asin, atan2, cos, sin, sqrt = math.asin, math.atan2, math.cos, math.sin, math.sqrt
     lo, hi = g.low, g.high
-    cy, sy = cos(g.base_yaw), sin(g.base_yaw)
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rot
-    nx, ny, nz = cy * r00 + sy * r10, cy * r10 - sy * r00, r20
-    ox, oy, oz = cy * r01 + sy * r11, cy * r11 - sy * r01, r21
-    ax, ay, az = cy * r02 + sy * r12, cy * r12 - sy * r02, r22
-    bx, by, bz = pos[0] - g.base_pos[0], pos[1] - g.base_pos[1], pos[2] - g.base_pos[2]
-    wx = cy * bx + sy * by - g.d6 * ax
-    wy = cy * by - sy * bx - g.d6 * ay
-    wz = bz - g.d6 * az
+    nx, ny, nz, ox, oy, oz, ax, ay, az, wx, wy, wz = _base_frame(g, pos, rot)
     r = math.hypot(wx, wy)
     t1 = g.d4 / r if r > 0 else math.inf
     miss1 = UNREACHED_COST if t1 > 1 + REACH_TOL else 0.0
     phi, shoulder = atan2(wy, wx), asin(min(t1, 1.0))
     p1, p2, p3, p4, p5, p6 = prev
-    k3 = 2 * g.a2 * g.a3
-    l3 = g.a2 * g.a2 + g.a3 * g.a3
+    k3, l3 = 2 * g.a2 * g.a3, g.a2 * g.a2 + g.a3 * g.a3
     best, best_cost = prev, LIMIT_COST
     for q1 in (phi + shoulder, phi + math.pi - shoulder):
         q1 = _nearest(q1, p1, lo[0], hi[0])
         s1, c1 = sin(q1), cos(q1)
         cost1 = miss1 + (q1 - p1) ** 2 + _limit_cost(q1, lo[0], hi[0])
         c5 = max(-1.0, min(1.0, s1 * ax - c1 * ay))
-        s5a = sqrt(1 - c5 * c5)
         zx, zy = s1 * nx - c1 * ny, s1 * ox - c1 * oy
+        s5a = math.hypot(zx, zy)
         x5, y5 = c1 * wx + s1 * wy, wz - g.d1
-        for s5 in (s5a, -s5a):
-            q5 = _nearest(atan2(s5, c5), p5, lo[4], hi[4])
-            q6 = p6 if s5a < WRIST_EPS else _nearest(atan2(-zy if s5 > 0 else zy, zx if s5 > 0 else -zx), p6, lo[5], hi[5])
-            cost5 = cost1 + (q5 - p5) ** 2 + (q6 - p6) ** 2 + _limit_cost(q5, lo[4], hi[4]) + _limit_cost(q6, lo[5], hi[5])
-            c6, s6 = cos(q6), sin(q6)
-            ux = c5 * (c6 * nx - s6 * ox) - s5 * ax
-            uy = c5 * (c6 * ny - s6 * oy) - s5 * ay
-            uz = c5 * (c6 * nz - s6 * oz) - s5 * az
-            theta = atan2(uz, c1 * ux + s1 * uy)
+        for wrist in (1.0, -1.0):
+            s5 = wrist * s5a
+            q6 = p6 if s5a < WRIST_EPS else atan2(-wrist * zy, wrist * zx)
+            c5c6, c5s6 = c5 * cos(q6), c5 * sin(q6)
+            ux, uy = c5c6 * nx - c5s6 * ox - s5 * ax, c5c6 * ny - c5s6 * oy - s5 * ay
+            theta = atan2(c5c6 * nz - c5s6 * oz - s5 * az, c1 * ux + s1 * uy)
+            if s5a < WRIST_EPS and wrist < 0:
+                q6, theta = q6 + c5 * (theta - p2 - p3 - p4), p2 + p3 + p4
+            q5, q6 = _nearest(atan2(s5, c5), p5, lo[4], hi[4]), _nearest(q6, p6, lo[5], hi[5])
+            cost5 = cost1 + (q5 - p5) ** 2 + (q6 - p6) ** 2
+            cost5 += _limit_cost(q5, lo[4], hi[4]) + _limit_cost(q6, lo[5], hi[5])
             x, y = x5 - g.d5 * sin(theta), y5 + g.d5 * cos(theta)
             c3 = (x * x + y * y - l3) / k3
             miss3 = UNREACHED_COST if abs(c3) > 1 + REACH_TOL else 0.0
@@ -129,7 +140,8 @@ def _solve_one(g: URGeometry, pos: list[float], rot: list[list[float]], prev: li
                 q2 = _nearest(reach - atan2(g.a3 * s3, g.a2 + g.a3 * c3), p2, lo[1], hi[1])
                 q4 = _nearest(theta - q2 - q3, p4, lo[3], hi[3])
                 cost = cost5 + miss3 + (q2 - p2) ** 2 + (q3 - p3) ** 2 + (q4 - p4) ** 2
-                cost += _limit_cost(q2, lo[1], hi[1]) + _limit_cost(q3, lo[2], hi[2]) + _limit_cost(q4, lo[3], hi[3])
+                cost += _limit_cost(q2, lo[1], hi[1]) + _limit_cost(q3, lo[2], hi[2])
+                cost += _limit_cost(q4, lo[3], hi[3])
                 if cost < best_cost:
                     best, best_cost = [q1, q2, q3, q4, q5, q6], cost
     return best
@@ -165,25 +177,34 @@ def _columns(xp: ModuleType, x: Array) -> tuple[Array, ...]:
     return tuple(x.T[:, :, None]) if xp is np else x.unsqueeze(-1).unbind(1)
 
 
-def _raw_branches(xp: ModuleType, g: URGeometry, pos: Array, rot: Array, prev6: Array) -> tuple[Array, Array]:
-    """The 8 solutions (N, 8, 6) before wrapping, and which of them are out of reach (N, 8)."""
+def _raw_branches(xp: ModuleType, g: URGeometry, pos: Array, rot: Array, prev: Array) -> tuple[Array, Array]:
+    """The 8 solutions (N, 8, 6) before wrapping, and which of them are out of reach (N, 8).
+
+    At the wrist singularity the wrist branches coincide: one keeps q6 at its previous target,
+    the other keeps q2 + q3 + q4 at its previous value (as in _solve_one).
+    """
     atan2, cos, sin, sqrt = xp.arctan2, xp.cos, xp.sin, xp.sqrt
     sh, wr, el = (_const(xp, pos, s) for s in BRANCH_SIGNS)
     cy, sy = math.cos(g.base_yaw), math.sin(g.base_yaw)
     base = _const(xp, rot, [[cy, sy, 0.0], [-sy, cy, 0.0], [0.0, 0.0, 1.0]])
     nx, ox, ax, ny, oy, ay, nz, oz, az = _columns(xp, (base @ rot).reshape(-1, 9))
     bx, by, bz = _columns(xp, (pos - _const(xp, pos, g.base_pos)) @ base.T)
+    p6, p234 = prev[:, 5:6], prev[:, 1:2] + prev[:, 2:3] + prev[:, 3:4]
     wx, wy, wz = bx - g.d6 * ax, by - g.d6 * ay, bz - g.d6 * az
     t1 = g.d4 / sqrt(wx * wx + wy * wy + 1e-300)
     q1 = atan2(wy, wx) + math.pi / 2 + sh * (xp.arcsin(_clip1(xp, t1)) - math.pi / 2)
     s1, c1 = sin(q1), cos(q1)
     c5 = _clip1(xp, s1 * ax - c1 * ay)
-    s5 = wr * sqrt(1 - c5 * c5)
-    q6 = atan2(wr * (c1 * oy - s1 * ox), wr * (s1 * nx - c1 * ny))
-    q6 = xp.where(xp.abs(s5) < WRIST_EPS, prev6, q6)
+    zx, zy = s1 * nx - c1 * ny, s1 * ox - c1 * oy
+    s5 = wr * sqrt(zx * zx + zy * zy)
+    singular = s5 * s5 < WRIST_EPS * WRIST_EPS
+    q6 = xp.where(singular, p6, atan2(-wr * zy, wr * zx))
     c5c6, c5s6 = c5 * cos(q6), c5 * sin(q6)
     ux, uy = c5c6 * nx - c5s6 * ox - s5 * ax, c5c6 * ny - c5s6 * oy - s5 * ay
     theta = atan2(c5c6 * nz - c5s6 * oz - s5 * az, c1 * ux + s1 * uy)
+    keep = singular & (wr < 0)
+    q6 = xp.where(keep, q6 + c5 * (theta - p234), q6)
+    theta = xp.where(keep, p234, theta)
     x = c1 * wx + s1 * wy - g.d5 * sin(theta)
     y = wz - g.d1 + g.d5 * cos(theta)
     c3 = (x * x + y * y - g.a2 * g.a2 - g.a3 * g.a3) / (2 * g.a2 * g.a3)
@@ -202,7 +223,7 @@ def solve_arrays(xp: ModuleType, g: URGeometry, pos: Array, rot: Array, prev: Ar
     All 8 branches are computed at once on a flat branch axis and wrapped, limited and ranked in
     one pass, so the op count (about a hundred) does not grow with the batch.
     """
-    q, miss = _raw_branches(xp, g, pos, rot, prev[:, 5:6])
+    q, miss = _raw_branches(xp, g, pos, rot, prev)
     p = prev[:, None, :]
     q = p + (xp.remainder(q - p + math.pi, TAU) - math.pi)
     lo, hi = _const(xp, q, g.low), _const(xp, q, g.high)

@@ -1,0 +1,199 @@
+"""The closed-form IK: exact round trips, nearest branch, limits, singular and unreachable poses."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import asp.scene
+from asp.robot.controller import ControlTargets, TCPController
+from asp.robot.ik import ClosedFormIK, URGeometry, _nearest, home_qpos, solve_arrays, solve_floats
+from asp.robot.kinematics import ArmKinematics, rotation_error, tcp_rotation, tcp_rotation_floats
+
+SPEC = asp.scene.blocks(num_objects=1)
+KIN = ArmKinematics(SPEC.arm, SPEC.gripper)
+IK = ClosedFormIK(SPEC.arm, SPEC.gripper)
+GEOM = IK.geometry
+LOW = torch.tensor(SPEC.arm.joint_low, dtype=torch.float64)
+HIGH = torch.tensor(SPEC.arm.joint_high, dtype=torch.float64)
+F64 = torch.float64
+
+
+def random_joints(n: int, seed: int, margin: float = 0.0) -> torch.Tensor:
+    """Joint angles uniform inside the limits, away from the wrist singularity (|sin q5| > 1e-3)."""
+    gen = torch.Generator().manual_seed(seed)
+    q = LOW + margin + (HIGH - LOW - 2 * margin) * torch.rand(4 * n, 6, dtype=F64, generator=gen)
+    return q[q[:, 4].sin().abs() > 1e-3][:n]
+
+
+def solve_all_paths(pos: torch.Tensor, rot: torch.Tensor, prev: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The same problem through the plain-float, numpy and torch paths."""
+    floats = solve_floats(GEOM, pos.tolist(), rot.tolist(), prev.tolist())
+    return {
+        "floats": torch.tensor(floats, dtype=F64),
+        "numpy": torch.from_numpy(solve_arrays(np, GEOM, pos.numpy(), rot.numpy(), prev.numpy())),
+        "torch": solve_arrays(torch, GEOM, pos, rot, prev),
+    }
+
+
+def pose_error(q: torch.Tensor, pos: torch.Tensor, rot: torch.Tensor) -> tuple[float, float]:
+    """Largest TCP position (m) and rotation (rad) error of FK(q) against the pose."""
+    p, r = KIN.tcp(q)
+    return (p - pos).norm(dim=-1).max().item(), rotation_error(rot, r).norm(dim=-1).max().item()
+
+
+@pytest.mark.parametrize("path", ["floats", "numpy", "torch"])
+def test_round_trip_random_reachable_poses(path: str) -> None:
+    """FK(IK(FK(q))) is the pose FK(q) to 1e-9 m and 1e-9 rad, from any previous targets."""
+    q = random_joints(500, seed=0)
+    pos, rot = KIN.tcp(q)
+    prev = random_joints(500, seed=1)
+    out = solve_all_paths(pos, rot, prev)[path]
+    assert torch.isfinite(out).all()
+    assert ((out >= LOW) & (out <= HIGH)).all()
+    pos_err, rot_err = pose_error(out, pos, rot)
+    assert pos_err < 1e-9 and rot_err < 1e-9
+
+
+def test_paths_agree() -> None:
+    """Plain floats, numpy and torch give the same joints (to rounding)."""
+    q = random_joints(300, seed=2)
+    pos, rot = KIN.tcp(q)
+    out = solve_all_paths(pos, rot, q + 0.1)
+    assert (out["floats"] - out["numpy"]).abs().max() < 1e-9
+    assert (out["floats"] - out["torch"]).abs().max() < 1e-9
+
+
+def test_nearest_branch_recovers_the_joints_it_came_from() -> None:
+    """From slightly moved previous targets the branch chosen is never farther than the true joints."""
+    q = random_joints(500, seed=3, margin=0.2)
+    pos, rot = KIN.tcp(q)
+    prev = q + 0.02 * torch.randn(q.shape, dtype=F64, generator=torch.Generator().manual_seed(4))
+    out = IK(pos, rot, prev)
+    assert (((out - prev) ** 2).sum(-1) <= ((q - prev) ** 2).sum(-1) + 1e-12).all()
+    assert (out - q).abs().max(-1).values.lt(1e-6).float().mean() > 0.98
+
+
+def test_angles_take_the_representative_nearest_prev() -> None:
+    """Shifting the previous targets by 2*pi shifts the answer too, where the limits allow."""
+    q = torch.tensor([[-0.3, -1.2, 1.6, 1.9, -1.5, 0.4]], dtype=F64)
+    pos, rot = KIN.tcp(q)
+    shift = torch.tensor([[2 * math.pi, 0.0, 0.0, -2 * math.pi, 2 * math.pi, -2 * math.pi]], dtype=F64)
+    for path, out in solve_all_paths(pos, rot, q + shift).items():
+        assert (out - q - shift).abs().max() < 1e-9, path
+
+
+def test_wrap_moves_back_inside_the_limits() -> None:
+    """The representative nearest prev is moved by 2*pi when it falls outside the limits."""
+    lo, hi = -2 * math.pi, 2 * math.pi
+    assert _nearest(1.0, 2 * math.pi - 0.05, lo, hi) == pytest.approx(1.0)
+    assert _nearest(-1.0, 4.0, lo, hi) == pytest.approx(2 * math.pi - 1.0)
+    assert _nearest(2.5, -2.5, -math.pi, math.pi) == pytest.approx(2.5)
+    q = random_joints(200, seed=7)
+    pos, rot = KIN.tcp(q)
+    prev = LOW + (HIGH - LOW) * torch.rand(q.shape, dtype=F64, generator=torch.Generator().manual_seed(8))
+    for path, out in solve_all_paths(pos, rot, prev).items():
+        assert ((out >= LOW) & (out <= HIGH)).all(), path
+
+
+@pytest.mark.parametrize("q6_prev", [0.65, -0.9, 2.5])
+def test_wrist_singularity_keeps_q6_or_the_elbow(q6_prev: float) -> None:
+    """With sin(q5) = 0 the pose stays exact, either q6 or q2 + q3 + q4 keeps its previous value."""
+    q = torch.tensor([[0.2, -1.1, 1.4, -1.8, 0.0, 0.7]], dtype=F64)
+    pos, rot = KIN.tcp(q)
+    prev = q.clone()
+    prev[0, 5] = q6_prev
+    for path, out in solve_all_paths(pos, rot, prev).items():
+        assert torch.isfinite(out).all(), path
+        assert max(pose_error(out, pos, rot)) < 1e-9, path
+        kept_q6 = abs(out[0, 5].item() - q6_prev) < 1e-12
+        kept_elbow = abs(out[0, 1:4].sum().item() - prev[0, 1:4].sum().item()) < 1e-12
+        assert kept_q6 or kept_elbow, path
+        assert ((out - prev) ** 2).sum() <= ((q - prev) ** 2).sum() + 1e-12, path
+
+
+def test_unreachable_poses_stay_finite_and_nearby() -> None:
+    """Out of reach, on the base axis or NaN: finite joints; out of reach means the arm stretched towards it."""
+    rot = tcp_rotation(torch.zeros(4, dtype=F64), torch.zeros(4, dtype=F64))
+    base = torch.tensor(SPEC.arm.base_pos, dtype=F64)
+    pos = torch.stack(
+        [
+            base + torch.tensor([3.0, 0.5, 0.3], dtype=F64),
+            base + torch.tensor([0.0, 0.0, 0.4], dtype=F64),
+            base + torch.tensor([0.0, 0.0, -0.5], dtype=F64),
+            torch.full((3,), float("nan"), dtype=F64),
+        ]
+    )
+    prev = torch.tensor(SPEC.arm.seed_qpos, dtype=F64).repeat(4, 1)
+    for path, out in solve_all_paths(pos, rot, prev).items():
+        assert torch.isfinite(out).all(), path
+        assert (out[3] == prev[3]).all(), path
+        assert abs(math.remainder(out[0, 2].item(), 2 * math.pi)) < 1e-6, path
+
+
+def test_agrees_with_dls_where_it_converges() -> None:
+    """One control step from a solved pose: the closed form and converged DLS agree to 1e-6 rad."""
+    ctl = TCPController(SPEC)
+    gen = torch.Generator().manual_seed(5)
+    n = 256
+    low, high = ctl.low.double(), ctl.high.double()
+    pos = low + (high - low) * torch.rand(n, 3, dtype=F64, generator=gen)
+    yaw_pitch = (torch.rand(n, 2, dtype=F64, generator=gen) * 2 - 1) * torch.tensor([math.pi, 0.8], dtype=F64)
+    start = IK(pos, tcp_rotation(yaw_pitch[:, 0], yaw_pitch[:, 1]), ctl.home_q.double().repeat(n, 1))
+    step = (torch.rand(n, 5, dtype=F64, generator=gen) * 2 - 1) * torch.tensor([0.04, 0.04, 0.04, 0.25, 0.15])
+    pos2, yp2 = pos + step[:, :3], yaw_pitch + step[:, 3:]
+    rot2 = tcp_rotation(yp2[:, 0], yp2[:, 1])
+    dls = KIN.dls_ik(pos2, rot2, start, iterations=12, damping=1e-3)
+    closed = IK(pos2, rot2, start)
+    p, r = KIN.tcp(dls)
+    converged = ((p - pos2).norm(dim=-1) < 1e-9) & (rotation_error(rot2, r).norm(dim=-1) < 1e-9)
+    assert converged.float().mean() > 0.8
+    assert (closed - dls)[converged].abs().max() < 1e-6
+
+
+def test_tcp_rotation_floats_matches_torch() -> None:
+    """The controller's float path builds the same rotation as tcp_rotation."""
+    yaw, pitch = torch.tensor([0.3, -2.9], dtype=F64), torch.tensor([-0.7, 0.2], dtype=F64)
+    ref = tcp_rotation(yaw, pitch)
+    for i in range(2):
+        got = torch.tensor(tcp_rotation_floats(yaw[i].item(), pitch[i].item()), dtype=F64)
+        assert (got - ref[i]).abs().max() < 1e-15
+
+
+def test_controller_same_targets_at_any_batch_size() -> None:
+    """The per-world float path (small N) and the batched path (large N) give one controller."""
+    ctl = TCPController(SPEC)
+    gen = torch.Generator().manual_seed(6)
+    n = 300
+    prev = ctl.home(n)
+    for _ in range(5):
+        action = torch.rand(n, 6, generator=gen) * 2 - 1
+        batch = ctl.apply(action, prev)
+        alone = [ctl.apply(action[i : i + 1], one_env(prev, i)).arm_target for i in range(n)]
+        assert (torch.cat(alone) - batch.arm_target).abs().max() < 1e-5
+        prev = batch
+
+
+def one_env(targets: ControlTargets, i: int) -> ControlTargets:
+    """The targets of world i alone (a batch of one)."""
+    return ControlTargets(*(getattr(targets, f.name)[i : i + 1] for f in dataclasses.fields(targets)))
+
+
+def test_home_pose_is_exact() -> None:
+    """The home joints put the TCP at the home position pointing down."""
+    ctl = TCPController(SPEC)
+    rot = tcp_rotation(torch.zeros(1, dtype=F64), torch.zeros(1, dtype=F64))
+    pos = torch.tensor([ctl.home_pos], dtype=F64)
+    q = home_qpos(SPEC.arm, SPEC.gripper, ctl.home_pos).unsqueeze(0)
+    assert max(pose_error(q, pos, rot)) < 1e-9
+
+
+def test_refuses_a_non_ur_table() -> None:
+    """The analytic solution holds for the UR DH layout only."""
+    arm = asp.scene.ArmSpec(a=(0.1, -0.4784, -0.36, 0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="UR-class"):
+        URGeometry.of(arm, SPEC.gripper)
