@@ -67,6 +67,8 @@ class TrainConfig:
     """where logs and checkpoints go (default runs/<backend>-<preset>-<time>)"""
     resume: str = ""
     """a run directory to continue from its last checkpoint"""
+    force: bool = False
+    """start over in a used --run-dir: its earlier run's checkpoint.pt, metrics.jsonl, config.json and tb/ are removed"""
     preset: str = "custom"
     """the preset these values started from (recorded in the run)"""
     progress: bool = True
@@ -118,8 +120,7 @@ def parse_train_args(argv: list[str]) -> TrainConfig:
     cfg = tyro.cli(TrainConfig, default=default, args=rest, prog="asp train",
                    description="Train Alice and Bob by asymmetric self-play. --preset {smoke,blocks1,blocks2} "
                                "sets the defaults below.")
-    if cfg.alice_reward not in ("game", "timestep"):
-        raise ValueError(f"--alice-reward must be game or timestep, got {cfg.alice_reward!r}")
-    if not 0.0 <= cfg.opponent_share < 1.0:
-        raise ValueError(f"--opponent-share must be in [0, 1), got {cfg.opponent_share}")
+    from asp.learn.validation import validate_train_config  # imports this module: loaded late
+
+    validate_train_config(cfg)
     return cfg

@@ -146,6 +146,7 @@ class PPO:
             self.agent.update_normalizers(storage.obs, storage.mask, self.reduce)
         self.num_updates += 1
         out = {key: val / max(steps, 1) for key, val in sums.items()}
+        out["adam_steps"] = float(steps)
         out["explained_variance"] = _explained_variance(storage)
         out["update_time_s"] = time.perf_counter() - start
         return out

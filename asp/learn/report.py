@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import tyro
+
+from asp.learn.logger import parse_row
 
 PLOTS = {
     "holdout_success.png": ("Holdout success (Bob, zero-shot)", lambda k: k.startswith("eval/") and k.endswith("/success_rate")),
@@ -16,6 +17,11 @@ PLOTS = {
     "throughput.png": ("Training throughput (env steps/s)", lambda k: k in ("time/steps_per_s",
                                                                             "time/collect_steps_per_s")),
     "losses.png": ("Losses", lambda k: k in ("bob/abc_loss", "alice/policy_loss", "bob/policy_loss")),
+    "entropy.png": ("Policy entropy (max 6 ln 11 = 14.39)", lambda k: k in ("alice/entropy", "bob/entropy")),
+    "kl.png": ("Approx KL per update and clip fraction", lambda k: k in ("alice/approx_kl", "bob/approx_kl",
+                                                                        "alice/clip_fraction", "bob/clip_fraction")),
+    "update_rate.png": ("Adam steps per second", lambda k: k in ("alice/adam_steps_per_s", "bob/adam_steps_per_s")),
+    "explained_variance.png": ("Value explained variance", lambda k: k.endswith("/explained_variance")),
 }
 
 
@@ -30,17 +36,12 @@ class ReportConfig:
 
 
 def read_metrics(run_dir: Path) -> list[dict[str, float]]:
-    """The rows of metrics.jsonl (a half-written last line from a crash is skipped)."""
+    """The rows of metrics.jsonl (a damaged line, e.g. half-written by a crash, is skipped)."""
     path = Path(run_dir) / "metrics.jsonl"
     if not path.exists():
         raise ValueError(f"{run_dir}: no metrics.jsonl (is this a training run directory?)")
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return rows
+    rows = [parse_row(line) for line in path.read_bytes().splitlines()]
+    return [r for r in rows if r is not None]
 
 
 def write_report(cfg: ReportConfig) -> list[Path]:

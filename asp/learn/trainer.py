@@ -35,14 +35,16 @@ from asp.game import (
 )
 from asp.game.observations import Obs
 from asp.learn.buffer import RoleBuffer
-from asp.learn.checkpoint import load_checkpoint, save_checkpoint
+from asp.learn.checkpoint import load_checkpoint, load_run_config, resume_config, save_checkpoint
 from asp.learn.config import TrainConfig
 from asp.learn.distributed import Context, probe, processes
 from asp.learn.evaluate import HoldoutEvaluator
 from asp.learn.logger import QuietLogger, RunLogger, truncate_metrics
 from asp.learn.networks import ActorCritic, AgentState, bins_to_actions
 from asp.learn.ppo import PPO
+from asp.learn.rundir import atomic_write_text, claim_run_dir_on_main
 from asp.learn.storage import DemoStorage
+from asp.learn.validation import validate_train_config
 from asp.scene import blocks
 
 OBS_KEYS = ("robot", "objects", "obj_mask")
@@ -108,6 +110,7 @@ class Trainer:
         self.current[BOB][n - m :] = False
         self.update_count = 0
         self.env_steps = 0
+        self.adam_steps = {"alice": 0, "bob": 0}
         self.start_episodes()
 
     # -- episodes and bookkeeping ---------------------------------------------------------
@@ -220,6 +223,7 @@ class Trainer:
             shift = buf.advance()
             if role == ALICE:
                 self.alice_turn_start -= shift
+            self.adam_steps[name] += int(metrics["adam_steps"])
             out.update({f"{name}/{k}": v for k, v in metrics.items()})
             out[f"{name}/steps"] = float(storage.mask.sum())
             out[f"{name}/reward_per_step"] = float(storage.rewards[storage.mask].mean())
@@ -269,6 +273,7 @@ class Trainer:
             "pool": self.pool,
             "update_count": self.update_count,
             "env_steps": self.env_steps,
+            "adam_steps": dict(self.adam_steps),
             **self._rank_state(),
         }
         if self.ctx.active:
@@ -295,6 +300,7 @@ class Trainer:
         self.pool = state["pool"]
         self.update_count = int(state["update_count"])
         self.env_steps = int(state["env_steps"])
+        self.adam_steps = dict(state.get("adam_steps", self.adam_steps))
         ranks = state.get("ranks") or []
         if self.ctx.rank == 0:
             self._load_rank_state(state)
@@ -314,23 +320,25 @@ class Trainer:
             self._load_past(r)
 
 
-def _config_from_run(run_dir: Path, cli: TrainConfig) -> TrainConfig:
-    """The resumed run's own configuration; the time limit, progress bar and process setup come from the command line."""
-    from asp.learn.checkpoint import config_from_dict
+class _StopSignals:
+    """SIGTERM and a first Ctrl-C ask the loop to stop at the next update boundary (with a checkpoint);
+    a second Ctrl-C stops at once, keeping the last checkpoint."""
 
-    saved = config_from_dict(json.loads((run_dir / "config.json").read_text()))
-    return dataclasses.replace(saved, time_limit=cli.time_limit, progress=cli.progress, resume=str(run_dir),
-                               run_dir=str(run_dir), distributed=cli.distributed, dist_timeout=cli.dist_timeout)
+    def __init__(self) -> None:
+        self.name: str | None = None
+        self.previous = {s: signal.signal(s, self._handle) for s in (signal.SIGTERM, signal.SIGINT)}
 
+    def _handle(self, signum: int, frame: object) -> None:
+        if signum == signal.SIGINT and self.name == "SIGINT":
+            raise KeyboardInterrupt
+        self.name = signal.Signals(signum).name
+        if signum == signal.SIGINT:
+            print("\nasp train: stopping at the end of this update (Ctrl-C again to stop now)", flush=True)
 
-def _new_run_dir(cfg: TrainConfig, ctx: Context) -> Path:
-    """Rank 0's run directory (made, with config.json, by rank 0 alone), the same on every rank."""
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    run_dir = Path(ctx.broadcast(cfg.run_dir or f"runs/{cfg.backend}-{cfg.preset}-{stamp}"))
-    if ctx.is_main:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
-    return run_dir
+    def restore(self) -> None:
+        """Put back the handlers the loop found."""
+        for s, handler in self.previous.items():
+            signal.signal(s, handler)
 
 
 def _save(trainer: Trainer, run_dir: Path) -> None:
@@ -346,10 +354,16 @@ def train(cfg: TrainConfig) -> Path:
         run_dir = Path(cfg.resume)
         if not (run_dir / "checkpoint.pt").exists():
             raise ValueError(f"--resume {run_dir}: no checkpoint.pt there")
-        cfg = _config_from_run(run_dir, cfg)
+        cfg = resume_config(load_run_config(run_dir), cfg, run_dir)
+    validate_train_config(cfg)
     entry = time.perf_counter()
     with processes(cfg.distributed, resolve_device(cfg.backend, cfg.device), cfg.dist_timeout) as ctx:
-        return _run(cfg, ctx, run_dir if cfg.resume else _new_run_dir(cfg, ctx), entry)
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        run_dir = Path(ctx.broadcast(cfg.resume or cfg.run_dir or f"runs/{cfg.backend}-{cfg.preset}-{stamp}"))
+        with claim_run_dir_on_main(ctx, run_dir, resume=bool(cfg.resume), force=cfg.force):
+            if ctx.is_main and not cfg.resume:
+                atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2))
+            return _run(cfg, ctx, run_dir, entry)
 
 
 def _run(cfg: TrainConfig, ctx: Context, run_dir: Path, entry: float) -> Path:
@@ -363,8 +377,7 @@ def _run(cfg: TrainConfig, ctx: Context, run_dir: Path, entry: float) -> Path:
     logger = RunLogger(run_dir, cfg.total_env_steps, trainer.env_steps, cfg.progress) if ctx.is_main \
         else QuietLogger()
     evaluator = HoldoutEvaluator(cfg, trainer.device) if cfg.eval_every and ctx.is_main else None
-    stop = {"signal": None}
-    previous = signal.signal(signal.SIGTERM, lambda s, f: stop.update(signal=s))
+    stop = _StopSignals()
     start = time.perf_counter()
     saved_at = trainer.update_count if cfg.resume else -1
     finished = False
@@ -382,32 +395,34 @@ def _run(cfg: TrainConfig, ctx: Context, run_dir: Path, entry: float) -> Path:
             row.update({"time/collect_s": t1 - t0, "time/update_s": t2 - t1,
                         "time/collect_steps_per_s": steps / (t1 - t0), "time/steps_per_s": steps / (t2 - t0),
                         "time/wall_s": time.perf_counter() - start})
+            for name in ("alice", "bob"):
+                if f"{name}/adam_steps" in row:
+                    row[f"{name}/adam_steps_per_s"] = row[f"{name}/adam_steps"] / (t2 - t0)
+                row[f"{name}/adam_steps_total"] = float(trainer.adam_steps[name])
             if evaluator and trainer.update_count % cfg.eval_every == 0:
                 row.update(evaluator.run(trainer.agents[BOB], trainer.update_count))
             logger.log(trainer.update_count, trainer.env_steps, row)
             # Stop when the next iteration would end past the limit, counted from the command's start.
             now = time.perf_counter()
             late = bool(cfg.time_limit) and now - entry + (now - t0) > cfg.time_limit
-            out_of_time, signalled = ctx.agree(late, stop["signal"] is not None)
+            out_of_time, signalled = ctx.agree(late, stop.name is not None)
             if trainer.update_count % cfg.checkpoint_every == 0 or out_of_time or signalled:
                 _save(trainer, run_dir)
                 saved_at = trainer.update_count
                 trainer.start_episodes()
             if out_of_time or signalled:
-                logger.note(f"time limit of {cfg.time_limit:.0f} s reached" if out_of_time else "stopped by SIGTERM")
+                logger.note(f"time limit of {cfg.time_limit:.0f} s reached" if out_of_time else
+                            f"stopped by {stop.name or 'another rank'}: checkpoint at update {saved_at}")
                 break
         finished = True
-    except KeyboardInterrupt:
-        if ctx.active:
-            raise
-        finished = True
-        logger.note("interrupted")
     finally:
-        signal.signal(signal.SIGTERM, previous)
-        # Only a clean stop writes a checkpoint: after an error the last periodic one stands.
+        stop.restore()
+        # Only a clean stop writes a checkpoint: after an error or a second Ctrl-C the last one stands.
         if trainer.update_count != saved_at and finished:
             _save(trainer, run_dir)
         logger.close()
+    if stop.name == "SIGINT":
+        raise KeyboardInterrupt
     final = {k: v for k, v in logger.last.items() if k.startswith("eval/") and not math.isnan(v)}
     logger.note(f"run directory: {run_dir}  (checkpoint.pt, metrics.jsonl, tb/)  final: {final}")
     return run_dir

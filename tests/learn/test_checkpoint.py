@@ -134,5 +134,5 @@ def test_truncate_of_a_healthy_file_warns_nothing(tmp_path: Path, recwarn: pytes
 
 
 def test_resume_option_lists_name_real_fields() -> None:
-    names = {f.name for f in dataclasses.fields(TrainConfig)} | {"force"}  # force: the --force flag, being added
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
     assert set(checkpoint.RESUME_OPTIONS + checkpoint.RESUME_FROM_CLI + checkpoint.RESUME_IGNORED) <= names

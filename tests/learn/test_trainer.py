@@ -130,3 +130,21 @@ def test_presets_and_bad_options() -> None:
         except (ValueError, SystemExit):
             continue
         raise AssertionError(f"{bad} was accepted")
+
+
+def test_ctrl_c_stops_at_an_update_boundary_with_a_consistent_checkpoint_and_exit_code_130(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    cmd = _train_command(run, "--checkpoint-every", "1000", "--total-env-steps", "32000")
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while not (run / "metrics.jsonl").exists() or not (run / "metrics.jsonl").read_text().strip():
+        assert proc.poll() is None, proc.stderr.read().decode()
+        assert time.time() < deadline, "no metrics row within 120 s"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=120) == 130
+    state = load_checkpoint(run / "checkpoint.pt")
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["update"] == state["update_count"], "the checkpoint is the last logged update"
+    assert rows[-1]["env_steps"] == state["env_steps"] == state["update_count"] * 2 * 16, "saved at a boundary"
