@@ -27,6 +27,12 @@ REACH_TOL = 1e-9
 """How far past 1 an acos argument may be (rounding at full stretch) and still count as reachable"""
 UNREACHED_COST = 1e3
 """Added to a branch's cost when its pose was out of reach and clamped (exact branches come first)"""
+SIDE_COST = 0.25
+"""Added per side switched (elbow: sign of sin q3, wrist: of sin q5) from the previous targets' side:
+the flipped branch must be nearer by this many rad^2 (it only can be next to a singularity)"""
+ELBOW_EDGE = 1 - 1e-12
+"""|cos q3| clamp: out of reach the arm stretches to within 1.4e-6 rad of straight (1e-13 m short),
+so the two elbow branches stay apart and the stretched arm remembers its side"""
 LIMIT_COST = 1e6
 """Added to a branch's cost when an angle has no representative inside the joint limits"""
 SCALAR_MAX = 2
@@ -109,6 +115,7 @@ def _solve_one(g: URGeometry, pos: list[float], rot: list[list[float]], prev: li
     phi, shoulder = atan2(wy, wx), asin(min(t1, 1.0))
     p1, p2, p3, p4, p5, p6 = prev
     k3, l3 = 2 * g.a2 * g.a3, g.a2 * g.a2 + g.a3 * g.a3
+    side3, side5 = sin(p3), sin(p5)
     best, best_cost = prev, LIMIT_COST
     for q1 in (phi + shoulder, phi + math.pi - shoulder):
         q1 = _nearest(q1, p1, lo[0], hi[0])
@@ -121,25 +128,27 @@ def _solve_one(g: URGeometry, pos: list[float], rot: list[list[float]], prev: li
         for wrist in (1.0, -1.0):
             s5 = wrist * s5a
             q6 = p6 if s5a < WRIST_EPS else atan2(-wrist * zy, wrist * zx)
+            flip5 = SIDE_COST if wrist * side5 < 0 else 0.0
             c5c6, c5s6 = c5 * cos(q6), c5 * sin(q6)
             ux, uy = c5c6 * nx - c5s6 * ox - s5 * ax, c5c6 * ny - c5s6 * oy - s5 * ay
             theta = atan2(c5c6 * nz - c5s6 * oz - s5 * az, c1 * ux + s1 * uy)
             if s5a < WRIST_EPS and wrist < 0:
                 q6, theta = q6 + c5 * (theta - p2 - p3 - p4), p2 + p3 + p4
             q5, q6 = _nearest(atan2(s5, c5), p5, lo[4], hi[4]), _nearest(q6, p6, lo[5], hi[5])
-            cost5 = cost1 + (q5 - p5) ** 2 + (q6 - p6) ** 2
+            cost5 = cost1 + flip5 + (q5 - p5) ** 2 + (q6 - p6) ** 2
             cost5 += _limit_cost(q5, lo[4], hi[4]) + _limit_cost(q6, lo[5], hi[5])
             x, y = x5 - g.d5 * sin(theta), y5 + g.d5 * cos(theta)
             c3 = (x * x + y * y - l3) / k3
             miss3 = UNREACHED_COST if abs(c3) > 1 + REACH_TOL else 0.0
-            c3 = max(-1.0, min(1.0, c3))
+            c3 = max(-ELBOW_EDGE, min(ELBOW_EDGE, c3))
             s3a = sqrt(1 - c3 * c3)
             reach = atan2(y, x)
-            for s3 in (s3a, -s3a):
+            for elbow in (1.0, -1.0):
+                s3 = elbow * s3a
                 q3 = _nearest(atan2(s3, c3), p3, lo[2], hi[2])
                 q2 = _nearest(reach - atan2(g.a3 * s3, g.a2 + g.a3 * c3), p2, lo[1], hi[1])
                 q4 = _nearest(theta - q2 - q3, p4, lo[3], hi[3])
-                cost = cost5 + miss3 + (q2 - p2) ** 2 + (q3 - p3) ** 2 + (q4 - p4) ** 2
+                cost = cost5 + miss3 + (SIDE_COST if elbow * side3 < 0 else 0.0) + (q2 - p2) ** 2 + (q3 - p3) ** 2 + (q4 - p4) ** 2
                 cost += _limit_cost(q2, lo[1], hi[1]) + _limit_cost(q3, lo[2], hi[2])
                 cost += _limit_cost(q4, lo[3], hi[3])
                 if cost < best_cost:
@@ -178,7 +187,7 @@ def _columns(xp: ModuleType, x: Array) -> tuple[Array, ...]:
 
 
 def _raw_branches(xp: ModuleType, g: URGeometry, pos: Array, rot: Array, prev: Array) -> tuple[Array, Array]:
-    """The 8 solutions (N, 8, 6) before wrapping, and which of them are out of reach (N, 8).
+    """The 8 solutions (N, 8, 6) before wrapping, and their reach and side penalties (N, 8).
 
     At the wrist singularity the wrist branches coincide: one keeps q6 at its previous target,
     the other keeps q2 + q3 + q4 at its previous value (as in _solve_one).
@@ -209,12 +218,13 @@ def _raw_branches(xp: ModuleType, g: URGeometry, pos: Array, rot: Array, prev: A
     y = wz - g.d1 + g.d5 * cos(theta)
     c3 = (x * x + y * y - g.a2 * g.a2 - g.a3 * g.a3) / (2 * g.a2 * g.a3)
     miss = (t1 > 1 + REACH_TOL) | (xp.abs(c3) > 1 + REACH_TOL)
-    c3 = _clip1(xp, c3)
+    c3 = ELBOW_EDGE * _clip1(xp, c3 / ELBOW_EDGE)
     s3 = el * sqrt(1 - c3 * c3)
     q3 = atan2(s3, c3)
     q2 = atan2(y, x) - atan2(g.a3 * s3, g.a2 + g.a3 * c3)
     q4 = theta - q2 - q3
-    return xp.stack([q1, q2, q3, q4, atan2(s5, c5), q6], -1), miss
+    flips = (wr * sin(prev[:, 4:5]) < 0) * 1.0 + (el * sin(prev[:, 2:3]) < 0)
+    return xp.stack([q1, q2, q3, q4, atan2(s5, c5), q6], -1), UNREACHED_COST * miss + SIDE_COST * flips
 
 
 def solve_arrays(xp: ModuleType, g: URGeometry, pos: Array, rot: Array, prev: Array) -> Array:
@@ -223,14 +233,14 @@ def solve_arrays(xp: ModuleType, g: URGeometry, pos: Array, rot: Array, prev: Ar
     All 8 branches are computed at once on a flat branch axis and wrapped, limited and ranked in
     one pass, so the op count (about a hundred) does not grow with the batch.
     """
-    q, miss = _raw_branches(xp, g, pos, rot, prev)
+    q, penalty = _raw_branches(xp, g, pos, rot, prev)
     p = prev[:, None, :]
     q = p + (xp.remainder(q - p + math.pi, TAU) - math.pi)
     lo, hi = _const(xp, q, g.low), _const(xp, q, g.high)
     q = xp.where(q > hi, q - TAU, q)
     q = xp.where(q < lo, q + TAU, q)
     outside = ((q < lo) | (q > hi)).any(-1)
-    cost = ((q - p) ** 2).sum(-1) + UNREACHED_COST * miss + LIMIT_COST * outside
+    cost = ((q - p) ** 2).sum(-1) + penalty + LIMIT_COST * outside
     best = xp.argmin(cost, -1)
     rows = np.arange(q.shape[0]) if xp is np else torch.arange(q.shape[0], device=q.device)
     return xp.where((cost[rows, best] < LIMIT_COST)[:, None], q[rows, best], prev)

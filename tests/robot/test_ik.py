@@ -23,11 +23,11 @@ HIGH = torch.tensor(SPEC.arm.joint_high, dtype=torch.float64)
 F64 = torch.float64
 
 
-def random_joints(n: int, seed: int, margin: float = 0.0) -> torch.Tensor:
-    """Joint angles uniform inside the limits, away from the wrist singularity (|sin q5| > 1e-3)."""
+def random_joints(n: int, seed: int, margin: float = 0.0, away: float = 1e-3) -> torch.Tensor:
+    """Joint angles uniform inside the limits, |sin q5| > away (wrist) and |sin q3| > away (elbow)."""
     gen = torch.Generator().manual_seed(seed)
     q = LOW + margin + (HIGH - LOW - 2 * margin) * torch.rand(4 * n, 6, dtype=F64, generator=gen)
-    return q[q[:, 4].sin().abs() > 1e-3][:n]
+    return q[(q[:, 4].sin().abs() > away) & (q[:, 2].sin().abs() > away)][:n]
 
 
 def solve_all_paths(pos: torch.Tensor, rot: torch.Tensor, prev: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -70,7 +70,7 @@ def test_paths_agree() -> None:
 
 def test_nearest_branch_recovers_the_joints_it_came_from() -> None:
     """From slightly moved previous targets the branch chosen is never farther than the true joints."""
-    q = random_joints(500, seed=3, margin=0.2)
+    q = random_joints(500, seed=3, margin=0.2, away=0.1)
     pos, rot = KIN.tcp(q)
     prev = q + 0.02 * torch.randn(q.shape, dtype=F64, generator=torch.Generator().manual_seed(4))
     out = IK(pos, rot, prev)
@@ -132,21 +132,39 @@ def test_unreachable_poses_stay_finite_and_nearby() -> None:
     for path, out in solve_all_paths(pos, rot, prev).items():
         assert torch.isfinite(out).all(), path
         assert (out[3] == prev[3]).all(), path
-        assert abs(math.remainder(out[0, 2].item(), 2 * math.pi)) < 1e-6, path
+        assert 0 < out[0, 2].item() < 1e-5, path
 
 
-def test_agrees_with_dls_where_it_converges() -> None:
-    """One control step from a solved pose: the closed form and converged DLS agree to 1e-6 rad."""
+def control_steps(n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Joints solved from home at random workspace targets (some out of reach), and targets one step on."""
     ctl = TCPController(SPEC)
-    gen = torch.Generator().manual_seed(5)
-    n = 256
+    gen = torch.Generator().manual_seed(seed)
     low, high = ctl.low.double(), ctl.high.double()
     pos = low + (high - low) * torch.rand(n, 3, dtype=F64, generator=gen)
     yaw_pitch = (torch.rand(n, 2, dtype=F64, generator=gen) * 2 - 1) * torch.tensor([math.pi, 0.8], dtype=F64)
     start = IK(pos, tcp_rotation(yaw_pitch[:, 0], yaw_pitch[:, 1]), ctl.home_q.double().repeat(n, 1))
     step = (torch.rand(n, 5, dtype=F64, generator=gen) * 2 - 1) * torch.tensor([0.04, 0.04, 0.04, 0.25, 0.15])
     pos2, yp2 = pos + step[:, :3], yaw_pitch + step[:, 3:]
-    rot2 = tcp_rotation(yp2[:, 0], yp2[:, 1])
+    return pos2, tcp_rotation(yp2[:, 0], yp2[:, 1]), start
+
+
+def test_stretched_arm_keeps_its_elbow_side() -> None:
+    """Stretched out of reach and brought back, the arm bends its elbow the way it was bent before."""
+    pos, rot, start = control_steps(2048, seed=9)
+    stretched = start[:, 2].abs() < 1e-5
+    assert stretched.sum() > 20
+    for path, out in solve_all_paths(pos[stretched], rot[stretched], start[stretched]).items():
+        assert (out[:, 2] > 0).all(), path
+
+
+def test_agrees_with_dls_where_it_converges() -> None:
+    """One control step from a regular solved pose: the closed form and converged DLS agree to 1e-6 rad.
+
+    From a stretched elbow (a singularity) the DLS may bend it either way; the closed form keeps its side.
+    """
+    pos2, rot2, start = control_steps(1024, seed=5)
+    regular = (start[:, 2].sin().abs() > 1e-3) & (start[:, 4].sin().abs() > 1e-3)
+    pos2, rot2, start = pos2[regular], rot2[regular], start[regular]
     dls = KIN.dls_ik(pos2, rot2, start, iterations=12, damping=1e-3)
     closed = IK(pos2, rot2, start)
     p, r = KIN.tcp(dls)
