@@ -1,11 +1,13 @@
-"""Bullet-only checks: worker processes change nothing but speed; importing asp loads no engine."""
+"""Bullet-only checks: worker processes change nothing but speed; memory is checked up front; importing asp loads no engine."""
 
 from __future__ import annotations
 
 import dataclasses
 import subprocess
 import sys
+import time
 
+import pytest
 import torch
 
 import asp
@@ -38,3 +40,40 @@ def test_importing_asp_loads_no_engine() -> None:
     code = "import sys, asp, asp.consistency; print(sorted(m for m in ('pybullet', 'mujoco_warp', 'warp') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def resident_mb() -> float:
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS:")) / 1024
+
+
+def test_too_many_worlds_for_the_memory_are_refused_before_any_is_built(monkeypatch) -> None:
+    skip_unless_backend("bullet")
+    import asp.backends.bullet.backend as bullet
+
+    n = 10 * int(bullet.available_mb() // bullet.MB_PER_WORLD)
+    start = time.perf_counter()
+    with pytest.raises(ValueError, match=rf"needs about [\d,]+ MB for num_envs={n} .* MB available"):
+        asp.make_backend("bullet", SPEC, num_envs=n)
+    assert time.perf_counter() - start < 5.0, "refused up front, not after building worlds"
+    monkeypatch.setattr(bullet, "available_mb", lambda: 3.5 * bullet.MB_PER_WORLD)
+    with pytest.raises(ValueError, match="use num_envs <= 3"):
+        asp.make_backend("bullet", SPEC, num_envs=4)
+    asp.make_backend("bullet", SPEC, num_envs=3).close()
+
+
+def test_a_world_takes_no_more_memory_than_the_check_assumes() -> None:
+    skip_unless_backend("bullet")
+    from asp.backends.bullet.backend import MB_PER_WORLD
+
+    asp.make_backend("bullet", SPEC, num_envs=1).close()  # libraries and caches loaded once
+    n = 6
+    before = resident_mb()
+    sim = asp.make_backend("bullet", SPEC, num_envs=n)
+    for _ in range(3):
+        sim.step(torch.zeros(n, 6))
+    sim.render(("front", "wrist", "goal"))
+    per_world = (resident_mb() - before) / n
+    sim.close()
+    print(f"bullet: {per_world:.1f} MB a world (the check assumes {MB_PER_WORLD})")
+    assert per_world <= MB_PER_WORLD

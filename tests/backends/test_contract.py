@@ -228,16 +228,123 @@ def test_gripper_closing_on_a_block_holds_it_apart(sim) -> None:
     assert (q.sum(-1) < 2 * stop + 0.004).all() and (q.sum(-1) > 2 * stop - 0.01).all(), q
 
 
-def test_faults_report_an_unstable_world_only(sim) -> None:
-    state = sim.reset()
-    wild = dataclasses.replace(state, obj_linvel=state.obj_linvel.clone())
-    wild.obj_linvel[1, 0] = torch.tensor([0.0, 0.0, 1e6], dtype=wild.obj_linvel.dtype)
-    sim.set_state(wild)
+def assert_states_equal(a: SimState, b: SimState, what: str) -> None:
+    for f in dataclasses.fields(SimState):
+        assert torch.equal(getattr(a, f.name), getattr(b, f.name)), f"{what} changed {f.name}"
+
+
+def with_row(state: SimState, name: str, env: int, value: torch.Tensor) -> SimState:
+    """A copy of `state` whose field `name` has `value` in env's row (broadcast)."""
+    t = getattr(state, name).clone()
+    t[env] = value.to(t.dtype)
+    return dataclasses.replace(state, **{name: t})
+
+
+def test_faults_report_a_world_that_leaves_only(sim) -> None:
+    state = place_block(sim, sim.reset(), 0, (0.55, 0.05))
+    launch = torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, 45.0]])  # world 1's block 1 flies up, under MAX_SPEED
+    sim.set_state(with_row(state, "obj_linvel", 1, state.obj_linvel[1] + launch))
     sim.step(torch.zeros(2, 6))
+    assert sim.faults().tolist() == [False, False], "fast but still in the world"
+    for _ in range(4):
+        sim.step(torch.zeros(2, 6))
     f = sim.faults()
-    assert f.dtype == torch.bool and f.tolist() == [False, True]
+    assert f.dtype == torch.bool and f.tolist() == [False, True], "5 m above the table is outside the world"
     sim.reset(torch.tensor([1]))
     assert not sim.faults().any()
+
+
+def break_engine(sim, env: int) -> None:
+    """Corrupt one world behind the protocol's back, as an engine blow-up would."""
+    engine = type(sim).__name__
+    if engine == "MujocoBackend":
+        sim.datas[env].qvel[0] = float("nan")  # MuJoCo resets this world to its default pose, with a warning
+    elif engine == "WarpBackend":
+        sim.qvel[env, 0] = float("nan")
+    else:
+        import pybullet as pb
+
+        w = sim.worlds.worlds[env]
+        pb.resetBaseVelocity(w.objects[0], [0.0, 0.0, 1e4], [0.0, 0.0, 0.0], physicsClientId=w.cid)
+
+
+def test_a_world_the_engine_resets_or_cannot_simulate_is_a_fault(sim) -> None:
+    sim.reset()
+    break_engine(sim, 1)
+    sim.step(torch.zeros(2, 6))
+    assert sim.faults().tolist() == [False, True]
+    sim.step(torch.zeros(2, 6))
+    assert sim.faults().tolist() == [False, True], "a fault lasts until the world is reset"
+    sim.reset(torch.tensor([1]))
+    sim.step(torch.zeros(2, 6))
+    assert not sim.faults().any(), "reset clears the fault and whatever the engine counted"
+
+
+UNSIMULABLE = [
+    ("obj_linvel", torch.tensor([0.0, 0.0, 1e6]), "faster"),
+    ("obj_angvel", torch.tensor([0.0, 60.0, 0.0]), "spinning"),
+    ("arm_qvel", torch.tensor(-51.0), "faster"),
+    ("obj_quat", torch.tensor([0.0, 0.0, 0.0, 0.0]), "zero norm"),
+    ("obj_pos", torch.tensor([0.5, 0.0, 100.0]), "outside the world"),
+    ("obj_pos", torch.tensor([float("inf"), 0.0, 0.5]), "NaN or inf"),
+]
+
+
+def test_set_state_refuses_what_cannot_be_simulated_and_names_field_and_env(sim) -> None:
+    state = sim.reset()
+    for name, value, why in UNSIMULABLE:
+        with pytest.raises(ValueError, match=f"state.{name} of env 1 .*{why}"):
+            sim.set_state(with_row(state, name, 1, value))
+        with pytest.raises(ValueError, match=f"state.{name} of env 1 "):
+            sim.set_state(with_row(state, name, 0, value).index(torch.tensor([0])), torch.tensor([1]))
+    assert_states_equal(sim.get_state(), state, "a refused set_state")
+
+
+def failing_engine(targets) -> None:
+    raise RuntimeError("the engine failed mid-step")
+
+
+def test_a_call_that_raises_changes_nothing_and_the_next_call_works(sim, monkeypatch) -> None:
+    gen = torch.Generator().manual_seed(2)
+    actions = [torch.rand(2, 6, generator=gen) * 2 - 1 for _ in range(3)]
+    sim.step(actions[0])
+    before = sim.get_state()
+    sim.set_state(before)  # a restored start, so that the replay below matches bit for bit
+    restored, faults = sim.get_state(), sim.faults()
+    bad = before.clone()
+    bad.obj_quat[1] = 0.0
+    calls = [
+        lambda: sim.step(torch.zeros(2, 5)),
+        lambda: sim.step(torch.full((2, 6), float("nan"))),
+        lambda: sim.set_state(bad),
+        lambda: sim.set_state(with_row(before, "obj_linvel", 1, torch.tensor([0.0, 0.0, 1e3]))),
+        lambda: sim.set_state(before, torch.tensor([0, 5])),
+        lambda: sim.set_state(dataclasses.replace(before, arm_qpos=before.arm_qpos[:1])),
+        lambda: sim.reset(torch.tensor([2])),
+        lambda: sim.render(("side",)),
+    ]
+    for call in calls:
+        with pytest.raises(ValueError):
+            call()
+        assert_states_equal(sim.get_state(), restored, "a rejected call")
+        assert torch.equal(sim.faults(), faults)
+    # An engine that fails mid-step keeps the controller's targets as they were.
+    with monkeypatch.context() as m:
+        m.setattr(sim, "_advance", failing_engine)
+        with pytest.raises(RuntimeError, match="mid-step"):
+            sim.step(actions[1])
+    assert_states_equal(sim.get_state(), restored, "a failed engine step")
+    # A policy's action that still needs grad is only data here: it must not poison later steps.
+    grad_action = actions[1].clone().requires_grad_(True)
+    for a in (grad_action, actions[2]):
+        sim.step(a)
+    after = sim.get_state()
+    sim.set_state(dataclasses.replace(before, arm_qpos=before.arm_qpos.clone().requires_grad_(True)))
+    for a in actions[1:]:
+        sim.step(a)
+    assert_states_equal(sim.get_state(), after, "replaying from the state before the rejected calls")
+    sim.reset()
+    sim.step(actions[0])
 
 
 def test_images(backend_name: str) -> None:

@@ -12,21 +12,43 @@ import torch
 
 from asp.backends.base import (
     ENGINE_FIELDS,
+    BackendBase,
     Contacts,
     SimState,
-    check_action,
     check_cameras,
-    check_env_ids,
-    check_state,
-    state_subset,
 )
 from asp.backends.bullet.worlds import LocalWorlds, ProcessWorlds
-from asp.backends.initial import initial_state
-from asp.robot.controller import ControlTargets, TCPController
+from asp.robot.controller import ControlTargets
 from asp.scene import SceneSpec
 
+MB_PER_WORLD = 30
+"""Resident memory one world takes: measured 28.3-29.0 MB (1 to 8 blocks, 64 or 128 px images, after steps
+and renders), whatever the objects; the rest of the physics client's arrays and caches."""
 
-class BulletBackend:
+
+def available_mb() -> float:
+    """MemAvailable from /proc/meminfo in MB (inf where there is none to read)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return float("inf")
+
+
+def check_memory(num_envs: int) -> None:
+    """Raise ValueError when num_envs worlds would not fit in the memory available (bullet aborts instead)."""
+    need, have = num_envs * MB_PER_WORLD, available_mb()
+    if need > have:
+        raise ValueError(
+            f"bullet needs about {need:,.0f} MB for num_envs={num_envs} ({MB_PER_WORLD} MB a world), but this "
+            f"machine has {have:,.0f} MB available (MemAvailable); use num_envs <= {int(have // MB_PER_WORLD)}"
+        )
+
+
+class BulletBackend(BackendBase):
     """N worlds of one SceneSpec in PyBullet; `workers` > 1 spreads them over processes.
 
     One process is the default: on 2 cores the per-step IK (in this process) dominates and the
@@ -42,17 +64,9 @@ class BulletBackend:
         workers: int = 1,
         solver_iterations: int = 50,
     ):
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        self.spec = spec
-        self.num_envs = num_envs
-        self.device = torch.device(device)
-        if self.device.type == "cpu":
-            torch.set_num_threads(1)
-        self.controller = TCPController(spec, self.device)
-        self.rng = np.random.default_rng(seed)
-        self.targets = self.controller.home(num_envs)
-        self.obj_mask = torch.ones(num_envs, spec.num_objects, dtype=torch.bool, device=self.device)
+        super().__init__(spec, num_envs, device, seed)
+        num_envs = self.num_envs
+        check_memory(num_envs)
         self.workers = max(1, min(workers, num_envs))
         if self.workers > 1:
             self.worlds: LocalWorlds | ProcessWorlds = ProcessWorlds(spec, num_envs, self.workers, solver_iterations)
@@ -66,12 +80,10 @@ class BulletBackend:
 
     # -- stepping -------------------------------------------------------------------------
 
-    def step(self, action: torch.Tensor) -> None:
-        """One control step: new IK targets, then `substeps` physics steps with the gripper PID."""
-        action = check_action(action, self.num_envs, self.device)
-        self.targets = self.controller.apply(action, self.targets)
-        arm_target = self.targets.arm_target.double().cpu().numpy()
-        grip = self.targets.gripper_target.double().cpu().numpy()
+    def _advance(self, targets: ControlTargets) -> None:
+        """`substeps` physics steps with the gripper PID in every world."""
+        arm_target = targets.arm_target.double().cpu().numpy()
+        grip = targets.gripper_target.double().cpu().numpy()
         self._faults = self.worlds.step(arm_target, grip)
 
     def faults(self) -> torch.Tensor:
@@ -80,37 +92,17 @@ class BulletBackend:
 
     # -- state ----------------------------------------------------------------------------
 
-    def reset(self, env_ids: torch.Tensor | None = None) -> SimState:
-        """Fresh sampled initial states for env_ids (default all): home pose, objects placed apart."""
-        ids = check_env_ids(env_ids, self.num_envs, self.device)
-        self.set_state(initial_state(self.controller, self.rng, ids.numel()), ids)
-        return self.get_state()
-
     def get_state(self) -> SimState:
         """A float64 snapshot of every world."""
         s = self.worlds.get()
-        c = self.targets
-        return SimState(
-            **{k: self._t(s[k]) for k in ENGINE_FIELDS},
-            obj_mask=self.obj_mask.clone(),
-            tcp_target_pos=c.tcp_target_pos.double().clone(),
-            tcp_target_rot=c.tcp_target_rot.double().clone(),
-            gripper_target=c.gripper_target.double().clone(),
-            arm_target=c.arm_target.double().clone(),
-        )
+        return SimState(**{k: self._t(s[k]) for k in ENGINE_FIELDS}, **self.controller_state(torch.float64))
 
-    def set_state(self, state: SimState, env_ids: torch.Tensor | None = None) -> None:
-        """Restore env_ids (default all) from a full-batch state or a sub-batch of len(env_ids)."""
-        ids = check_env_ids(env_ids, self.num_envs, self.device)
-        state = state_subset(state, ids, self.num_envs)
-        check_state(state, ids.numel(), self.spec.num_objects)
-        arrays = {k: getattr(state, k).detach().double().cpu().numpy() for k in ENGINE_FIELDS}
+    def _write(self, state: SimState, ids: torch.Tensor) -> None:
+        """Write the checked rows into worlds ids (fresh object bodies, servo targets, PID integrals)."""
+        arrays = {k: getattr(state, k).double().cpu().numpy() for k in ENGINE_FIELDS}
         ids_np = ids.cpu().numpy()
-        self.worlds.set(ids_np, arrays, state.arm_target.detach().double().cpu().numpy())
+        self.worlds.set(ids_np, arrays, state.arm_target.double().cpu().numpy())
         self._faults[ids_np] = False
-        self.obj_mask[ids] = state.obj_mask.to(self.device)
-        self.targets = self.targets.replace_envs(ids, ControlTargets(
-            state.tcp_target_pos, state.tcp_target_rot, state.gripper_target, state.arm_target))
 
     # -- sensing --------------------------------------------------------------------------
 

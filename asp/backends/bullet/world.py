@@ -12,7 +12,7 @@ import weakref
 import numpy as np
 import pybullet as pb
 
-from asp.backends.base import MAX_SPEED
+from asp.backends.base import unstable_worlds
 from asp.backends.bullet.model import (
     ARM_JOINTS,
     FINGER_JOINTS,
@@ -114,15 +114,8 @@ class BulletWorld:
             self.fault = True
 
     def _stable(self) -> bool:
-        """Finite state and no velocity above MAX_SPEED."""
-        s = self.get()
-        for key in ("arm_qvel", "finger_qvel", "obj_linvel", "obj_angvel", "arm_qpos", "obj_pos"):
-            v = s[key]
-            if not np.isfinite(v).all():
-                return False
-            if "vel" in key and np.abs(v).max() > MAX_SPEED:
-                return False
-        return True
+        """Finite, within the world, nothing faster than MAX_SPEED: the rule set_state applies."""
+        return not unstable_worlds({k: v[None] for k, v in self.get().items()})[0]
 
     # -- state ----------------------------------------------------------------------------
 

@@ -15,18 +15,14 @@ import torch
 
 from asp.backends.base import (
     ENGINE_FIELDS,
-    MAX_SPEED,
+    BackendBase,
     Contacts,
     SimState,
-    check_action,
     check_cameras,
-    check_env_ids,
-    check_state,
-    state_subset,
+    unstable_worlds,
 )
-from asp.backends.initial import initial_state
 from asp.backends.mujoco.model import ROBOT_GROUP, build_model, model_index
-from asp.robot.controller import ControlTargets, TCPController
+from asp.robot.controller import ControlTargets
 from asp.robot.gripper import pid_force
 from asp.scene import SceneSpec
 
@@ -43,7 +39,20 @@ def quat_conj(q: np.ndarray) -> np.ndarray:
     return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
-class MujocoBackend:
+def take_warnings(d: mujoco.MjData) -> bool:
+    """Whether MuJoCo raised any warning in `d` since the last call, and zero the counters.
+
+    MuJoCo answers a bad position, velocity or acceleration by resetting the world to the
+    model's default pose and counting a warning: without this, that world teleports unseen.
+    """
+    warned = False
+    for w in d.warning:
+        warned |= w.number > 0
+        w.number = 0
+    return warned
+
+
+class MujocoBackend(BackendBase):
     """N worlds of one SceneSpec in CPU MuJoCo; the numerical oracle for the other backends."""
 
     def __init__(
@@ -54,23 +63,12 @@ class MujocoBackend:
         seed: int = 0,
         num_threads: int | None = None,
     ):
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        self.spec = spec
-        self.num_envs = num_envs
-        self.device = torch.device(device)
-        if self.device.type == "cpu":
-            # The worlds are stepped on our own threads; torch's intra-op pool only fights them
-            # (measured: a 6x6 batched solve went from 0.03 ms to 7 ms with 2 intra-op threads).
-            torch.set_num_threads(1)
+        super().__init__(spec, num_envs, device, seed)
+        num_envs = self.num_envs
         self.model = build_model(spec)
         self.idx = model_index(self.model, spec.num_objects)
         self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
-        self.controller = TCPController(spec, self.device)
-        self.rng = np.random.default_rng(seed)
-        self.targets = self.controller.home(num_envs)
         self.pid_integral = np.zeros((num_envs, 2))
-        self.obj_mask = torch.ones(num_envs, spec.num_objects, dtype=torch.bool, device=self.device)
         self._faults = np.zeros(num_envs, dtype=bool)
         # One thread per 16 worlds at most: below that the GIL hand-offs of the per-substep loop
         # cost more than a second core gives (measured on 2 cores: 8 worlds 5.6 ms on one thread,
@@ -90,16 +88,15 @@ class MujocoBackend:
 
     # -- stepping -------------------------------------------------------------------------
 
-    def step(self, action: torch.Tensor) -> None:
-        """One control step: new IK targets, then `substeps` physics steps with the gripper PID."""
-        action = check_action(action, self.num_envs, self.device)
-        self.targets = self.controller.apply(action, self.targets)
-        arm_target = self.targets.arm_target.double().cpu().numpy()
-        grip = self.targets.gripper_target.double().cpu().numpy()
+    def _advance(self, targets: ControlTargets) -> None:
+        """`substeps` physics steps with the gripper PID in every world, chunks of worlds on threads."""
+        arm_target = targets.arm_target.double().cpu().numpy()
+        grip = targets.gripper_target.double().cpu().numpy()
         if self._pool is None:
             self._step_chunk(self._chunks[0], arm_target, grip)
         else:
             list(self._pool.map(lambda c: self._step_chunk(c, arm_target, grip), self._chunks))
+        self._faults |= unstable_worlds(self._engine_fields())
 
     def _step_chunk(self, envs: np.ndarray, arm_target: np.ndarray, grip: np.ndarray) -> None:
         # Scalar Python floats in the substep loop: numpy calls on 2-element arrays held the GIL
@@ -118,61 +115,45 @@ class MujocoBackend:
                 ctrl[cb], ib = pid_force(float(qpos[qb]), float(qvel[vb]), target, ib, dt, g)
                 mujoco.mj_step(m, d)
             self.pid_integral[e] = (ia, ib)
-            bad = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0
-            if bad or not np.isfinite(qvel).all() or np.abs(qvel).max() > MAX_SPEED:
+            if take_warnings(d):
                 self._faults[e] = True
 
     def faults(self) -> torch.Tensor:
-        """bool (N,): worlds that went unstable since their last reset or set_state."""
+        """bool (N,): worlds that went unstable, or that MuJoCo warned about (and maybe reset), since their last set."""
         return torch.from_numpy(self._faults.copy()).to(self.device)
 
     # -- state ----------------------------------------------------------------------------
 
-    def reset(self, env_ids: torch.Tensor | None = None) -> SimState:
-        """Fresh sampled initial states for env_ids (default all): home pose, objects placed apart."""
-        ids = check_env_ids(env_ids, self.num_envs, self.device)
-        self.set_state(initial_state(self.controller, self.rng, ids.numel()), ids)
-        return self.get_state()
-
-    def get_state(self) -> SimState:
-        """A float64 snapshot of every world; restoring it and replaying the same actions is deterministic."""
+    def _engine_fields(self) -> dict[str, np.ndarray]:
+        """ENGINE_FIELDS of every world as MuJoCo holds them (object angular velocity in the body frame)."""
         ix = self.idx
         qpos = np.stack([d.qpos for d in self.datas])
         qvel = np.stack([d.qvel for d in self.datas])
-        oq = ix.obj_qpos[:, None] + np.arange(7)
-        ov = ix.obj_qvel[:, None] + np.arange(6)
-        obj_q, obj_v = qpos[:, oq], qvel[:, ov]
-        quat = obj_q[..., 3:7]
-        angvel = quat_rotate(quat, obj_v[..., 3:6])  # MuJoCo's free-joint angular velocity is local
+        obj_q = qpos[:, ix.obj_qpos[:, None] + np.arange(7)]
+        obj_v = qvel[:, ix.obj_qvel[:, None] + np.arange(6)]
+        return {
+            "arm_qpos": qpos[:, ix.arm_qpos],
+            "arm_qvel": qvel[:, ix.arm_qvel],
+            "finger_qpos": qpos[:, ix.finger_qpos],
+            "finger_qvel": qvel[:, ix.finger_qvel],
+            "obj_pos": obj_q[..., :3],
+            "obj_quat": obj_q[..., 3:7],
+            "obj_linvel": obj_v[..., :3],
+            "obj_angvel": obj_v[..., 3:6],
+            "pid_integral": self.pid_integral.copy(),
+        }
 
-        def t(x: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(np.ascontiguousarray(x)).to(self.device)
+    def get_state(self) -> SimState:
+        """A float64 snapshot of every world; restoring it and replaying the same actions is deterministic."""
+        s = self._engine_fields()
+        s["obj_angvel"] = quat_rotate(s["obj_quat"], s["obj_angvel"])  # MuJoCo's free-joint angular velocity is local
+        engine = {k: torch.from_numpy(np.ascontiguousarray(v)).to(self.device) for k, v in s.items()}
+        return SimState(**engine, **self.controller_state(torch.float64))
 
-        c = self.targets
-        return SimState(
-            arm_qpos=t(qpos[:, ix.arm_qpos]),
-            arm_qvel=t(qvel[:, ix.arm_qvel]),
-            finger_qpos=t(qpos[:, ix.finger_qpos]),
-            finger_qvel=t(qvel[:, ix.finger_qvel]),
-            obj_pos=t(obj_q[..., :3]),
-            obj_quat=t(quat),
-            obj_linvel=t(obj_v[..., :3]),
-            obj_angvel=t(angvel),
-            obj_mask=self.obj_mask.clone(),
-            tcp_target_pos=c.tcp_target_pos.double().clone(),
-            tcp_target_rot=c.tcp_target_rot.double().clone(),
-            gripper_target=c.gripper_target.double().clone(),
-            arm_target=c.arm_target.double().clone(),
-            pid_integral=t(self.pid_integral.copy()),
-        ).clone()
-
-    def set_state(self, state: SimState, env_ids: torch.Tensor | None = None) -> None:
-        """Restore env_ids (default all) from a full-batch state or a sub-batch of len(env_ids)."""
-        ids = check_env_ids(env_ids, self.num_envs, self.device)
-        state = state_subset(state, ids, self.num_envs)
-        check_state(state, ids.numel(), self.spec.num_objects)
+    def _write(self, state: SimState, ids: torch.Tensor) -> None:
+        """Write the checked rows into the MjData of worlds ids, then recompute derived quantities."""
         ix = self.idx
-        s = {f: getattr(state, f).detach().double().cpu().numpy() for f in ENGINE_FIELDS}
+        s = {f: getattr(state, f).double().cpu().numpy() for f in (*ENGINE_FIELDS, "arm_target")}
         quat = s["obj_quat"] / np.linalg.norm(s["obj_quat"], axis=-1, keepdims=True)
         local_w = quat_rotate(quat_conj(quat), s["obj_angvel"])
         for j, e in enumerate(ids.tolist()):
@@ -187,15 +168,12 @@ class MujocoBackend:
                 d.qpos[a + 3 : a + 7] = quat[j, k]
                 d.qvel[v : v + 3] = s["obj_linvel"][j, k]
                 d.qvel[v + 3 : v + 6] = local_w[j, k]
-            d.ctrl[ix.arm_ctrl] = state.arm_target[j].double().cpu().numpy()
+            d.ctrl[ix.arm_ctrl] = s["arm_target"][j]
             d.time = 0.0
-            d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number = 0
+            take_warnings(d)
             mujoco.mj_forward(self.model, d)
             self.pid_integral[e] = s["pid_integral"][j]
             self._faults[e] = False
-        self.obj_mask[ids] = state.obj_mask.to(self.device)
-        self.targets = self.targets.replace_envs(ids, ControlTargets(
-            state.tcp_target_pos, state.tcp_target_rot, state.gripper_target, state.arm_target))
 
     # -- sensing --------------------------------------------------------------------------
 

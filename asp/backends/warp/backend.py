@@ -17,19 +17,15 @@ import torch
 import warp as wp
 
 from asp.backends.base import (
-    MAX_SPEED,
+    BackendBase,
     Contacts,
     SimState,
-    check_action,
     check_cameras,
-    check_env_ids,
-    check_state,
-    state_subset,
+    unsimulable,
 )
-from asp.backends.initial import initial_state
 from asp.backends.mujoco.model import ROBOT_GROUP, build_model, model_index
 from asp.quaternions import matrix_to_quat, quat_conj, quat_rotate
-from asp.robot.controller import ControlTargets, TCPController
+from asp.robot.controller import ControlTargets
 from asp.scene import SceneSpec
 
 
@@ -58,7 +54,7 @@ def _gripper_pid(
     ctrl[w, cadr[f]] = wp.clamp(kp * err + ki * i - kd * qvel[w, vadr[f]], -flimit, flimit)
 
 
-class WarpBackend:
+class WarpBackend(BackendBase):
     """N worlds of one SceneSpec stepped together by MuJoCo Warp on a GPU (or warp's CPU device)."""
 
     def __init__(
@@ -71,15 +67,10 @@ class WarpBackend:
         njmax: int | None = None,
         use_graph: bool | None = None,
     ):
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        self.spec = spec
-        self.num_envs = num_envs
-        self.device = torch.device(device)
-        if self.device.type == "cuda" and not torch.cuda.is_available():
+        if torch.device(device).type == "cuda" and not torch.cuda.is_available():
             raise ValueError("the warp backend on 'cuda' needs a GPU; use device='cpu' for warp's CPU device")
-        if self.device.type == "cpu":
-            torch.set_num_threads(1)
+        super().__init__(spec, num_envs, device, seed)
+        num_envs = self.num_envs
         self.wp_device = "cpu" if self.device.type == "cpu" else f"cuda:{self.device.index or 0}"
         self.mjm = build_model(spec)
         self.idx = model_index(self.mjm, spec.num_objects)
@@ -101,10 +92,7 @@ class WarpBackend:
         self.qpos, self.qvel, self.ctrl = t(self.d.qpos), t(self.d.qvel), t(self.d.ctrl)
         self.pid_integral, self.grip_target = t(self._pid_integral), t(self._grip_target)
         self.site_xpos, self.site_xmat = t(self.d.site_xpos), t(self.d.site_xmat)
-        self.controller = TCPController(spec, self.device)
-        self.rng = np.random.default_rng(seed)
-        self.targets = self.controller.home(num_envs)
-        self.obj_mask = torch.ones(num_envs, k, dtype=torch.bool, device=self.device)
+        self.overflow = t(self.d.overflow)
         self._faults = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
         self._lookups()
         self.use_graph = self.device.type == "cuda" if use_graph is None else use_graph
@@ -153,21 +141,20 @@ class WarpBackend:
             )
             mjw.step(self.m, self.d)
 
-    def step(self, action: torch.Tensor) -> None:
-        """One control step: IK targets on the device, then the captured substep graph."""
-        action = check_action(action, self.num_envs, self.device)
+    def _advance(self, targets: ControlTargets) -> None:
+        """The substeps towards `targets`, as the captured graph on a GPU."""
         with self._on_warp_stream():
-            self.targets = self.controller.apply(action, self.targets)
-            self.ctrl[:, self._arm_c] = self.targets.arm_target
-            self.grip_target.copy_(self.targets.gripper_target)
-            if not self.use_graph:
+            if self.use_graph and self._graph is None:
+                self._graph = self._capture()
+            self.ctrl[:, self._arm_c] = targets.arm_target
+            self.grip_target.copy_(targets.gripper_target)
+            if self._graph is None:
                 self._substeps()
             else:
-                if self._graph is None:
-                    self._graph = self._capture()
                 wp.capture_launch(self._graph)
-            bad = ~torch.isfinite(self.qvel).all(-1) | (self.qvel.abs().amax(-1) > MAX_SPEED)
-            self._faults |= bad | (wp.to_torch(self.d.overflow) != 0)
+            bad = torch.stack(list(unsimulable(self._engine_fields()).values())).any(0)
+            self._faults |= bad | (self.overflow != 0)
+            self.overflow.zero_()
 
     def _capture(self) -> object:
         """The substeps as one CUDA graph; a first plain run, undone after, compiles every kernel."""
@@ -179,46 +166,36 @@ class WarpBackend:
         return cap.graph
 
     def faults(self) -> torch.Tensor:
-        """bool (N,): worlds that went unstable or overflowed their contact/constraint buffers."""
+        """bool (N,): worlds that went unstable or overflowed their contact/constraint buffers since their last set."""
         return self._faults.clone()
 
     # -- state ----------------------------------------------------------------------------
 
-    def reset(self, env_ids: torch.Tensor | None = None) -> SimState:
-        """Fresh sampled initial states for env_ids (default all)."""
-        ids = check_env_ids(env_ids, self.num_envs, self.device)
-        self.set_state(initial_state(self.controller, self.rng, ids.numel()), ids)
-        return self.get_state()
+    def _engine_fields(self) -> dict[str, torch.Tensor]:
+        """The engine's SimState fields as warp holds them (object angular velocity in the body frame)."""
+        obj_q, obj_v = self.qpos[:, self._oq], self.qvel[:, self._ov]
+        return {
+            "arm_qpos": self.qpos[:, self._arm_q],
+            "arm_qvel": self.qvel[:, self._arm_v],
+            "finger_qpos": self.qpos[:, self._fq],
+            "finger_qvel": self.qvel[:, self._fv],
+            "obj_pos": obj_q[..., :3],
+            "obj_quat": obj_q[..., 3:7],
+            "obj_linvel": obj_v[..., :3],
+            "obj_angvel": obj_v[..., 3:6],
+            "pid_integral": self.pid_integral.clone(),
+        }
 
     def get_state(self) -> SimState:
         """A float32 snapshot of every world, taken on the device."""
-        obj_q, obj_v = self.qpos[:, self._oq], self.qvel[:, self._ov]
-        quat = obj_q[..., 3:7]
-        c = self.targets
-        return SimState(
-            arm_qpos=self.qpos[:, self._arm_q].clone(),
-            arm_qvel=self.qvel[:, self._arm_v].clone(),
-            finger_qpos=self.qpos[:, self._fq].clone(),
-            finger_qvel=self.qvel[:, self._fv].clone(),
-            obj_pos=obj_q[..., :3].clone(),
-            obj_quat=quat.clone(),
-            obj_linvel=obj_v[..., :3].clone(),
-            obj_angvel=quat_rotate(quat, obj_v[..., 3:6]),
-            obj_mask=self.obj_mask.clone(),
-            tcp_target_pos=c.tcp_target_pos.clone(),
-            tcp_target_rot=c.tcp_target_rot.clone(),
-            gripper_target=c.gripper_target.clone(),
-            pid_integral=self.pid_integral.clone(),
-            arm_target=c.arm_target.clone(),
-        )
+        s = self._engine_fields()
+        s["obj_angvel"] = quat_rotate(s["obj_quat"], s["obj_angvel"])
+        return SimState(**{k: v.contiguous() for k, v in s.items()}, **self.controller_state(torch.float32))
 
-    def set_state(self, state: SimState, env_ids: torch.Tensor | None = None) -> None:
-        """Restore env_ids (default all) on the device, then recompute derived quantities."""
-        ids = check_env_ids(env_ids, self.num_envs, self.device)
-        state = state_subset(state, ids, self.num_envs)
-        check_state(state, ids.numel(), self.spec.num_objects)
+    def _write(self, state: SimState, ids: torch.Tensor) -> None:
+        """Write the checked rows into worlds ids on the device."""
         with self._on_warp_stream():
-            self._write_state(state.to(self.device), ids)
+            self._write_state(state, ids)
 
     def _write_state(self, s: SimState, ids: torch.Tensor) -> None:
         f32 = torch.float32
@@ -236,10 +213,8 @@ class WarpBackend:
         self.qvel[ids[:, None, None], self._ov] = obj_v
         self.ctrl[rows, self._arm_c] = s.arm_target.to(f32)
         self.pid_integral[ids] = s.pid_integral.to(f32)
-        self.obj_mask[ids] = s.obj_mask
         self._faults[ids] = False
-        self.targets = self.targets.replace_envs(
-            ids, ControlTargets(s.tcp_target_pos, s.tcp_target_rot, s.gripper_target, s.arm_target))
+        self.overflow[ids] = 0
         mjw.forward(self.m, self.d)
 
     # -- sensing --------------------------------------------------------------------------
