@@ -268,7 +268,8 @@ def break_engine(sim, env: int) -> None:
         pb.resetBaseVelocity(w.objects[0], [0.0, 0.0, 1e4], [0.0, 0.0, 0.0], physicsClientId=w.cid)
 
 
-def test_a_world_the_engine_resets_or_cannot_simulate_is_a_fault(sim) -> None:
+def test_a_world_the_engine_resets_or_cannot_simulate_is_a_fault(sim, monkeypatch, tmp_path) -> None:
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to MUJOCO_LOG.TXT in the working directory
     sim.reset()
     break_engine(sim, 1)
     sim.step(torch.zeros(2, 6))
