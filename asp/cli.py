@@ -6,6 +6,7 @@ import os
 import sys
 import traceback
 from collections.abc import Callable
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
@@ -50,6 +51,26 @@ def _bench(argv: list[str]) -> None:
     print(run(tyro.cli(BenchConfig, args=argv, prog="asp bench")))
 
 
+def _export(argv: list[str]) -> None:
+    from dataclasses import dataclass
+
+    import tyro
+
+    from asp.learn.checkpoint import export_bob
+
+    @dataclass
+    class ExportConfig:
+        """Bob's weights and the run's config from a training checkpoint, as one small file for `asp eval`."""
+
+        checkpoint: str
+        """checkpoint.pt of a run (or the run directory)"""
+        out: str
+        """the policy file to write (e.g. docs/results/bob.pt)"""
+
+    cfg = tyro.cli(ExportConfig, args=argv, prog="asp export")
+    print(f"wrote {export_bob(Path(cfg.checkpoint), Path(cfg.out))}")
+
+
 def _consistency(argv: list[str]) -> None:
     from asp.consistency import main as consistency_main
 
@@ -62,6 +83,7 @@ COMMANDS: dict[str, tuple[Callable[[list[str]], None], str]] = {
     "render": (_render, "a video of Bob solving holdout goals, three cameras side by side"),
     "report": (_report, "PNG plots of a run: holdout success, rewards, goal validity"),
     "bench": (_bench, "control steps/s and camera frames/s of a backend"),
+    "export": (_export, "Bob's weights from a checkpoint as one small file that asp eval and render take"),
     "consistency": (_consistency, "how far the backends agree on scripted scenarios"),
 }
 

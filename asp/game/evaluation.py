@@ -30,7 +30,7 @@ envs whose observation is the first of a new episode (reset recurrent memory the
 MAX_GOAL_DRAWS = 20
 
 _COUNTERS = ("goals", "successes", "episodes", "episode_successes", "faults", "goal_reward_sum",
-             "success_steps")
+             "success_steps", "first_goals", "first_successes")
 
 
 def check_holdout_scene(sim: Backend, holdout: Holdout) -> None:
@@ -165,9 +165,11 @@ class HoldoutGame:
         episode_end = faulted | (failed & self.holdout.terminate_on_failure) | (goal_end & last)
         f = torch.float64
         ended = episode_end & ~faulted
+        first = self.goal_index == 1
         self._counts += torch.stack([
             goal_end.sum(), success.sum(), ended.sum(), self.successes[ended].sum(), faulted.sum(),
-            self.goal_return[goal_end].to(f).sum(), self.turn_step[success].sum(),
+            self.goal_return[goal_end].to(f).sum(), self.turn_step[success].sum(), (goal_end & first).sum(),
+            (success & first).sum(),
         ]).to(f)
         next_goal = goal_end & ~episode_end
         if next_goal.any():
@@ -199,10 +201,18 @@ class HoldoutGame:
         c = dict(zip(_COUNTERS, self._counts.tolist(), strict=True))
         self._counts.zero_()
         goals, eps = c["goals"], c["episodes"]
+        first, later = c["first_goals"], c["goals"] - c["first_goals"]
+        later_successes = c["successes"] - c["first_successes"]
         return {
             "success_rate": c["successes"] / goals if goals else 0.0,
             "goals": goals,
             "successes": c["successes"],
+            "first_success_rate": c["first_successes"] / first if first else 0.0,
+            "first_goals": first,
+            "first_successes": c["first_successes"],
+            "later_success_rate": later_successes / later if later else 0.0,
+            "later_goals": later,
+            "later_successes": later_successes,
             "episodes": eps,
             "successes_per_episode": c["episode_successes"] / eps if eps else 0.0,
             "goal_reward_mean": c["goal_reward_sum"] / goals if goals else 0.0,

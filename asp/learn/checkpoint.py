@@ -125,3 +125,35 @@ def resume_config(saved: TrainConfig, cli: TrainConfig, run_dir: Path) -> TrainC
     applied = {k: v for k, v in given.items() if k in RESUME_OPTIONS}
     applied.update({k: getattr(cli, k) for k in RESUME_FROM_CLI if hasattr(cli, k)})
     return dataclasses.replace(saved, **applied, resume=str(run_dir), run_dir=str(run_dir))
+
+
+POLICY_KIND = "asp-bob-policy"
+
+
+def export_bob(checkpoint: Path, out: Path) -> Path:
+    """Bob's weights and the run's config from a training checkpoint: a small file for `asp eval` and sharing."""
+    state = load_checkpoint(checkpoint)
+    from asp.game import BOB
+
+    policy = {"kind": POLICY_KIND, "config": state["config"], "bob": state["ppo"][BOB]["agent"],
+              "update_count": state["update_count"], "env_steps": state["env_steps"]}
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(policy, out)
+    return out
+
+
+def load_bob_state(path: Path, device: torch.device | str = "cpu") -> tuple[TrainConfig, dict[str, Any]]:
+    """The run's config and Bob's weights from an exported policy file or a training checkpoint (file or run dir)."""
+    path = Path(path)
+    if path.is_file():
+        try:
+            state = torch.load(path, map_location=device, weights_only=False)
+        except Exception as e:
+            raise ValueError(f"cannot load {path}: {_damage(path, e)}") from e
+        if isinstance(state, dict) and state.get("kind") == POLICY_KIND:
+            return config_from_dict(state["config"]), state["bob"]
+    from asp.game import BOB
+
+    state = load_checkpoint(path, device)
+    return config_from_dict(state["config"]), state["ppo"][BOB]["agent"]

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 
-from asp.game import BOB, BOB_OBJECT_DIM, ROBOT_DIM, PolicyFn, evaluate, holdout_names, make_holdout_backend
+from asp.game import BOB_OBJECT_DIM, ROBOT_DIM, PolicyFn, evaluate, holdout_names, make_holdout_backend
 from asp.game.observations import Obs
 from asp.learn.config import TrainConfig
 from asp.learn.networks import ActorCritic, bins_to_actions
@@ -47,8 +48,22 @@ def evaluate_holdout(agent: ActorCritic, holdout: str, backend: str, num_envs: i
     agent.eval()
     out = evaluate(sim, holdout, bob_policy(agent, sim.num_envs, device, deterministic), episodes, seed=seed)
     agent.train()
-    low, high = wilson_interval(out["successes"], out["goals"])
-    return {**out, "ci99_low": low, "ci99_high": high}
+    return {**out, **intervals(out)}
+
+
+def intervals(res: dict[str, float]) -> dict[str, float]:
+    """99% Wilson intervals of the overall, first-goal and later-goal success rates."""
+    out = {}
+    for prefix, succ, goals in (("", "successes", "goals"), ("first_", "first_successes", "first_goals"),
+                                ("later_", "later_successes", "later_goals")):
+        out[f"{prefix}ci99_low"], out[f"{prefix}ci99_high"] = wilson_interval(res[succ], res[goals])
+    return out
+
+
+EVAL_MODES = {"argmax": True, "sampled": False}
+"""evaluation modes: each head's most likely bin (a near-uniform policy then drifts one way), or a sample"""
+ROW_KEYS = ("success_rate", "ci99_low", "ci99_high", "goals", "first_success_rate", "first_ci99_low",
+            "first_ci99_high", "later_success_rate")
 
 
 class HoldoutEvaluator:
@@ -62,13 +77,15 @@ class HoldoutEvaluator:
                      for h in cfg.eval_holdouts}
 
     def run(self, agent: ActorCritic, update: int) -> dict[str, float]:
-        """eval/<holdout>/success_rate (and its interval) for every configured holdout."""
+        """eval/<holdout>/success_rate (argmax; first and later goals apart, with intervals) and
+        eval/<holdout>/sampled/... for every configured holdout."""
         row: dict[str, float] = {}
         for name, sim in self.sims.items():
-            res = evaluate_holdout(agent, name, self.cfg.backend, sim.num_envs, self.cfg.eval_episodes,
-                                   self.device, seed=update, sim=sim)
-            for key in ("success_rate", "ci99_low", "ci99_high", "goals"):
-                row[f"eval/{name}/{key}"] = res[key]
+            for mode, deterministic in EVAL_MODES.items():
+                res = evaluate_holdout(agent, name, self.cfg.backend, sim.num_envs, self.cfg.eval_episodes,
+                                       self.device, seed=update, deterministic=deterministic, sim=sim)
+                prefix = f"eval/{name}/" if deterministic else f"eval/{name}/{mode}/"
+                row.update({prefix + key: res[key] for key in ROW_KEYS})
         return row
 
 
@@ -92,21 +109,17 @@ class EvalConfig:
     """torch device (auto: cuda for warp when present)"""
     seed: int = 0
     """seed of the holdout's initial states and goals"""
-    deterministic: bool = True
-    """take each head's most likely bin instead of sampling"""
+    modes: tuple[str, ...] = ("argmax", "sampled")
+    """how Bob picks actions: argmax (each head's most likely bin) and/or sampled (from the policy)"""
 
 
 def load_bob(checkpoint: str, device: torch.device) -> ActorCritic:
-    """Bob's network from a training checkpoint (a file or a run directory)."""
-    from pathlib import Path
+    """Bob's network from a training checkpoint (a file or a run directory) or an exported policy file."""
+    from asp.learn.checkpoint import load_bob_state
 
-    from asp.learn.checkpoint import config_from_dict, load_checkpoint
-
-    path = Path(checkpoint)
-    state = load_checkpoint(path / "checkpoint.pt" if path.is_dir() else path, device)
-    cfg = config_from_dict(state["config"])
+    cfg, weights = load_bob_state(Path(checkpoint), device)
     bob = ActorCritic(ROBOT_DIM, BOB_OBJECT_DIM, cfg.network).to(device)
-    bob.load_state_dict(state["ppo"][BOB]["agent"])
+    bob.load_state_dict(weights)
     return bob
 
 
@@ -120,11 +133,15 @@ def run_eval(cfg: EvalConfig) -> dict[str, dict[str, float]]:
     bob = load_bob(cfg.checkpoint, device)
     names = holdout_names() if cfg.all else [cfg.holdout]
     results = {}
-    print(f"{'holdout':<20} {'success':>8}  99% interval     goals  episodes")
+    print(f"{'holdout':<20} {'mode':<8} {'success':>8}  99% interval    {'first goals':<22} "
+          f"{'later goals':<11} goals episodes")
     for name in names:
-        r = evaluate_holdout(bob, name, cfg.backend, min(cfg.num_envs, cfg.episodes), cfg.episodes, device,
-                             cfg.seed, cfg.deterministic)
-        results[name] = r
-        print(f"{name:<20} {r['success_rate']:>8.3f}  [{r['ci99_low']:.3f}, {r['ci99_high']:.3f}]  "
-              f"{int(r['goals']):>6}  {int(r['episodes']):>8}", flush=True)
+        for mode in cfg.modes:
+            r = evaluate_holdout(bob, name, cfg.backend, min(cfg.num_envs, cfg.episodes), cfg.episodes, device,
+                                 cfg.seed, EVAL_MODES[mode])
+            results[f"{name}/{mode}"] = r
+            print(f"{name:<20} {mode:<8} {r['success_rate']:>8.3f}  [{r['ci99_low']:.3f}, {r['ci99_high']:.3f}]  "
+                  f"{r['first_success_rate']:.3f} [{r['first_ci99_low']:.3f}, {r['first_ci99_high']:.3f}]  "
+                  f"{r['later_success_rate']:.3f} [{r['later_ci99_low']:.3f}, {r['later_ci99_high']:.3f}]  "
+                  f"{int(r['goals']):>5} {int(r['episodes']):>8}", flush=True)
     return results

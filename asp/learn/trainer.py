@@ -11,7 +11,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import math
 import signal
 import time
 from pathlib import Path
@@ -423,6 +422,6 @@ def _run(cfg: TrainConfig, ctx: Context, run_dir: Path, entry: float) -> Path:
         logger.close()
     if stop.name == "SIGINT":
         raise KeyboardInterrupt
-    final = {k: v for k, v in logger.last.items() if k.startswith("eval/") and not math.isnan(v)}
+    final = {k: round(v, 3) for k, v in logger.last.items() if k.startswith("eval/") and k.endswith("success_rate")}
     logger.note(f"run directory: {run_dir}  (checkpoint.pt, metrics.jsonl, tb/)  final: {final}")
     return run_dir

@@ -151,4 +151,6 @@ def validate_eval_config(cfg: EvalConfig) -> None:
     p.integer("--episodes", cfg.episodes, 1)
     p.integer("--num-envs", cfg.num_envs, 1)
     p.integer("--seed", cfg.seed, 0)
+    for mode in cfg.modes or ("",):
+        p.choice("--modes", mode, ("argmax", "sampled"))
     p.raise_any("eval")

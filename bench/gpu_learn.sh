@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Issue 10's H100 learning runs: bench/gpu_learn.sh NAME TIME_LIMIT_S [train overrides...]
+# Trains preset blocks1 on warp for TIME_LIMIT_S (resuming .gpu/run/NAME when it holds a checkpoint),
+# then leaves metrics.jsonl, config.json, train.log, the report PNGs and Bob's exported weights (bob.pt)
+# under $OUT/NAME. The full checkpoint stays in /tmp/runs (its opponent pool is larger than what comes back).
+set -uo pipefail
+NAME=$1; LIMIT=$2; shift 2
+OUT=${OUT:-/tmp/out}; RUN=/tmp/runs/$NAME; DEST=$OUT/$NAME
+mkdir -p "$DEST" /tmp/runs
+export MUJOCO_GL=disable
+if [ -f ".gpu/run/$NAME/checkpoint.pt" ] && [ ! -d "$RUN" ]; then cp -r ".gpu/run/$NAME" "$RUN"; fi
+if [ -f "$RUN/checkpoint.pt" ]; then
+  python -m asp train --resume "$RUN" --time-limit "$LIMIT" --no-progress 2>&1 | grep -v "^Module\|^Warp\|^   " > "$DEST/train.log"
+else
+  python -m asp train --backend warp --preset blocks1 --run-dir "$RUN" --time-limit "$LIMIT" --no-progress "$@" \
+    2>&1 | grep -v "^Module\|^Warp\|^   " > "$DEST/train.log"
+fi
+python -m asp report "$RUN" --out "$DEST/report" > /dev/null 2>&1
+python -m asp export --checkpoint "$RUN" --out "$DEST/bob.pt"
+cp "$RUN/metrics.jsonl" "$RUN/config.json" "$DEST/"
+tail -3 "$DEST/train.log"
