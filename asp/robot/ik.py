@@ -17,7 +17,13 @@ from types import ModuleType
 import numpy as np
 import torch
 
-from asp.robot.kinematics import ArmKinematics, rotation_error, tcp_rotation, tcp_rotation_floats
+from asp.robot.kinematics import (
+    ArmKinematics,
+    rotation_error,
+    tcp_rotation,
+    tcp_rotation_floats,
+    tcp_rotation_numpy,
+)
 from asp.scene import ArmSpec, GripperSpec
 
 TAU = 2 * math.pi
@@ -35,7 +41,7 @@ ELBOW_EDGE = 1 - 1e-12
 so the two elbow branches stay apart and the stretched arm remembers its side"""
 LIMIT_COST = 1e6
 """Added to a branch's cost when an angle has no representative inside the joint limits"""
-SCALAR_MAX = 2
+SCALAR_MAX = 6
 """Largest CPU batch solved world by world in plain Python (measured by bench/ik_cost.py)"""
 NUMPY_MAX = 256
 """Largest CPU batch solved in numpy; larger ones (or any on a GPU) go through torch"""
@@ -266,11 +272,16 @@ class ClosedFormIK:
 
     def yaw_pitch(self, pos: torch.Tensor, yaw_pitch: torch.Tensor, prev: torch.Tensor) -> torch.Tensor:
         """Float32 joint targets for the controller's TCP targets: positions and (yaw, pitch) (N, 2)."""
-        if _small_cpu(prev):
+        g, cpu, n = self.geometry, prev.device.type == "cpu", prev.shape[0]
+        if cpu and n <= SCALAR_MAX:
             rot = [tcp_rotation_floats(y, p) for y, p in yaw_pitch.tolist()]
-            q = solve_floats(self.geometry, pos.tolist(), rot, prev.tolist())
-            return torch.tensor(q, dtype=torch.float32)
+            return torch.tensor(solve_floats(g, pos.tolist(), rot, prev.tolist()), dtype=torch.float32)
         yp = yaw_pitch.to(torch.float64)
+        if cpu and n <= NUMPY_MAX:
+            yp = yp.numpy()
+            rot = tcp_rotation_numpy(yp[:, 0], yp[:, 1])
+            q = solve_arrays(np, g, pos.numpy().astype(np.float64), rot, prev.numpy().astype(np.float64))
+            return torch.from_numpy(q.astype(np.float32))
         return self._arrays(pos, tcp_rotation(yp[:, 0], yp[:, 1]), prev).to(torch.float32)
 
     def _arrays(self, pos: torch.Tensor, rot: torch.Tensor, prev: torch.Tensor) -> torch.Tensor:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from asp.scene import ArmSpec, GripperSpec
@@ -53,6 +54,13 @@ def tcp_rotation_floats(yaw: float, pitch: float) -> list[list[float]]:
     """tcp_rotation of one world in plain floats, for the controller's small-batch CPU path."""
     cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
     return [[cy * cp, sy, -cy * sp], [sy * cp, -cy, -sy * sp], [-sp, 0.0, -cp]]
+
+
+def tcp_rotation_numpy(yaw: np.ndarray, pitch: np.ndarray) -> np.ndarray:
+    """tcp_rotation in numpy (N, 3, 3), for the controller's mid-size CPU batches."""
+    cy, sy, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)
+    rows = [cy * cp, sy, -cy * sp, sy * cp, -cy, -sy * sp, -sp, np.zeros_like(sp), -cp]
+    return np.stack(rows, -1).reshape(-1, 3, 3)
 
 
 class ArmKinematics:

@@ -11,8 +11,23 @@ import torch
 
 import asp.scene
 from asp.robot.controller import ControlTargets, TCPController
-from asp.robot.ik import ClosedFormIK, URGeometry, _nearest, home_qpos, solve_arrays, solve_floats
-from asp.robot.kinematics import ArmKinematics, rotation_error, tcp_rotation, tcp_rotation_floats
+from asp.robot.ik import (
+    NUMPY_MAX,
+    SCALAR_MAX,
+    ClosedFormIK,
+    URGeometry,
+    _nearest,
+    home_qpos,
+    solve_arrays,
+    solve_floats,
+)
+from asp.robot.kinematics import (
+    ArmKinematics,
+    rotation_error,
+    tcp_rotation,
+    tcp_rotation_floats,
+    tcp_rotation_numpy,
+)
 
 SPEC = asp.scene.blocks(num_objects=1)
 KIN = ArmKinematics(SPEC.arm, SPEC.gripper)
@@ -173,10 +188,11 @@ def test_agrees_with_dls_where_it_converges() -> None:
     assert (closed - dls)[converged].abs().max() < 1e-6
 
 
-def test_tcp_rotation_floats_matches_torch() -> None:
-    """The controller's float path builds the same rotation as tcp_rotation."""
+def test_tcp_rotation_floats_and_numpy_match_torch() -> None:
+    """The controller's float and numpy paths build the same rotation as tcp_rotation."""
     yaw, pitch = torch.tensor([0.3, -2.9], dtype=F64), torch.tensor([-0.7, 0.2], dtype=F64)
     ref = tcp_rotation(yaw, pitch)
+    assert (torch.from_numpy(tcp_rotation_numpy(yaw.numpy(), pitch.numpy())) - ref).abs().max() < 1e-15
     for i in range(2):
         got = torch.tensor(tcp_rotation_floats(yaw[i].item(), pitch[i].item()), dtype=F64)
         assert (got - ref[i]).abs().max() < 1e-15
@@ -188,17 +204,19 @@ def test_controller_same_targets_at_any_batch_size() -> None:
     gen = torch.Generator().manual_seed(6)
     n = 300
     prev = ctl.home(n)
+    assert n > NUMPY_MAX and SCALAR_MAX < 30 <= NUMPY_MAX
     for _ in range(5):
         action = torch.rand(n, 6, generator=gen) * 2 - 1
         batch = ctl.apply(action, prev)
-        alone = [ctl.apply(action[i : i + 1], one_env(prev, i)).arm_target for i in range(n)]
-        assert (torch.cat(alone) - batch.arm_target).abs().max() < 1e-5
+        for size in (1, 30):
+            parts = [ctl.apply(action[i : i + size], rows(prev, i, size)).arm_target for i in range(0, n, size)]
+            assert (torch.cat(parts) - batch.arm_target).abs().max() < 1e-5
         prev = batch
 
 
-def one_env(targets: ControlTargets, i: int) -> ControlTargets:
-    """The targets of world i alone (a batch of one)."""
-    return ControlTargets(*(getattr(targets, f.name)[i : i + 1] for f in dataclasses.fields(targets)))
+def rows(targets: ControlTargets, start: int, size: int) -> ControlTargets:
+    """The targets of worlds start .. start + size - 1 alone."""
+    return ControlTargets(*(getattr(targets, f.name)[start : start + size] for f in dataclasses.fields(targets)))
 
 
 def test_home_pose_is_exact() -> None:
