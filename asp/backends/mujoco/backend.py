@@ -45,10 +45,9 @@ def take_warnings(d: mujoco.MjData) -> bool:
     MuJoCo answers a bad position, velocity or acceleration by resetting the world to the
     model's default pose and counting a warning: without this, that world teleports unseen.
     """
-    warned = False
-    for w in d.warning:
-        warned |= w.number > 0
-        w.number = 0
+    counts = d.warning.number  # a view of every mjWARN_* counter (iterating d.warning cost 100 us a world)
+    warned = bool(counts.any())
+    counts[:] = 0
     return warned
 
 
