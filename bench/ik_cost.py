@@ -2,6 +2,7 @@
 TCP controller step, on one control step's problem: targets one random action away from solved poses.
 
     .venv/bin/python bench/ik_cost.py --num-envs 1,2,4,8,16,32,128,256,1024 --threads 1
+    python bench/ik_cost.py --device cuda --num-envs 1,1024,16384     # the torch path on a GPU
 
 Prints a markdown table (microseconds per call, best of 7 repeats) and the closed form's agreement
 with the DLS wherever the DLS converged (1e-9 m and rad). Worlds apart start at a stretched elbow,
@@ -25,11 +26,18 @@ from asp.robot.kinematics import ArmKinematics, rotation_error, tcp_rotation
 
 F64 = torch.float64
 DLS_MAX = 1024
-"""Largest batch the DLS is timed at (it costs about 100 ms there)"""
+"""Largest CPU batch the DLS is timed at (it costs about 20 ms there)"""
 
 
 def best_us(fn: Callable[[], object], budget_s: float = 0.3) -> float:
     """Microseconds per call, best of 7 repeats of enough calls to fill about budget_s / 7."""
+    if torch.cuda.is_available():
+        inner = fn
+
+        def fn() -> None:
+            inner()
+            torch.cuda.synchronize()
+
     once = timeit.timeit(fn, number=1)
     number = max(1, int(budget_s / 7 / max(once, 1e-7)))
     return min(timeit.repeat(fn, number=number, repeat=7)) / number * 1e6
@@ -39,31 +47,34 @@ def control_problem(ctl: TCPController, n: int, seed: int) -> tuple[torch.Tensor
     """Solved joints at random workspace poses, and the pose one random action step away."""
     gen = torch.Generator().manual_seed(seed)
     c = ctl.spec.control
-    low, high = ctl.low.double(), ctl.high.double()
+    low, high = ctl.low.cpu().double(), ctl.high.cpu().double()
     pos = low + (high - low) * torch.rand(n, 3, dtype=F64, generator=gen)
     yp = (torch.rand(n, 2, dtype=F64, generator=gen) * 2 - 1) * torch.tensor([math.pi, c.pitch_limit])
-    prev = ctl.ik(pos, tcp_rotation(yp[:, 0], yp[:, 1]), ctl.home_q.double().repeat(n, 1))
+    prev = ctl.ik(pos, tcp_rotation(yp[:, 0], yp[:, 1]), ctl.home_q.cpu().double().repeat(n, 1))
     step = (torch.rand(n, 5, dtype=F64, generator=gen) * 2 - 1) * torch.tensor(
         [c.pos_step, c.pos_step, c.pos_step, c.yaw_step, c.pitch_step]
     )
     pos2, yp2 = pos + step[:, :3], yp + step[:, 3:]
-    return pos2, tcp_rotation(yp2[:, 0], yp2[:, 1]), prev, yp2
+    return tuple(t.to(ctl.device) for t in (pos2, tcp_rotation(yp2[:, 0], yp2[:, 1]), prev, yp2))
 
 
 def costs(ctl: TCPController, kin: ArmKinematics, n: int) -> dict[str, float]:
     """Microseconds per call of every path at batch size n."""
     pos, rot, prev, yp = control_problem(ctl, n, seed=n)
     g, c = ctl.ik.geometry, ctl.spec.control
-    targets = ControlTargets(pos.float(), yp.float(), torch.zeros(n), prev.float())
-    action = torch.zeros(n, 6)
+    targets = ControlTargets(pos.float(), yp.float(), torch.zeros(n, device=pos.device), prev.float())
+    action = torch.zeros(n, 6, device=pos.device)
+    cpu = pos.device.type == "cpu"
     out = {
         "closed form": best_us(lambda: ctl.ik(pos, rot, prev)),
-        "floats": best_us(lambda: solve_floats(g, pos.tolist(), rot.tolist(), prev.tolist())) if n <= 64 else math.nan,
-        "numpy": best_us(lambda: solve_arrays(np, g, pos.numpy(), rot.numpy(), prev.numpy())),
+        "floats": best_us(lambda: solve_floats(g, pos.tolist(), rot.tolist(), prev.tolist()))
+        if cpu and n <= 64
+        else math.nan,
+        "numpy": best_us(lambda: solve_arrays(np, g, pos.numpy(), rot.numpy(), prev.numpy())) if cpu else math.nan,
         "torch": best_us(lambda: solve_arrays(torch, g, pos, rot, prev)),
         "controller step": best_us(lambda: ctl.apply(action, targets)),
     }
-    dls = (lambda: kin.dls_ik(pos, rot, prev, c.ik_iterations, c.ik_damping)) if n <= DLS_MAX else None
+    dls = (lambda: kin.dls_ik(pos, rot, prev, c.ik_iterations, c.ik_damping)) if n <= DLS_MAX or not cpu else None
     out["DLS"] = best_us(dls, budget_s=1.0) if dls else math.nan
     return out
 
@@ -94,12 +105,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--num-envs", default="1,8,1024", help="comma-separated batch sizes")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--device", default="cpu", help="torch device of the controller and the DLS")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     spec = asp.scene.blocks(num_objects=2)
-    ctl, kin = TCPController(spec), ArmKinematics(spec.arm, spec.gripper)
+    ctl, kin = TCPController(spec, args.device), ArmKinematics(spec.arm, spec.gripper, args.device)
     cols = ["closed form", "floats", "numpy", "torch", "DLS", "controller step"]
-    print(f"torch threads {args.threads}; us per call (best of 7)\n")
+    print(f"device {args.device}, torch threads {args.threads}; us per call (best of 7)\n")
     print("| N | " + " | ".join(cols) + " |")
     print("|---" * (len(cols) + 1) + "|")
     for n in (int(x) for x in args.num_envs.split(",")):
