@@ -137,7 +137,7 @@ class Backend(Protocol):
         ...
 
     def faults(self) -> torch.Tensor:
-        """bool (N,): worlds that went unstable since their last reset or set_state."""
+        """bool (N,): worlds that went unstable, or that the engine itself reset, since their last reset or set_state."""
         ...
 
 
@@ -192,9 +192,10 @@ def check_state(state: SimState, env_ids: torch.Tensor, num_objects: int, device
         elif not torch.isfinite(t).all():
             raise ValueError(f"state.{name} of env {_first_bad(~torch.isfinite(t), env_ids)} contains NaN or inf")
     state = SimState(**{f.name: getattr(state, f.name).detach().to(device) for f in fields(state)})
-    for name, bad in unsimulable({f: getattr(state, f) for f in ENGINE_FIELDS}).items():
-        if bad.any():
-            raise ValueError(f"state.{name} of env {_first_bad(bad, env_ids)} {UNSIMULABLE[name]}")
+    bad = unsimulable({f: getattr(state, f) for f in ENGINE_FIELDS})
+    if torch.stack(list(bad.values())).any():  # one device sync when all is well
+        name = next(n for n, b in bad.items() if b.any())
+        raise ValueError(f"state.{name} of env {_first_bad(bad[name], env_ids)} {UNSIMULABLE[name]}")
     return state
 
 
@@ -325,8 +326,8 @@ class BackendBase:
             torch.set_num_threads(1)
         self.controller = TCPController(spec, self.device)
         self.rng = np.random.default_rng(seed)
-        self.targets = self.controller.home(num_envs)
-        self.obj_mask = torch.ones(num_envs, spec.num_objects, dtype=torch.bool, device=self.device)
+        self.targets = self.controller.home(self.num_envs)
+        self.obj_mask = torch.ones(self.num_envs, spec.num_objects, dtype=torch.bool, device=self.device)
 
     def step(self, action: torch.Tensor) -> None:
         """One control step: new IK targets, then the engine's substeps; the targets are kept once they ran."""

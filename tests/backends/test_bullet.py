@@ -77,3 +77,14 @@ def test_a_world_takes_no_more_memory_than_the_check_assumes() -> None:
     sim.close()
     print(f"bullet: {per_world:.1f} MB a world (the check assumes {MB_PER_WORLD})")
     assert per_world <= MB_PER_WORLD
+
+
+def test_a_call_that_fails_in_the_workers_leaves_no_stale_reply() -> None:
+    skip_unless_backend("bullet")
+    sim = asp.make_backend("bullet", SPEC, num_envs=2, workers=2)
+    before = sim.get_state()
+    with pytest.raises(AttributeError):
+        sim.worlds._call("no_such_method", [()] * 2)
+    assert torch.equal(sim.get_state().obj_pos, before.obj_pos), "the next call reads its own replies"
+    sim.step(torch.zeros(2, 6))
+    sim.close()

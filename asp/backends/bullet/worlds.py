@@ -97,13 +97,11 @@ class ProcessWorlds:
     def _call(self, method: str, per_chunk: list[tuple[Any, ...]]) -> list[Any]:
         for conn, args in zip(self.conns, per_chunk, strict=True):
             conn.send((method, args))
-        out = []
-        for conn in self.conns:
-            ok, value = conn.recv()
+        replies = [conn.recv() for conn in self.conns]  # every reply, so a failure leaves no stale one queued
+        for ok, value in replies:
             if not ok:
                 raise value
-            out.append(value)
-        return out
+        return [value for _, value in replies]
 
     def _all(self, method: str) -> list[Any]:
         return self._call(method, [()] * len(self.conns))
