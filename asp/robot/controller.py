@@ -58,7 +58,8 @@ class TCPController:
         self.travel = spec.gripper.finger_travel
         self.grip_step = c.gripper_step * self.travel
         self.rot_step = torch.tensor([c.yaw_step, c.pitch_step], device=self.device)
-        self.rot_limit = torch.tensor([c.yaw_limit, c.pitch_limit], device=self.device)
+        self.rot_high = torch.tensor([c.yaw_limit, c.pitch_limit], device=self.device)
+        self.rot_low = -self.rot_high
 
     def home(self, n: int) -> ControlTargets:
         """Targets of the home pose: TCP over the placement area, pointing down, gripper open."""
@@ -82,7 +83,7 @@ class TCPController:
         """
         pos = self.clip_pos(torch.add(prev.tcp_target_pos, action[:, 0:3], alpha=self.spec.control.pos_step))
         rot = torch.addcmul(prev.tcp_target_rot, action[:, 3:5], self.rot_step)
-        rot = rot.clamp(-self.rot_limit, self.rot_limit)
+        rot = rot.clamp(self.rot_low, self.rot_high)
         grip = torch.add(prev.gripper_target, action[:, 5], alpha=self.grip_step).clamp(0.0, self.travel)
         q = self.ik.yaw_pitch(pos, rot, prev.arm_target).to(self.device)
         return ControlTargets(pos, rot, grip, q)

@@ -3,7 +3,9 @@
 The TCP sits `tcp_offset` beyond the flange on the flange axis with the flange's orientation, so
 it is the UR's last link lengthened: d6 + tcp_offset. Of the 8 solutions (shoulder, wrist and
 elbow branches) the one nearest the previous joint targets is taken, each angle moved by 2*pi to
-its representative nearest the previous targets inside the joint limits. The same math runs as
+its representative nearest the previous targets inside the joint limits; switching the elbow's or
+the wrist's side costs extra (SIDE_COST). Out of reach, the nearest clamped branch is taken; with
+no branch inside the limits (or NaN input) the previous targets stay. The same math runs as
 plain Python floats (one world: fewest interpreter steps), numpy (small batches on the CPU) or
 torch (large batches, any device); `ClosedFormIK` picks by batch size.
 """
@@ -28,14 +30,15 @@ from asp.scene import ArmSpec, GripperSpec
 
 TAU = 2 * math.pi
 WRIST_EPS = 1e-10
-"""|sin q5| below which the wrist is singular: q5 and q6 turn about one axis, so q6 keeps its target"""
+"""|sin q5| below which the wrist is singular (q6 turns about the axes of q2, q3, q4): the wrist branches
+coincide, so one keeps q6 at its previous target and the other keeps q2 + q3 + q4"""
 REACH_TOL = 1e-9
 """How far past 1 an acos argument may be (rounding at full stretch) and still count as reachable"""
 UNREACHED_COST = 1e3
 """Added to a branch's cost when its pose was out of reach and clamped (exact branches come first)"""
 SIDE_COST = 0.25
 """Added per side switched (elbow: sign of sin q3, wrist: of sin q5) from the previous targets' side:
-the flipped branch must be nearer by this many rad^2 (it only can be next to a singularity)"""
+the flipped branch must be nearer by this many rad^2, which happens only next to a singularity"""
 ELBOW_EDGE = 1 - 1e-12
 """|cos q3| clamp: out of reach the arm stretches to within 1.4e-6 rad of straight (1e-13 m short),
 so the two elbow branches stay apart and the stretched arm remembers its side"""
@@ -252,11 +255,6 @@ def solve_arrays(xp: ModuleType, g: URGeometry, pos: Array, rot: Array, prev: Ar
     return xp.where((cost[rows, best] < LIMIT_COST)[:, None], q[rows, best], prev)
 
 
-def _small_cpu(prev: torch.Tensor) -> bool:
-    """Whether a batch is solved world by world in plain floats (cheapest below SCALAR_MAX worlds)."""
-    return prev.device.type == "cpu" and prev.shape[0] <= SCALAR_MAX
-
-
 class ClosedFormIK:
     """Batched exact IK of the TCP pose, branch nearest the previous joint targets, never NaN."""
 
@@ -265,7 +263,7 @@ class ClosedFormIK:
 
     def __call__(self, pos: torch.Tensor, rot: torch.Tensor, prev: torch.Tensor) -> torch.Tensor:
         """Float64 joint targets (N, 6) for TCP positions (N, 3) and rotations (N, 3, 3) in the world."""
-        if _small_cpu(prev):
+        if prev.device.type == "cpu" and prev.shape[0] <= SCALAR_MAX:
             q = solve_floats(self.geometry, pos.tolist(), rot.tolist(), prev.tolist())
             return torch.tensor(q, dtype=torch.float64)
         return self._arrays(pos, rot, prev)
@@ -289,8 +287,7 @@ class ClosedFormIK:
         pos, rot, prev = pos.to(torch.float64), rot.to(torch.float64), prev.to(torch.float64)
         if prev.device.type == "cpu" and prev.shape[0] <= NUMPY_MAX:
             return torch.from_numpy(solve_arrays(np, self.geometry, pos.numpy(), rot.numpy(), prev.numpy()))
-        q = solve_arrays(torch, self.geometry, pos, rot, prev)
-        return torch.where(torch.isfinite(q), q, prev)
+        return solve_arrays(torch, self.geometry, pos, rot, prev)
 
 
 def home_qpos(arm: ArmSpec, gripper: GripperSpec, home_pos: tuple[float, float, float]) -> torch.Tensor:
