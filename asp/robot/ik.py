@@ -12,6 +12,7 @@ torch (large batches, any device); `ClosedFormIK` picks by batch size.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from types import ModuleType
@@ -21,10 +22,11 @@ import torch
 
 from asp.robot.kinematics import (
     ArmKinematics,
+    Array,
     rotation_error,
     tcp_rotation,
+    tcp_rotation_arrays,
     tcp_rotation_floats,
-    tcp_rotation_numpy,
 )
 from asp.scene import ArmSpec, GripperSpec
 
@@ -172,17 +174,21 @@ def solve_floats(
     return [_solve_one(g, p, r, q) for p, r, q in zip(pos, rot, prev, strict=True)]
 
 
-Array = np.ndarray | torch.Tensor
-
 # Branch signs over the flat branch axis: shoulder, wrist and elbow, 2 x 2 x 2.
 BRANCH_SIGNS = tuple(
     tuple(float(1 - 2 * ((b >> k) & 1)) for b in range(8)) for k in (2, 1, 0)
 )
 
 
-def _const(xp: ModuleType, like: Array, values: object) -> Array:
-    """A constant array of like's dtype and device."""
-    return np.asarray(values, dtype=like.dtype) if xp is np else like.new_tensor(values)
+def _const(xp: ModuleType, like: Array, values: tuple) -> Array:
+    """A constant array of like's dtype and device (torch's cached: no host copy inside a CUDA graph)."""
+    return np.asarray(values, dtype=like.dtype) if xp is np else _torch_const(values, like.dtype, like.device)
+
+
+@functools.lru_cache(maxsize=64)
+def _torch_const(values: tuple, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """The tensor of values, made once per dtype and device."""
+    return torch.tensor(values, dtype=dtype, device=device)
 
 
 def _clip1(xp: ModuleType, x: Array) -> Array:
@@ -204,7 +210,7 @@ def _raw_branches(xp: ModuleType, g: URGeometry, pos: Array, rot: Array, prev: A
     atan2, cos, sin, sqrt = xp.arctan2, xp.cos, xp.sin, xp.sqrt
     sh, wr, el = (_const(xp, pos, s) for s in BRANCH_SIGNS)
     cy, sy = math.cos(g.base_yaw), math.sin(g.base_yaw)
-    base = _const(xp, rot, [[cy, sy, 0.0], [-sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    base = _const(xp, rot, ((cy, sy, 0.0), (-sy, cy, 0.0), (0.0, 0.0, 1.0)))
     nx, ox, ax, ny, oy, ay, nz, oz, az = _columns(xp, (base @ rot).reshape(-1, 9))
     bx, by, bz = _columns(xp, (pos - _const(xp, pos, g.base_pos)) @ base.T)
     p6, p234 = prev[:, 5:6], prev[:, 1:2] + prev[:, 2:3] + prev[:, 3:4]
@@ -274,13 +280,9 @@ class ClosedFormIK:
         if cpu and n <= SCALAR_MAX:
             rot = [tcp_rotation_floats(y, p) for y, p in yaw_pitch.tolist()]
             return torch.tensor(solve_floats(g, pos.tolist(), rot, prev.tolist()), dtype=torch.float32)
-        yp = yaw_pitch.to(torch.float64)
         if cpu and n <= NUMPY_MAX:
-            yp = yp.numpy()
-            rot = tcp_rotation_numpy(yp[:, 0], yp[:, 1])
-            q = solve_arrays(np, g, pos.numpy().astype(np.float64), rot, prev.numpy().astype(np.float64))
-            return torch.from_numpy(q.astype(np.float32))
-        return self._arrays(pos, tcp_rotation(yp[:, 0], yp[:, 1]), prev).to(torch.float32)
+            return torch.from_numpy(solve_yaw_pitch(np, g, pos.numpy(), yaw_pitch.numpy(), prev.numpy()))
+        return solve_yaw_pitch(torch, g, pos, yaw_pitch, prev)
 
     def _arrays(self, pos: torch.Tensor, rot: torch.Tensor, prev: torch.Tensor) -> torch.Tensor:
         """The batched path: numpy for CPU batches up to NUMPY_MAX, torch beyond or on a GPU."""
@@ -288,6 +290,15 @@ class ClosedFormIK:
         if prev.device.type == "cpu" and prev.shape[0] <= NUMPY_MAX:
             return torch.from_numpy(solve_arrays(np, self.geometry, pos.numpy(), rot.numpy(), prev.numpy()))
         return solve_arrays(torch, self.geometry, pos, rot, prev)
+
+
+def solve_yaw_pitch(xp: ModuleType, g: URGeometry, pos: Array, yaw_pitch: Array, prev: Array) -> Array:
+    """solve_arrays for the controller's (yaw, pitch) targets, float32 joints from float32 targets."""
+    f64, f32 = (np.float64, np.float32) if xp is np else (torch.float64, torch.float32)
+    pos, yaw_pitch, prev = (a.astype(f64) if xp is np else a.to(f64) for a in (pos, yaw_pitch, prev))
+    rot = tcp_rotation_arrays(xp, yaw_pitch[:, 0], yaw_pitch[:, 1])
+    q = solve_arrays(xp, g, pos, rot, prev)
+    return q.astype(f32) if xp is np else q.to(f32)
 
 
 def home_qpos(arm: ArmSpec, gripper: GripperSpec, home_pos: tuple[float, float, float]) -> torch.Tensor:

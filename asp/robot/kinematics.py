@@ -7,11 +7,14 @@ where the TCP is for given joint angles, on any engine and device.
 from __future__ import annotations
 
 import math
+from types import ModuleType
 
 import numpy as np
 import torch
 
 from asp.scene import ArmSpec, GripperSpec
+
+Array = np.ndarray | torch.Tensor
 
 # Flange orientation at which the gripper points straight down: z -> -z, x -> x, y -> -y.
 R_DOWN = ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0))
@@ -56,11 +59,11 @@ def tcp_rotation_floats(yaw: float, pitch: float) -> list[list[float]]:
     return [[cy * cp, sy, -cy * sp], [sy * cp, -cy, -sy * sp], [-sp, 0.0, -cp]]
 
 
-def tcp_rotation_numpy(yaw: np.ndarray, pitch: np.ndarray) -> np.ndarray:
-    """tcp_rotation in numpy (N, 3, 3), for the controller's mid-size CPU batches."""
-    cy, sy, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)
-    rows = [cy * cp, sy, -cy * sp, sy * cp, -cy, -sy * sp, -sp, np.zeros_like(sp), -cp]
-    return np.stack(rows, -1).reshape(-1, 3, 3)
+def tcp_rotation_arrays(xp: ModuleType, yaw: Array, pitch: Array) -> Array:
+    """tcp_rotation (N, 3, 3) in numpy or torch (xp), from constants-free ops (CUDA-graph safe)."""
+    cy, sy, cp, sp = xp.cos(yaw), xp.sin(yaw), xp.cos(pitch), xp.sin(pitch)
+    rows = [cy * cp, sy, -cy * sp, sy * cp, -cy, -sy * sp, -sp, xp.zeros_like(sp), -cp]
+    return xp.stack(rows, -1).reshape(-1, 3, 3)
 
 
 class ArmKinematics:

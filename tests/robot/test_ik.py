@@ -25,8 +25,8 @@ from asp.robot.kinematics import (
     ArmKinematics,
     rotation_error,
     tcp_rotation,
+    tcp_rotation_arrays,
     tcp_rotation_floats,
-    tcp_rotation_numpy,
 )
 
 SPEC = asp.scene.blocks(num_objects=1)
@@ -192,7 +192,8 @@ def test_tcp_rotation_floats_and_numpy_match_torch() -> None:
     """The controller's float and numpy paths build the same rotation as tcp_rotation."""
     yaw, pitch = torch.tensor([0.3, -2.9], dtype=F64), torch.tensor([-0.7, 0.2], dtype=F64)
     ref = tcp_rotation(yaw, pitch)
-    assert (torch.from_numpy(tcp_rotation_numpy(yaw.numpy(), pitch.numpy())) - ref).abs().max() < 1e-15
+    assert (torch.from_numpy(tcp_rotation_arrays(np, yaw.numpy(), pitch.numpy())) - ref).abs().max() < 1e-15
+    assert (tcp_rotation_arrays(torch, yaw, pitch) - ref).abs().max() < 1e-15
     for i in range(2):
         got = torch.tensor(tcp_rotation_floats(yaw[i].item(), pitch[i].item()), dtype=F64)
         assert (got - ref[i]).abs().max() < 1e-15
@@ -233,3 +234,4 @@ def test_refuses_a_non_ur_table() -> None:
     arm = asp.scene.ArmSpec(a=(0.1, -0.4784, -0.36, 0.0, 0.0, 0.0))
     with pytest.raises(ValueError, match="UR-class"):
         URGeometry.of(arm, SPEC.gripper)
+
