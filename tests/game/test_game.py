@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import pytest
 import torch
 
@@ -190,10 +188,7 @@ def test_timestep_variant_rewards_alice_for_bob_s_time() -> None:
 def test_a_faulted_world_ends_its_episode_only() -> None:
     game = make_game()
     alice_turn(game, {0: SPOTS[0], 1: SPOTS[0]})
-    state = game.sim.get_state()
-    lin = state.obj_linvel.clone()
-    lin[1, 1] = torch.tensor([0.0, 0.0, 1e6], dtype=lin.dtype)
-    game.sim.set_state(dataclasses.replace(state, obj_linvel=lin))
+    game.sim.datas[1].qvel[0] = float("nan")  # set_state refuses such a state; MuJoCo resets the world and warns
     info = game.step(zeros(game))
     assert info.faulted.tolist() == [False, True] and info.episode_end.tolist() == [False, True]
     assert info.reward[1] == 0 and not info.alice_reward_ready[1]

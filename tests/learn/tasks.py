@@ -1,0 +1,163 @@
+"""Small Bob tasks on the real mujoco backend, for the learning gates: observations, network and PPO end to end.
+
+`NearBlockPush`: the TCP starts beside a block with the gripper closed; the goal is the block
+pushed GOAL_SHIFT further along the line from the TCP through the block; a turn ends at success
+(Bob's reward table: +1 entering, -1 leaving, +5 all in place) or after TIMEOUT steps. The TCP
+starts from a few precomputed poses (one IK solve each, at construction).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import torch
+
+from asp.backends import make_backend
+from asp.game.goals import GoalConfig, all_at_goal, objects_at_goal
+from asp.game.observations import BOB_OBJECT_DIM, ROBOT_DIM, Obs
+from asp.game.rewards import bob_object_reward, bob_success_reward
+from asp.game.world import World
+from asp.learn.buffer import RoleBuffer
+from asp.learn.networks import ActorCritic, NetworkConfig, bins_to_actions
+from asp.learn.ppo import PPO, PPOConfig
+from asp.robot.ik import home_qpos
+from asp.scene import blocks
+
+TIMEOUT = 30
+GOAL_SHIFT = 0.08
+"""metres between the block's start and its goal"""
+TCP_GAP = 0.06
+"""metres from the TCP to the block's centre at the start"""
+START_OFFSETS = ((0.0, 0.0), (0.1, 0.1), (-0.1, 0.1), (0.1, -0.1), (-0.1, -0.1))
+"""TCP start points relative to the placement area's centre"""
+
+
+class NearBlockPush:
+    """N worlds of the near-block push task on mujoco; observe() gives Bob's observation."""
+
+    def __init__(self, num_envs: int, seed: int = 0) -> None:
+        self.spec = blocks(1)
+        self.sim = make_backend("mujoco", self.spec, num_envs=num_envs, seed=seed)
+        self.world = World(self.sim, seed)
+        self.n = num_envs
+        self.goal_cfg = GoalConfig(symmetric=True)
+        self.g = torch.Generator().manual_seed(seed)
+        t, g = self.spec.table, self.spec.gripper
+        z = t.height + self.spec.control.min_tcp_height + 0.001
+        self.starts = torch.tensor([(t.area_center_x + dx, t.area_center_y + dy, z) for dx, dy in START_OFFSETS],
+                                   dtype=torch.float64)
+        self.start_q = torch.stack([home_qpos(self.spec.arm, g, tuple(p.tolist())) for p in self.starts])
+        self.block_z = t.height + self.spec.objects[0].half_size[2]
+        self.closed = g.finger_travel
+        self.goal_pos = torch.zeros(num_envs, 1, 3, dtype=torch.float64)
+        self.goal_quat = torch.zeros(num_envs, 1, 4, dtype=torch.float64)
+        self.t = torch.zeros(num_envs, dtype=torch.long)
+        self.at_goal = torch.zeros(num_envs, 1, dtype=torch.bool)
+        self.reset(torch.ones(num_envs, dtype=torch.bool))
+
+    def reset(self, which: torch.Tensor) -> None:
+        """New starts in the envs where `which` is True."""
+        ids = which.nonzero().squeeze(-1)
+        if ids.numel() == 0:
+            return
+        m = ids.numel()
+        pick = torch.randint(len(self.starts), (m,), generator=self.g)
+        angle = torch.randint(4, (m,), generator=self.g).double() * (math.pi / 2)
+        d = torch.stack([angle.cos(), angle.sin(), torch.zeros_like(angle)], -1)
+        tcp = self.starts[pick]
+        block = tcp + TCP_GAP * d
+        block[:, 2] = self.block_z
+        yaw = angle / 2  # a quaternion's half-angle: the block turned to face the push
+        quat = torch.stack([yaw.cos(), torch.zeros_like(yaw), torch.zeros_like(yaw), yaw.sin()], -1)
+        s = self.world.sample_initial(m)
+        fingers = torch.full((m, 2), self.closed, dtype=s.finger_qpos.dtype)
+        s = dataclasses.replace(
+            s, arm_qpos=self.start_q[pick].to(s.arm_qpos.dtype), arm_target=self.start_q[pick].to(s.arm_target.dtype),
+            tcp_target_pos=tcp.to(s.tcp_target_pos.dtype), finger_qpos=fingers,
+            gripper_target=torch.full((m,), self.closed, dtype=s.gripper_target.dtype),
+            obj_pos=block.unsqueeze(1).to(s.obj_pos.dtype), obj_quat=quat.unsqueeze(1).to(s.obj_quat.dtype))
+        self.sim.set_state(s, env_ids=ids)
+        self.goal_pos[ids] = (block + GOAL_SHIFT * d).unsqueeze(1)
+        self.goal_quat[ids] = quat.unsqueeze(1)
+        self.t[ids] = 0
+        self.at_goal[ids] = False
+
+    def observe(self) -> Obs:
+        """Bob's observation of every world (robot, objects with goal features, obj_mask)."""
+        _, bob = self.world.observe(self.goal_pos, self.goal_quat, torch.ones(self.n, dtype=torch.bool),
+                                    symmetric=True, goal_image=None)
+        return {k: bob[k] for k in ("robot", "objects", "obj_mask")}
+
+    def step(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Act; return (reward, done, success), each (N,); done envs are not reset here."""
+        self.sim.step(actions)
+        state = self.sim.get_state()
+        at = objects_at_goal(state.obj_pos.double(), state.obj_quat.double(), self.goal_pos, self.goal_quat,
+                             state.obj_mask, self.goal_cfg)
+        success = all_at_goal(at, state.obj_mask)
+        reward = bob_object_reward(at, self.at_goal, state.obj_mask) + bob_success_reward(success)
+        self.at_goal = at
+        self.t += 1
+        done = success | (self.t >= TIMEOUT) | self.sim.faults()
+        return reward.float(), done, success
+
+
+def small_bob(seed: int = 0) -> ActorCritic:
+    """Bob's network at a size that trains in seconds on two cores."""
+    torch.manual_seed(seed)
+    return ActorCritic(ROBOT_DIM, BOB_OBJECT_DIM, NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1,
+                                                                lstm_size=64))
+
+
+def success_rate(task: NearBlockPush, agent: ActorCritic, steps: int = 60, seed: int = 1) -> float:
+    """Finished turns that succeeded, over `steps` steps of every world from fresh starts (sampled actions)."""
+    n = task.n
+    task.reset(torch.ones(n, dtype=torch.bool))
+    state, fresh = agent.initial_state(n), torch.ones(n, dtype=torch.bool)
+    gen = torch.Generator().manual_seed(seed)
+    wins = turns = 0
+    with torch.no_grad():
+        for _ in range(steps):
+            a, _, _, state = agent.act(task.observe(), state, fresh, generator=gen)
+            _, done, success = task.step(bins_to_actions(a))
+            wins, turns = wins + int(success.sum()), turns + int(done.sum())
+            task.reset(done)
+            fresh = done
+    return wins / max(turns, 1)
+
+
+def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: int = 16, seed: int = 0,
+              log: bool = False, **ppo_options: object) -> list[float]:
+    """PPO on the task through the real RoleBuffer and PPO; the success rate of each update's finished turns."""
+    n = task.n
+    ppo = PPO(agent, PPOConfig(**{"lr": 1e-3, "num_minibatches": 4, **ppo_options}, seed=seed))
+    lstm = (agent.config.lstm_size, agent.config.lstm_size)
+    buf = RoleBuffer(rollout + TIMEOUT + 16, n, ROBOT_DIM, 1, BOB_OBJECT_DIM, 16, lstm, torch.device("cpu"))
+    ids = torch.arange(n)
+    task.reset(torch.ones(n, dtype=torch.bool))
+    state, fresh = agent.initial_state(n), torch.ones(n, dtype=torch.bool)
+    gen = torch.Generator().manual_seed(seed)
+    rates = []
+    for u in range(updates):
+        wins = turns = 0
+        for _ in range(rollout):
+            obs = task.observe()
+            with torch.no_grad():
+                a, logp, v, new = agent.act(obs, state, fresh, generator=gen)
+            buf.add(ids, obs, a, logp, v, fresh, state)
+            state = new
+            reward, done, success = task.step(bins_to_actions(a))
+            buf.add_reward(ids, reward)
+            buf.end_turn(ids[done])
+            buf.finalize(ids[done])
+            wins, turns = wins + int(success.sum()), turns + int(done.sum())
+            task.reset(done)
+            fresh = done
+        metrics = ppo.update(buf.storage(0.99, 0.95))
+        buf.advance()
+        rates.append(wins / max(turns, 1))
+        if log:
+            print(f"update {u}: success {rates[-1]:.3f} entropy {metrics['entropy']:.2f} "
+                  f"kl {metrics['approx_kl']:.4f} ev {metrics['explained_variance']:.2f}", flush=True)
+    return rates
