@@ -161,3 +161,4 @@ def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: in
             print(f"update {u}: success {rates[-1]:.3f} entropy {metrics['entropy']:.2f} "
                   f"kl {metrics['approx_kl']:.4f} ev {metrics['explained_variance']:.2f}", flush=True)
     return rates
+
