@@ -1,0 +1,102 @@
+"""A fixed seed gives the same training on the CPU as the recorded one (issue 11: speed-ups change nothing).
+
+The fixture was written at the commit before the per-step collection went sync-free; regenerate it only
+for a deliberate change of behaviour: `PYTHONPATH=. .venv/bin/python -m tests.learn.test_same_metrics`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from asp.game.game import ALICE, BOB, SelfPlayGame
+from asp.learn.checkpoint import load_checkpoint
+from asp.learn.trainer import train
+from tests.game.helpers import OUT_OF_ZONE_XY, SPOTS, copy_goal, place
+from tests.learn.test_trainer import tiny_config
+
+FIXTURE = Path(__file__).parent / "data" / "same_metrics.json"
+RUNS = {
+    "opponents": dict(num_envs=4, opponent_share=0.5, checkpoint_every=2, total_env_steps=4 * 12 * 6),
+    "two_blocks_timestep": dict(num_envs=3, num_objects=2, lettered=True, alice_reward="timestep",
+                                checkpoint_every=10, total_env_steps=3 * 12 * 4),
+}
+VOLATILE = ("time", "_per_s")
+"""metric names that measure the machine, not the run"""
+
+
+def weights_digest(checkpoint: Path) -> str:
+    """sha256 of both roles' weights and normalizers in a run's checkpoint."""
+    h = hashlib.sha256()
+    for role, ppo in sorted(load_checkpoint(checkpoint)["ppo"].items()):
+        for name, t in sorted(ppo["agent"].items()):
+            h.update(f"{role}/{name}".encode())
+            h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def scripted_help(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Random players never move a block in a few steps: on a fixed schedule Alice's last step puts block 0
+    somewhere (in or out of the zone) and Bob's first step solves the goal, so every game outcome occurs."""
+    step = SelfPlayGame.step
+    calls = [0]
+
+    def helped(game: SelfPlayGame, action: torch.Tensor):
+        calls[0] += 1
+        last = (game.role == ALICE) & (game.turn_step == game.config.alice_steps - 1)
+        for e in last.nonzero().flatten().tolist():
+            place(game.sim, [e], 0, (*SPOTS, OUT_OF_ZONE_XY)[(e + calls[0]) % 5])
+        first = (game.role == BOB) & (game.turn_step == 0)
+        copy_goal(game, [e for e in first.nonzero().flatten().tolist() if (e + calls[0]) % 3 == 0])
+        return step(game, action)
+
+    monkeypatch.setattr(SelfPlayGame, "step", helped)
+
+
+def record(name: str, run_dir: Path) -> dict[str, object]:
+    """The metric rows (machine-dependent keys dropped) and the final weights' digest of one short run."""
+    torch.set_num_threads(1)
+    cfg = tiny_config(run_dir=str(run_dir), **RUNS[name])
+    with pytest.MonkeyPatch.context() as mp:
+        scripted_help(mp)
+        out = train(cfg)
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    rows = [{k: v for k, v in r.items() if not any(s in k for s in VOLATILE)} for r in rows]
+    return {"rows": rows, "weights": weights_digest(out / "checkpoint.pt")}
+
+
+def _same(a: object, b: object) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    return a == b
+
+
+@pytest.mark.parametrize("name", sorted(RUNS))
+def test_a_fixed_seed_gives_the_recorded_metrics_and_weights(name: str, tmp_path: Path) -> None:
+    want = json.loads(FIXTURE.read_text())[name]
+    got = record(name, tmp_path / "run")
+    assert len(got["rows"]) == len(want["rows"])
+    for i, (g, w) in enumerate(zip(got["rows"], want["rows"], strict=True)):
+        assert g.keys() == w.keys(), f"row {i}: metric names differ"
+        diff = {k: (g[k], w[k]) for k in w if not _same(g[k], w[k])}
+        assert not diff, f"row {i} (update {w.get('update')}): {diff}"
+    assert got["weights"] == want["weights"]
+
+
+def main() -> None:
+    """Write the fixture from the current code."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        data = {name: record(name, Path(tmp) / name) for name in sorted(RUNS)}
+    FIXTURE.write_text(json.dumps(data, indent=1) + "\n")
+    print(f"wrote {FIXTURE}")
+
+
+if __name__ == "__main__":
+    main()
