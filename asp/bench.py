@@ -1,10 +1,13 @@
-"""`asp bench`: control steps/s of a backend, the engine's own rate beside it, and camera throughput."""
+"""`asp bench`: control steps/s of a backend, the engine's own rate beside it, camera throughput, and
+(--selfplay) the backend alone, the game on it and full training on the same worlds, phase by phase."""
 
 from __future__ import annotations
 
+import dataclasses
 import platform
 import subprocess
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -40,6 +43,13 @@ class BenchConfig:
     """timed render calls per resolution"""
     threads: str = ""
     """mujoco only: comma-separated worker-thread counts to compare (empty: all cores)"""
+    selfplay: bool = False
+    """instead: the backend alone, the game with random players and full training on the same worlds
+    (the --preset's settings; --steps control steps each, --steps per rollout in training), per phase"""
+    preset: str = "blocks1"
+    """--selfplay: the training preset whose settings (network, PPO, turns) are timed"""
+    updates: int = 2
+    """--selfplay: timed rollouts with their update (after one untimed warm-up rollout and update)"""
 
 
 def machine() -> str:
@@ -190,6 +200,163 @@ def bench_cameras(cfg: BenchConfig) -> list[dict[str, float | int | str]]:
     return rows
 
 
+PHASES = ("physics", "state_io", "game", "policy", "storage", "update", "other")
+"""where a self-play step's time goes: sim.step; the backend's get/set_state, contacts, tcp_pose, faults;
+the game's own rules and observations; both roles' networks; the role buffers; PPO + ABC; the glue"""
+
+
+class PhaseClock:
+    """Exclusive time per phase: each span between two marks goes to the innermost wrapped call then running.
+
+    Marks are CUDA events on a GPU (read once, after one synchronisation at the end) and perf_counter
+    stamps on the CPU, so the timed code itself gains no synchronisation point.
+    """
+
+    def __init__(self, device: torch.device) -> None:
+        self.cuda = device.type == "cuda"
+        self.device = device
+        self.stack = ["other"]
+        self.marks: list[tuple[object, str]] = []
+
+    def _mark(self) -> None:
+        if self.cuda:
+            stamp: object = torch.cuda.Event(enable_timing=True)
+            stamp.record()
+        else:
+            stamp = time.perf_counter()
+        self.marks.append((stamp, self.stack[-1]))
+
+    def wrap(self, obj: object, name: str, phase: str) -> None:
+        """Time obj.name (a bound method, replaced on the instance) as `phase`."""
+        fn: Callable[..., object] = getattr(obj, name)
+
+        def timed(*args: object, **kwargs: object) -> object:
+            self.stack.append(phase)
+            self._mark()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.stack.pop()
+                self._mark()
+
+        setattr(obj, name, timed)
+
+    def start(self) -> None:
+        """Forget earlier marks; time from now."""
+        self.marks.clear()
+        self._mark()
+
+    def totals(self) -> dict[str, float]:
+        """Seconds per phase since start() (synchronises once on a GPU)."""
+        self._mark()
+        _sync(self.device)
+        out = dict.fromkeys(PHASES, 0.0)
+        for (a, phase), (b, _) in zip(self.marks, self.marks[1:], strict=False):
+            out[phase] += a.elapsed_time(b) / 1e3 if self.cuda else b - a
+        return out
+
+
+def _train_config(cfg: BenchConfig, num_envs: int) -> object:
+    from asp.learn.config import preset
+
+    return dataclasses.replace(preset(cfg.preset), backend=cfg.backend, device=cfg.device, num_envs=num_envs,
+                               num_objects=cfg.num_objects, rollout_steps=cfg.steps, eval_every=0, progress=False)
+
+
+def _wrap_trainer(clock: PhaseClock, trainer: object) -> None:
+    """Every phase's entry points on this trainer, its backend, game, networks and buffers."""
+    for name in ("get_state", "set_state", "contacts", "tcp_pose", "faults"):
+        clock.wrap(trainer.sim, name, "state_io")
+    clock.wrap(trainer.sim, "step", "physics")
+    clock.wrap(trainer.game, "step", "game")
+    clock.wrap(trainer.game, "observe", "game")
+    if hasattr(trainer, "_infer"):
+        clock.wrap(trainer, "_infer", "policy")
+    else:
+        for agent in (*trainer.agents.values(), *trainer.past.values()):
+            clock.wrap(agent, "act", "policy")
+    for buf in trainer.buffers.values():
+        for name in ("add", "add_where"):
+            if hasattr(buf, name):
+                clock.wrap(buf, name, "storage")
+    clock.wrap(trainer, "_record", "storage")
+    clock.wrap(trainer, "update", "update")
+
+
+def _timed(device: torch.device, fn: Callable[[], None]) -> float:
+    _sync(device)
+    t0 = time.perf_counter()
+    fn()
+    _sync(device)
+    return time.perf_counter() - t0
+
+
+def _phase_row(n: int, run: str, steps: int, totals: dict[str, float]) -> dict[str, float | int | str]:
+    total = sum(totals.values())
+    row: dict[str, float | int | str] = {"num_envs": n, "run": run}
+    row.update({f"{p}_ms": 1e3 * t / steps for p, t in totals.items()})
+    row.update({f"{p}_%": 100 * t / total for p, t in totals.items()})
+    return row
+
+
+def bench_selfplay_one(cfg: BenchConfig, n: int) -> tuple[dict[str, float | int | str], list[dict]]:
+    """One batch size: backend alone, game + backend with random players, full training, on one Trainer's worlds."""
+    from asp.learn.networks import bins_to_actions
+    from asp.learn.trainer import Trainer
+
+    trainer = Trainer(_train_config(cfg, n))
+    sim, game, dev = trainer.sim, trainer.game, trainer.device
+    backend_s = time_steps(sim, cfg.steps, dev) * cfg.steps
+    trainer.start_episodes()
+    bins = torch.randint(0, 11, (cfg.steps + 2, n, 6), generator=torch.Generator().manual_seed(0)).to(dev)
+    clock = PhaseClock(dev)
+    _wrap_trainer(clock, trainer)
+
+    def play(rows: torch.Tensor) -> None:
+        for b in rows:
+            game.observe()
+            game.step(bins_to_actions(b))
+
+    play(bins[:2])
+    clock.start()
+    game_s = _timed(dev, lambda: play(bins[2:]))
+    game_phases = clock.totals()
+    trainer.start_episodes()
+
+    def rollouts(count: int) -> None:
+        for _ in range(count):
+            for _ in range(cfg.steps):
+                trainer.collect_step()
+            trainer.update()
+
+    rollouts(1)
+    clock.start()
+    train_s = _timed(dev, lambda: rollouts(cfg.updates))
+    train_phases = clock.totals()
+    steps = cfg.steps * cfg.updates
+    collect_s = train_s - train_phases["update"]
+    rate = {"backend": n * cfg.steps / backend_s, "game": n * cfg.steps / game_s,
+            "collect": n * steps / collect_s, "train": n * steps / train_s}
+    row: dict[str, float | int | str] = {"backend": cfg.backend, "num_envs": n, "device": str(dev),
+                                         **{f"{k}_steps_per_s": v for k, v in rate.items()},
+                                         "game/backend": rate["game"] / rate["backend"],
+                                         "collect/backend": rate["collect"] / rate["backend"],
+                                         "train/backend": rate["train"] / rate["backend"]}
+    phases = [_phase_row(n, "game+backend", cfg.steps, game_phases), _phase_row(n, "training", steps, train_phases)]
+    trainer.sim.close()
+    return row, phases
+
+
+def bench_selfplay(cfg: BenchConfig) -> tuple[list[dict], list[dict]]:
+    """Rates and their ratios per batch size, and ms per control step of each phase (issue 11's table)."""
+    rates, phases = [], []
+    for n in [int(x) for x in cfg.num_envs.split(",") if x]:
+        row, rows = bench_selfplay_one(cfg, n)
+        rates.append(row)
+        phases.extend(rows)
+    return rates, phases
+
+
 def format_rows(rows: list[dict[str, float | int | str]]) -> str:
     """A markdown table of benchmark rows."""
     if not rows:
@@ -204,5 +371,8 @@ def format_rows(rows: list[dict[str, float | int | str]]) -> str:
 def run(cfg: BenchConfig) -> str:
     """Run the benchmark and return its markdown report (machine, commit, date, tables)."""
     header = f"{time.strftime('%Y-%m-%d')} · {machine()} · commit {commit()} · torch {torch.__version__}"
+    if cfg.selfplay:
+        rates, phases = bench_selfplay(cfg)
+        return "\n\n".join([header, format_rows(rates), format_rows(phases)])
     parts = [header, format_rows(bench_steps(cfg)), format_rows(bench_cameras(cfg))]
     return "\n\n".join(p for p in parts if p)
