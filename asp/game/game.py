@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import torch
 
-from asp.backends.base import Backend, SimState
+from asp.backends.base import ENGINE_FIELDS, Backend, SimState, unsimulable
 from asp.game.goals import GoalConfig, all_at_goal, objects_at_goal, validate_goal
 from asp.game.observations import Obs
 from asp.game.rewards import (
@@ -27,7 +27,7 @@ from asp.game.rewards import (
     bob_object_reward,
     bob_success_reward,
 )
-from asp.game.world import World, stack_rows, write_rows
+from asp.game.world import World, select_rows, where_rows
 
 ALICE = 0
 BOB = 1
@@ -101,18 +101,24 @@ class StepInfo(NamedTuple):
 _COUNTERS = ("alice_turns", "valid_goals", "out_of_zone", "bob_turns", "bob_successes", "skipped",
              "episodes", "episode_goals", "faults", "alice_reward_sum", "alice_rewards", "bob_return_sum",
              "bob_turn_steps")
+STATE_FAULTS = {"nonfinite": ("arm_qpos", "finger_qpos"), "speed": ("arm_qvel", "finger_qvel", "obj_linvel", "obj_angvel"),
+                "outside_world": ("obj_pos",), "bad_quat": ("obj_quat",)}
+"""fault kinds seen in the state itself (asp.backends.base.unsimulable's fields); the rest are the engine's"""
 
 
 class SelfPlayGame:
     """N self-play episodes over one N-world backend; observe() and step() like a vector env."""
 
-    def __init__(self, sim: Backend, config: GameConfig | None = None, seed: int = 0):
+    def __init__(self, sim: Backend, config: GameConfig | None = None, seed: int = 0, lookahead: int = 16):
+        """`lookahead`: steps the initial states sampled ahead last without reading the device (prefetch())."""
         self.config = config or GameConfig()
         self.world = World(sim, seed, self.config.cameras)
         self.sim = sim
         self.num_envs = sim.num_envs
         self.device = self.world.device
+        self.initial = self.world.sample_ahead(self.num_envs, lookahead)
         self._counts = torch.zeros(len(_COUNTERS), dtype=torch.float64, device=self.device)
+        self._fault_counts: dict[str, torch.Tensor] = {}
         self.reset()
 
     # -- episodes -------------------------------------------------------------------------
@@ -120,7 +126,8 @@ class SelfPlayGame:
     def reset(self) -> None:
         """Every env starts a new episode at a freshly sampled s0."""
         n, dev = self.num_envs, self.device
-        s0 = self.world.sample_initial(n)
+        self.initial.fill(n)
+        s0 = self.initial.take(torch.ones(n, dtype=torch.bool, device=dev))
         self.sim.set_state(s0)
         state = self.sim.get_state()
         k = state.obj_pos.shape[1]
@@ -141,6 +148,9 @@ class SelfPlayGame:
         self.prev_at_goal = torch.zeros(n, k, dtype=torch.bool, device=dev)
         self.bob_timeout = self._timeout(state)
         self.bob_return = torch.zeros(n, dtype=torch.float32, device=dev)
+        self.fresh = torch.zeros(n, dtype=torch.bool, device=dev)
+        """envs whose new episode's snapshots wait for the next get_state (taken right after their set_state)"""
+        self._fresh_pending = False
         self.goal_image: torch.Tensor | None = None
         if self.config.cameras:
             h, w = self.sim.spec.image_size
@@ -149,19 +159,50 @@ class SelfPlayGame:
     def _timeout(self, state: SimState) -> torch.Tensor:
         return state.obj_mask.sum(-1) * self.config.bob_steps_per_object
 
+    def prefetch(self) -> None:
+        """Sample initial states ahead now (one device read), so that the next `lookahead` steps need none."""
+        self.initial.fill()
+
+    def rng_state(self) -> dict:
+        """The world generator's state as of the episodes started so far (what a checkpoint keeps)."""
+        return self.initial.rng_state()
+
+    def set_rng_state(self, state: dict) -> None:
+        """Restore the world generator (before reset(), as a resumed run does)."""
+        self.initial.set_rng_state(state)
+
+    def _take_fresh(self, state: SimState) -> None:
+        """New episodes start from the state the backend holds after their set_state: both snapshots and
+        the validation start take it (as get_state gives it back, e.g. quaternions renormalised)."""
+        where_rows(self.alice_state, self.fresh, state)
+        where_rows(self.bob_state, self.fresh, state)
+        m = self.fresh.view(-1, 1, 1)
+        self.start_pos = torch.where(m, state.obj_pos.to(self.start_pos.dtype), self.start_pos)
+        self.start_quat = torch.where(m, state.obj_quat.to(self.start_quat.dtype), self.start_quat)
+        self.fresh = torch.zeros_like(self.fresh)
+        self._fresh_pending = False
+
     # -- observing ------------------------------------------------------------------------
 
     def observe(self) -> GameObs:
         """Alice's and Bob's observations of every env's current world, and whose turn it is."""
+        state = self.sim.get_state()
+        if self._fresh_pending:
+            self._take_fresh(state)
         alice, bob = self.world.observe(self.goal_pos, self.goal_quat, self.has_goal,
-                                        self.config.goal.symmetric, self.goal_image)
+                                        self.config.goal.symmetric, self.goal_image, state)
         return GameObs(self.role.clone(), alice, bob)
 
     # -- stepping -------------------------------------------------------------------------
 
     def step(self, action: torch.Tensor) -> StepInfo:
-        """Apply each env's acting role's action (N, 6) in [-1, 1], score it, and change turns."""
+        """Apply each env's acting role's action (N, 6) in [-1, 1], score it, and change turns.
+
+        Nothing here reads the device: every branch is a mask, every write a fixed-shape `where`.
+        """
         cfg, n, dev = self.config, self.num_envs, self.device
+        if self._fresh_pending:
+            self._take_fresh(self.sim.get_state())
         self.sim.step(action.to(device=dev, dtype=torch.float32))
         role = self.role.clone()
         self.turn_step += 1
@@ -203,11 +244,10 @@ class SelfPlayGame:
         episode_end = faulted | invalid | ((skipped | bob_end) & full)
         to_alice = bob_end & ~full
         alice_again = skipped & ~full
-        if goal_set.any():
-            write_rows(self.alice_state, goal_set.nonzero().squeeze(-1), state)
-        if bob_end.any():
-            write_rows(self.bob_state, bob_end.nonzero().squeeze(-1), state)
+        where_rows(self.alice_state, goal_set, state)
+        where_rows(self.bob_state, bob_end, state)
         self._count(alice_end, goal_set, skipped, bob_end, success, episode_end, faulted, alice_reward, ready)
+        self._count_faults(faulted, state)
         self._change_turns(to_bob, to_alice, alice_again, episode_end)
 
         return StepInfo(
@@ -227,14 +267,12 @@ class SelfPlayGame:
 
     def _store_goal(self, goal_set: torch.Tensor, state: SimState, out_of_zone: torch.Tensor) -> None:
         """Keep the goals Alice just set (and their images) as the envs' current goals."""
-        if not goal_set.any():
-            return
         self.goal_pos = torch.where(goal_set.view(-1, 1, 1), state.obj_pos, self.goal_pos)
         self.goal_quat = torch.where(goal_set.view(-1, 1, 1), state.obj_quat, self.goal_quat)
         self.goal_out_of_zone = torch.where(goal_set, out_of_zone, self.goal_out_of_zone)
         self.has_goal |= goal_set
         self.goals_set += goal_set.long()
-        if self.goal_image is not None:
+        if self.goal_image is not None and goal_set.any():  # the one device read, with cameras only
             img = self.world.render_goal()
             self.goal_image = torch.where(goal_set.view(-1, 1, 1, 1), img, self.goal_image)
 
@@ -252,43 +290,38 @@ class SelfPlayGame:
 
     def _change_turns(self, to_bob: torch.Tensor, to_alice: torch.Tensor,
                       alice_again: torch.Tensor, new_episode: torch.Tensor) -> None:
-        """Swap the next role's snapshot into each env whose turn changed, in one set_state call."""
-        parts: list[tuple[torch.Tensor, SimState]] = []
-        bob_ids = to_bob.nonzero().squeeze(-1)
-        alice_ids = to_alice.nonzero().squeeze(-1)
-        new_ids = new_episode.nonzero().squeeze(-1)
-        if bob_ids.numel():
-            parts.append((bob_ids, self.bob_state.index(bob_ids)))
-        if alice_ids.numel():
-            parts.append((alice_ids, self.alice_state.index(alice_ids)))
-        if new_ids.numel():
-            s0 = self.world.sample_initial(new_ids.numel())
-            parts.append((new_ids, s0))
-        if parts:
-            ids, rows = stack_rows(parts)
-            self.sim.set_state(rows, ids)
-        if new_ids.numel():
-            fresh = self.sim.get_state().index(new_ids)
-            write_rows(self.alice_state, new_ids, fresh)
-            write_rows(self.bob_state, new_ids, fresh)
-            self.goals_set[new_ids] = 0
-            self.bob_out[new_ids] = False
-            self.has_goal[new_ids] = False
+        """Swap the next role's snapshot into each env whose turn changed, in one state write."""
+        s0 = self.initial.take(new_episode)
+        rows = select_rows(to_bob, self.bob_state, select_rows(to_alice, self.alice_state, s0))
+        self._write_worlds(rows, to_bob | to_alice | new_episode)
+        self.fresh = self.fresh | new_episode
+        self._fresh_pending = True
+        self.goals_set = torch.where(new_episode, 0, self.goals_set)
+        self.bob_out &= ~new_episode
+        self.has_goal &= ~new_episode
         changed = to_bob | to_alice | alice_again | new_episode
-        self.turn_step[changed] = 0
-        self.role[to_bob] = BOB
-        self.role[to_alice | new_episode] = ALICE
-        # Alice's turn starts from her own snapshot: validation compares against it.
-        starts = to_alice | alice_again | new_episode
-        self.start_pos = torch.where(starts.view(-1, 1, 1), self.alice_state.obj_pos, self.start_pos)
-        self.start_quat = torch.where(starts.view(-1, 1, 1), self.alice_state.obj_quat, self.start_quat)
-        if bob_ids.numel():
-            b = self.bob_state
-            self.bob_timeout = torch.where(to_bob, self._timeout(b), self.bob_timeout)
-            at_start = objects_at_goal(b.obj_pos, b.obj_quat, self.goal_pos, self.goal_quat, b.obj_mask,
-                                       self.config.goal)
-            self.prev_at_goal = torch.where(to_bob.unsqueeze(-1), at_start, self.prev_at_goal)
-            self.bob_return[to_bob] = 0.0
+        self.turn_step = torch.where(changed, 0, self.turn_step)
+        self.role = torch.where(to_bob, BOB, torch.where(to_alice | new_episode, ALICE, self.role))
+        # Alice's turn starts from her own snapshot: validation compares against it (new episodes: _take_fresh).
+        starts = (to_alice | alice_again).view(-1, 1, 1)
+        self.start_pos = torch.where(starts, self.alice_state.obj_pos, self.start_pos)
+        self.start_quat = torch.where(starts, self.alice_state.obj_quat, self.start_quat)
+        b = self.bob_state
+        self.bob_timeout = torch.where(to_bob, self._timeout(b), self.bob_timeout)
+        at_start = objects_at_goal(b.obj_pos, b.obj_quat, self.goal_pos, self.goal_quat, b.obj_mask, self.config.goal)
+        self.prev_at_goal = torch.where(to_bob.unsqueeze(-1), at_start, self.prev_at_goal)
+        self.bob_return = torch.where(to_bob, 0.0, self.bob_return)
+
+    def _write_worlds(self, rows: SimState, mask: torch.Tensor) -> None:
+        """Write rows (a full batch) into the worlds where mask: the backend's masked write when it has one,
+        else set_state on the mask's indices (that index is this step's one device read)."""
+        masked = getattr(self.sim, "set_state_where", None)
+        if masked is not None:
+            masked(rows, mask)
+            return
+        ids = mask.nonzero().squeeze(-1)
+        if ids.numel():
+            self.sim.set_state(rows.index(ids), ids)
 
     # -- metrics --------------------------------------------------------------------------
 
@@ -297,12 +330,31 @@ class SelfPlayGame:
                alice_reward: torch.Tensor, ready: torch.Tensor) -> None:
         ended = episode_end & ~faulted
         f = torch.float64
+        zero = torch.zeros((), dtype=f, device=self.device)
         self._counts += torch.stack([
             alice_end.sum(), goal_set.sum(), (goal_set & self.goal_out_of_zone).sum(), bob_end.sum(),
-            success.sum(), skipped.sum(), ended.sum(), self.goals_set[ended].sum(), faulted.sum(),
-            alice_reward[ready].to(f).sum(), ready.sum(), self.bob_return[bob_end].to(f).sum(),
-            self.turn_step[bob_end].sum(),
+            success.sum(), skipped.sum(), ended.sum(), (self.goals_set * ended).sum(), faulted.sum(),
+            torch.where(ready, alice_reward.to(f), zero).sum(), ready.sum(),
+            torch.where(bob_end, self.bob_return.to(f), zero).sum(), (self.turn_step * bob_end).sum(),
         ]).to(f)
+
+    def fault_kinds(self, faulted: torch.Tensor, state: SimState) -> dict[str, torch.Tensor]:
+        """(N,) bool per kind for the faulted worlds: the backend's own kinds where it reports them
+        (fault_kinds()), else what the state shows (STATE_FAULTS) and 'engine' for the rest (a MuJoCo
+        warning, a contact or constraint buffer overflow)."""
+        report = getattr(self.sim, "fault_kinds", None)
+        if report is not None:
+            return {k: v.to(self.device) & faulted for k, v in report().items()}
+        bad = unsimulable({f: getattr(state, f) for f in ENGINE_FIELDS})
+        kinds = {k: torch.stack([bad[f] for f in names]).any(0) & faulted for k, names in STATE_FAULTS.items()}
+        kinds["engine"] = faulted & ~torch.stack(list(kinds.values())).any(0)
+        return kinds
+
+    def _count_faults(self, faulted: torch.Tensor, state: SimState) -> None:
+        for kind, hit in self.fault_kinds(faulted, state).items():
+            if kind not in self._fault_counts:
+                self._fault_counts[kind] = torch.zeros((), dtype=torch.float64, device=self.device)
+            self._fault_counts[kind] += hit.sum()
 
     def metrics(self, reduce: Callable[[torch.Tensor], torch.Tensor] | None = None) -> dict[str, float]:
         """Rates since the last call (then cleared); a rate with nothing counted yet is 0.
@@ -311,11 +363,18 @@ class SelfPlayGame:
         total_goals: skipped goals are not played); goal_validity = valid goals / Alice's turns;
         out_of_zone_rate = out-of-zone goals / valid goals; goals_per_episode over episodes that
         ended without a fault; bob_reward_mean is per Bob turn, alice_reward_mean per decided goal.
-        With ``reduce`` (a sum over training processes) the counts, hence the rates, cover all of them.
+        fault_rate = faulted / (faulted + completed) episodes; faults_<kind> counts each kind apart (a world
+        can show several). With ``reduce`` (a sum over training processes) the counts, hence the rates,
+        cover all of them.
         """
-        counts = self._counts if reduce is None else reduce(self._counts.clone())
-        c = dict(zip(_COUNTERS, counts.tolist(), strict=True))
+        kinds = sorted(self._fault_counts)
+        both = torch.cat([self._counts, *(self._fault_counts[k].view(1) for k in kinds)])
+        counts = both if reduce is None else reduce(both.clone())
+        values = counts.tolist()
+        c = dict(zip(_COUNTERS, values[: len(_COUNTERS)], strict=True))
         self._counts.zero_()
+        for k in kinds:
+            self._fault_counts[k].zero_()
 
         def rate(a: float, b: float) -> float:
             return a / b if b else 0.0
@@ -332,4 +391,6 @@ class SelfPlayGame:
             "bob_goals": c["bob_turns"],
             "skipped_goals": c["skipped"],
             "faults": c["faults"],
+            "fault_rate": rate(c["faults"], c["faults"] + c["episodes"]),
+            **{f"faults_{k}": v for k, v in zip(kinds, values[len(_COUNTERS):], strict=True)},
         }

@@ -13,22 +13,21 @@ from asp.game.observations import Obs, ObservationBuilder
 from asp.robot.controller import TCPController
 
 
-def write_rows(dst: SimState, env_ids: torch.Tensor, src: SimState) -> None:
-    """In place: dst's rows env_ids take src's rows (src a full batch, or a sub-batch of len(env_ids))."""
-    full = src.num_envs == dst.num_envs and env_ids.numel() != dst.num_envs
+def where_rows(dst: SimState, mask: torch.Tensor, src: SimState) -> None:
+    """In place: dst's rows where mask (N,) bool take src's rows (a full batch); no host sync, fixed shapes."""
     for f in fields(dst):
         d = getattr(dst, f.name)
-        s = getattr(src, f.name)
-        d[env_ids] = (s[env_ids] if full else s).to(d.device, d.dtype)
+        s = getattr(src, f.name).to(d.device, d.dtype)
+        d.copy_(torch.where(mask.view(-1, *([1] * (d.dim() - 1))), s, d))
 
 
-def stack_rows(parts: list[tuple[torch.Tensor, SimState]]) -> tuple[torch.Tensor, SimState]:
-    """Concatenate sub-batches (env_ids, rows) into one (env_ids, state) for a single set_state call."""
-    ids = torch.cat([p[0] for p in parts])
-    return ids, SimState(**{
-        f.name: torch.cat([getattr(p[1], f.name).to(getattr(parts[0][1], f.name).dtype) for p in parts])
-        for f in fields(SimState)
-    })
+def select_rows(mask: torch.Tensor, a: SimState, b: SimState) -> SimState:
+    """Rows of a where mask (N,) bool, of b elsewhere (both full batches; b cast to a's dtypes)."""
+    out = {}
+    for f in fields(SimState):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        out[f.name] = torch.where(mask.view(-1, *([1] * (x.dim() - 1))), x, y.to(x.device, x.dtype))
+    return SimState(**out)
 
 
 class World:
@@ -56,14 +55,20 @@ class World:
         """n fresh initial states (robot at home, objects apart on the table)."""
         return initial_state(self.controller, self.rng, n)
 
+    def sample_ahead(self, num_envs: int, lookahead: int) -> InitialStates:
+        """A queue of this world's initial states sampled ahead, handed out without reading the device."""
+        return InitialStates(self, num_envs, lookahead)
+
     def render_goal(self) -> torch.Tensor:
         """uint8 (N, H, W, 3): every world's front view with the robot hidden."""
         return self.sim.render(("goal",))["goal"]
 
     def observe(self, goal_pos: torch.Tensor, goal_quat: torch.Tensor, has_goal: torch.Tensor,
-                symmetric: bool, goal_image: torch.Tensor | None) -> tuple[Obs, Obs]:
-        """Alice's and Bob's observations of every world's current state (Bob's goal rows zero where no goal)."""
-        state = self.sim.get_state()
+                symmetric: bool, goal_image: torch.Tensor | None, state: SimState | None = None
+                ) -> tuple[Obs, Obs]:
+        """Alice's and Bob's observations of every world's current state (Bob's goal rows zero where no goal);
+        `state` is the backend's get_state() when the caller already took it."""
+        state = self.sim.get_state() if state is None else state
         tcp_pos, _ = self.sim.tcp_pose()
         contacts = self.sim.contacts()
         images = self.sim.render(self.cameras) if self.cameras else None
@@ -74,3 +79,77 @@ class World:
         bob = self.builder.bob(alice, state, goal_pos, goal_quat, symmetric=symmetric, goal_image=image,
                                has_goal=has_goal)
         return alice, bob
+
+
+class InitialStates:
+    """The world's stream of initial states, sampled ahead on the host so that a step can hand them out.
+
+    take(mask) gives the next states to the envs where mask, in env order, exactly as sampling them then
+    would have; it reads the device (how many were taken) only when the host cannot prove that the
+    queue still holds a state for every env, i.e. every `lookahead` steps unless fill() is called between.
+    """
+
+    def __init__(self, world: World, num_envs: int, lookahead: int) -> None:
+        self.world = world
+        self.num_envs = num_envs
+        self.capacity = num_envs * (lookahead + 1)
+        self.rows: SimState | None = None
+        self.head = torch.zeros((), dtype=torch.long, device=world.device)
+        self.sampled = 0
+        """stream index one past the last state sampled (host)"""
+        self.known = 0
+        """stream index of the next state to hand out, as last read from the device"""
+        self.unread = 0
+        """states possibly handed out since that read (an upper bound)"""
+        self.batches: list[tuple[int, dict]] = []
+        """(stream index, the generator's state before it) of each sampled batch not yet all handed out"""
+
+    def fill(self, target: int | None = None) -> None:
+        """Read how many were taken (one sync) and sample until `target` (default: capacity) are waiting."""
+        self.known, self.unread = int(self.head), 0
+        while len(self.batches) > 1 and self.batches[1][0] <= self.known:
+            del self.batches[0]
+        count = min(self.capacity, target or self.capacity) - (self.sampled - self.known)
+        if count <= 0:
+            return
+        self.batches.append((self.sampled, self.world.rng.bit_generator.state))
+        new = self.world.sample_initial(count)
+        slots = torch.arange(self.sampled, self.sampled + count, device=self.world.device) % self.capacity
+        if self.rows is None:
+            self.rows = SimState(**{f.name: getattr(new, f.name).new_zeros(self.capacity, *getattr(new, f.name).shape[1:])
+                                    for f in fields(new)})
+        for f in fields(new):
+            getattr(self.rows, f.name).index_copy_(0, slots, getattr(new, f.name))
+        self.sampled += count
+
+    def take(self, mask: torch.Tensor) -> SimState:
+        """(N rows) the next initial states for the envs where mask (N,) bool, in env order; others: any row."""
+        if self.rows is None or self.sampled - self.known - self.unread < self.num_envs:
+            self.fill()
+        rank = (mask.long().cumsum(0) - 1).clamp(min=0)
+        slots = (self.head + rank) % self.capacity
+        self.head += mask.sum()
+        self.unread += self.num_envs
+        return self.rows.index(slots)
+
+    def rng_state(self) -> dict:
+        """The generator's state as if only the states handed out had been sampled (for checkpoints)."""
+        taken = int(self.head)
+        rng = self.world.rng.bit_generator
+        if taken >= self.sampled or not self.batches:
+            return rng.state
+        start, before = [b for b in self.batches if b[0] <= taken][-1]
+        if taken == start:
+            return before
+        now = rng.state
+        rng.state = before
+        self.world.sample_initial(taken - start)
+        at = rng.state
+        rng.state = now
+        return at
+
+    def set_rng_state(self, state: dict) -> None:
+        """Continue the stream from `state`: the states sampled ahead are dropped."""
+        self.world.rng.bit_generator.state = state
+        self.rows, self.sampled, self.known, self.unread, self.batches = None, 0, 0, 0, []
+        self.head.zero_()

@@ -50,39 +50,56 @@ class RoleBuffer:
     def add(self, ids: Tensor, obs: Obs, actions: Tensor, logp: Tensor, values: Tensor, starts: Tensor,
             state_before: AgentState) -> None:
         """Append one step for envs `ids` (rows of obs etc. are those envs' rows)."""
+        self.add_where(ids, torch.ones_like(ids, dtype=torch.bool), obs, actions, logp, values, starts, state_before)
+
+    def add_where(self, ids: Tensor, mask: Tensor, obs: Obs, actions: Tensor, logp: Tensor, values: Tensor,
+                  starts: Tensor, state_before: AgentState) -> None:
+        """Append one step for the envs ids[mask]; rows where mask is False are left as they were (fixed shapes)."""
         p = self.pos[ids].clamp(max=self.cap - 1)
-        ci, at_chunk = p // self.bptt, ((p % self.bptt) == 0).unsqueeze(-1)
+        ci, at_chunk = p // self.bptt, (((p % self.bptt) == 0) & mask).unsqueeze(-1)
         for buf, row in zip(self.chunk_state, state_before, strict=True):
             buf[ci, ids] = torch.where(at_chunk, row, buf[ci, ids])
-        for key, buf in self.obs.items():
-            buf[p, ids] = obs[key].to(buf.dtype)
-        self.actions[p, ids] = actions
-        self.logp[p, ids] = logp
-        self.values[p, ids] = values
-        self.rewards[p, ids] = 0.0
-        self.dones[p, ids] = False
-        self.starts[p, ids] = starts
-        self.trained[p, ids] = False
-        self.pos[ids] += 1
 
-    def _last(self, ids: Tensor) -> tuple[Tensor, Tensor]:
-        ids = ids[self.pos[ids] > 0]
-        return self.pos[ids] - 1, ids
+        def put(buf: Tensor, row: Tensor | float | bool) -> None:
+            m = mask.view(-1, *([1] * (buf.dim() - 2)))
+            buf[p, ids] = torch.where(m, torch.as_tensor(row, dtype=buf.dtype, device=buf.device), buf[p, ids])
+
+        for key, buf in self.obs.items():
+            put(buf, obs[key])
+        for buf, row in ((self.actions, actions), (self.logp, logp), (self.values, values), (self.rewards, 0.0),
+                         (self.dones, False), (self.starts, starts), (self.trained, False)):
+            put(buf, row)
+        self.pos[ids] += mask.long()
+
+    def _mask(self, ids: Tensor) -> Tensor:
+        return torch.zeros(self.num_envs, dtype=torch.bool, device=self.device).index_fill_(0, ids, True)
 
     def add_reward(self, ids: Tensor, rewards: Tensor) -> None:
         """Add rewards (len(ids),) onto each env's latest step (Alice's goal reward, Bob's step reward)."""
-        keep = self.pos[ids] > 0
-        p, e = self._last(ids)
-        self.rewards[p, e] += rewards[keep].to(self.rewards.dtype)
+        full = torch.zeros(self.num_envs, dtype=self.rewards.dtype, device=self.device)
+        self.add_reward_where(self._mask(ids), full.index_copy_(0, ids, rewards.to(full.dtype)))
+
+    def add_reward_where(self, mask: Tensor, rewards: Tensor) -> None:
+        """Add rewards (N,) onto the latest step of each env where mask (N,) bool (envs with a step)."""
+        last, ok = (self.pos - 1).clamp(min=0), mask & (self.pos > 0)
+        self.rewards[last, self._cols] += torch.where(ok, rewards.to(self.rewards.dtype), 0.0)
 
     def end_turn(self, ids: Tensor) -> None:
         """Mark each env's latest step as the end of its turn (no bootstrapping past it)."""
-        p, e = self._last(ids)
-        self.dones[p, e] = True
+        self.end_turn_where(self._mask(ids))
+
+    def end_turn_where(self, mask: Tensor) -> None:
+        """end_turn for the envs where mask (N,) bool."""
+        last = (self.pos - 1).clamp(min=0)
+        self.dones[last, self._cols] |= mask & (self.pos > 0)
 
     def finalize(self, ids: Tensor) -> None:
         """Every step written so far for these envs has its final reward: trainable."""
-        self.final[ids] = self.pos[ids]
+        self.finalize_where(self._mask(ids))
+
+    def finalize_where(self, mask: Tensor) -> None:
+        """finalize for the envs where mask (N,) bool."""
+        self.final = torch.where(mask, self.pos, self.final)
 
     def segment(self, ids: Tensor, start: Tensor, length: int) -> tuple[Obs, Tensor]:
         """Obs and actions (length, len(ids), ...) of each env's steps from `start` (an ABC demonstration)."""

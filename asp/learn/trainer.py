@@ -39,7 +39,7 @@ from asp.learn.config import TrainConfig
 from asp.learn.distributed import Context, probe, processes
 from asp.learn.evaluate import HoldoutEvaluator
 from asp.learn.logger import QuietLogger, RunLogger, truncate_metrics
-from asp.learn.networks import ActorCritic, AgentState, bins_to_actions
+from asp.learn.networks import ActorCritic, AgentState, MultiCategorical, bins_to_actions
 from asp.learn.ppo import PPO
 from asp.learn.rundir import atomic_write_text, claim_run_dir_on_main
 from asp.learn.storage import DemoStorage
@@ -65,6 +65,23 @@ def _set_rows(state: AgentState, ids: Tensor, new: AgentState) -> None:
         dst[ids] = src
 
 
+def _recurrent_step(net: nn.Module, obs: Obs, h: Tensor, c: Tensor, reset: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """One step of a PolicyNet or ValueNet body (normalise, encode, MLP, LSTM after the reset): the
+    arithmetic of its forward at T = 1 without run_lstm's host-side branching over the batch."""
+    robot = net.robot_norm(obs["robot"])
+    objects = net.object_norm(obs["objects"])
+    x = net.mlp(torch.cat([net.encoder(robot, objects, obs["obj_mask"]), robot], -1))
+    keep = reset.unsqueeze(-1)
+    h, c = torch.where(keep, torch.zeros_like(h), h), torch.where(keep, torch.zeros_like(c), c)
+    out, (h1, c1) = net.lstm(x.unsqueeze(0), (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous()))
+    return out[0], h1[0], c1[0]
+
+
+def _gumbel_sample(dist: MultiCategorical, noise: Tensor) -> Tensor:
+    """MultiCategorical.sample with the uniform draws given (so one draw can serve every group of envs)."""
+    return (dist.logits - torch.log(-torch.log(noise.clamp(1e-20, 1.0)))).argmax(-1)
+
+
 class Trainer:
     """Owns the worlds, the game, both agents with their PPO, buffers, the opponent pool and counters.
 
@@ -84,7 +101,7 @@ class Trainer:
             alice_steps=cfg.alice_steps, bob_steps_per_object=cfg.bob_steps_per_object,
             goals_per_episode=cfg.goals_per_episode, goal=GoalConfig(symmetric=not cfg.lettered),
             reward=RewardConfig(variant=cfg.alice_reward))
-        self.game = SelfPlayGame(self.sim, self.game_config, seed=seed)
+        self.game = SelfPlayGame(self.sim, self.game_config, seed=seed, lookahead=cfg.rollout_steps)
         n, k = cfg.num_envs, cfg.num_objects
         self.agents = {ALICE: ActorCritic(ROBOT_DIM, OBJECT_DIM, cfg.network).to(self.device),
                        BOB: ActorCritic(ROBOT_DIM, BOB_OBJECT_DIM, cfg.network).to(self.device)}
@@ -107,6 +124,10 @@ class Trainer:
         self.current = {r: torch.ones(n, dtype=torch.bool, device=self.device) for r in (ALICE, BOB)}
         self.current[ALICE][n - 2 * m : n - m] = False
         self.current[BOB][n - m :] = False
+        # Which envs play which version is fixed: each (role, version) is a static index (no device read).
+        self.groups = {r: [(cur, ids) for cur, ids in ((True, c.nonzero().squeeze(-1)), (False, (~c).nonzero().squeeze(-1)))
+                           if ids.numel()] for r, c in self.current.items()}
+        self.past_role = {r: (~c).long() for r, c in self.current.items()}
         self.update_count = 0
         self.env_steps = 0
         self.adam_steps = {"alice": 0, "bob": 0}
@@ -127,74 +148,125 @@ class Trainer:
         self.pending_goal = torch.zeros(n, dtype=torch.bool, device=dev)
         self.goal_pos = torch.zeros(n, k, 3, device=dev)
         self.goal_quat = torch.zeros(n, k, 4, device=dev)
-        self.demos: list[tuple[Obs, Tensor]] = []
+        self._demos: list[tuple[Obs, Tensor]] = []
+        t = self.cfg.rollout_steps
+        self._demo_at = {"mask": torch.zeros(t, n, dtype=torch.bool, device=dev),
+                         "start": torch.zeros(t, n, dtype=torch.long, device=dev),
+                         "goal_pos": torch.zeros(t, n, k, 3, device=dev), "goal_quat": torch.zeros(t, n, k, 4, device=dev)}
+        self._demo_steps = 0
+        self.game.prefetch()
+
+    @property
+    def demos(self) -> list[tuple[Obs, Tensor]]:
+        """ABC demonstrations collected since the last update: Alice's relabelled turns (obs, actions)."""
+        self._flush_demos()
+        return self._demos
 
     # -- collection -----------------------------------------------------------------------
 
     @torch.no_grad()
     def collect_step(self) -> None:
-        """One control step of every env: each acting role's policy (current or past) picks its action."""
+        """One control step of every env: each acting role's policy (current or past) picks its action.
+
+        No device read: every network runs on its fixed group of envs, and the rows where its role is
+        not acting are masked out of the actions, LSTM states and buffers.
+        """
         obs = self.game.observe()
+        noise = self._noise(obs.role)
         bins = torch.zeros(self.cfg.num_envs, 6, dtype=torch.long, device=self.device)
         for role, role_obs in ((ALICE, obs.alice), (BOB, obs.bob)):
             acting = obs.role == role
-            for current in (True, False):
-                ids = (acting & (self.current[role] == current)).nonzero().squeeze(-1)
-                if ids.numel() == 0:
-                    continue
+            for current, ids in self.groups[role]:
                 agent = self.agents[role] if current else self.past[role]
                 states = self.state[role] if current else self.past_state[role]
-                o, before, starts = _rows(role_obs, ids), states.index(ids), self.fresh[role][ids]
-                a, logp, value, after = agent.act(o, before, starts, generator=self.generator)
-                _set_rows(states, ids, after)
-                bins[ids] = a
+                o, before, starts, mine = _rows(role_obs, ids), states.index(ids), self.fresh[role][ids], acting[ids]
+                a, logp, value, after = self._infer(agent, o, before, starts, noise[ids])
+                _set_rows(states, ids, AgentState(*(torch.where(mine.unsqueeze(-1), x, y) for x, y in zip(after, before,
+                                                                                                        strict=True))))
+                bins[ids] = torch.where(mine.unsqueeze(-1), a, bins[ids])
                 if current:
-                    self.buffers[role].add(ids, o, a, logp, value, starts, before)
+                    self.buffers[role].add_where(ids, mine, o, a, logp, value, starts, before)
             self.fresh[role] &= ~acting
         info = self.game.step(bins_to_actions(bins))
         self.env_steps += self.cfg.num_envs * self.ctx.world_size
         self._record(info)
 
+    def _noise(self, role: Tensor) -> Tensor:
+        """(N, D, bins) uniform draws, one per env, in the order of the groups (Alice current, Alice past,
+        Bob current, Bob past; envs ascending): the draws each acting group would have taken in turn."""
+        group = 2 * role + torch.where(role == ALICE, self.past_role[ALICE], self.past_role[BOB])
+        order = torch.sort(group, stable=True).indices
+        net = self.cfg.network
+        drawn = torch.rand(self.cfg.num_envs, net.action_dims, net.num_bins, generator=self.generator,
+                           device=self.device)
+        return torch.empty_like(drawn).index_copy_(0, order, drawn)
+
+    @staticmethod
+    def _infer(agent: ActorCritic, obs: Obs, state: AgentState, starts: Tensor, noise: Tensor
+               ) -> tuple[Tensor, Tensor, Tensor, AgentState]:
+        """ActorCritic.act for one step with its uniform draws given: (action, logp, value, new state)."""
+        pi, pi_h, pi_c = _recurrent_step(agent.policy, obs, state.pi_h, state.pi_c, starts)
+        vf, vf_h, vf_c = _recurrent_step(agent.value, obs, state.vf_h, state.vf_c, starts)
+        cfg = agent.config
+        dist = MultiCategorical(agent.policy.head(pi).unflatten(-1, (cfg.action_dims, cfg.num_bins)))
+        action = _gumbel_sample(dist, noise)
+        return action, dist.log_prob(action), agent.value.head(vf).squeeze(-1), AgentState(pi_h, pi_c, vf_h, vf_c)
+
     def _record(self, info: object) -> None:
-        """Rewards, turn ends and ABC demonstrations of one step into the buffers."""
+        """Rewards, turn ends and ABC demonstrations of one step into the buffers (masks only, no device read)."""
         cfg, alice, bob = self.cfg, self.buffers[ALICE], self.buffers[BOB]
-        nz = lambda m: m.nonzero().squeeze(-1)  # noqa: E731
         for role, buf in ((ALICE, alice), (BOB, bob)):
-            acted = nz((info.role == role) & self.current[role])
-            buf.add_reward(acted, info.reward[acted])
-            ended = nz((info.role == role) & info.turn_end & self.current[role])
-            buf.end_turn(ended)
+            acted = (info.role == role) & self.current[role]
+            buf.add_reward_where(acted, info.reward)
+            ended = acted & info.turn_end
+            buf.end_turn_where(ended)
             if role == BOB:
-                buf.finalize(ended)
+                buf.finalize_where(ended)
             else:
-                self.alice_turn_start[ended] = (alice.pos[ended] - cfg.alice_steps).clamp(min=0)
-        set_ids = nz(info.goal_set)
-        self.goal_pos[set_ids] = info.goal_pos[set_ids].to(self.goal_pos.dtype)
-        self.goal_quat[set_ids] = info.goal_quat[set_ids].to(self.goal_quat.dtype)
+                self.alice_turn_start = torch.where(ended, (alice.pos - cfg.alice_steps).clamp(min=0),
+                                                    self.alice_turn_start)
+        goal = info.goal_set.view(-1, 1, 1)
+        self.goal_pos = torch.where(goal, info.goal_pos.to(self.goal_pos.dtype), self.goal_pos)
+        self.goal_quat = torch.where(goal, info.goal_quat.to(self.goal_quat.dtype), self.goal_quat)
         resolved = info.alice_reward_ready & self.current[ALICE]
-        ready = nz(resolved)
-        alice.add_reward(ready, info.alice_reward[ready])
-        alice.finalize(ready)
+        alice.add_reward_where(resolved, info.alice_reward)
+        alice.finalize_where(resolved)
         demo = info.bob_failed if cfg.demo_filter else (resolved & (self.pending_goal | info.goal_set))
         self.pending_goal = (self.pending_goal | info.goal_set) & ~info.alice_reward_ready
         if cfg.abc:
-            self._add_demos(nz(demo & self.current[ALICE] & (alice.pos >= cfg.alice_steps)))
+            self._note_demos(demo & self.current[ALICE] & (alice.pos >= cfg.alice_steps))
         over = info.episode_end  # a faulted world's episode ends too
         for role, buf in ((ALICE, alice), (BOB, bob)):
-            ids = nz(over & self.current[role])
-            buf.end_turn(ids)
-            buf.finalize(ids)
+            mine = over & self.current[role]
+            buf.end_turn_where(mine)
+            buf.finalize_where(mine)
             self.fresh[role] |= over
         self.pending_goal &= ~over
 
-    def _add_demos(self, ids: Tensor) -> None:
+    def _note_demos(self, mask: Tensor) -> None:
+        """Remember which envs' latest Alice turn is a demonstration (cut out of her buffer at the update)."""
+        if self._demo_steps == self.cfg.rollout_steps:
+            self._flush_demos()
+        t, at = self._demo_steps, self._demo_at
+        at["mask"][t], at["start"][t] = mask, self.alice_turn_start
+        at["goal_pos"][t], at["goal_quat"][t] = self.goal_pos, self.goal_quat
+        self._demo_steps += 1
+
+    def _flush_demos(self) -> None:
+        """The noted demonstrations, step by step in env order, as Alice's relabelled turns (reads the device)."""
+        at = self._demo_at
+        for t in range(self._demo_steps):
+            ids = at["mask"][t].nonzero().squeeze(-1)
+            if ids.numel():
+                self._add_demos(ids, at["start"][t][ids], at["goal_pos"][t][ids], at["goal_quat"][t][ids])
+        self._demo_steps = 0
+
+    def _add_demos(self, ids: Tensor, start: Tensor, goal_pos: Tensor, goal_quat: Tensor) -> None:
         """Alice's trajectories of these envs' latest goals, relabelled with the goal as Bob would see it."""
-        if ids.numel() == 0:
-            return
-        obs, actions = self.buffers[ALICE].segment(ids, self.alice_turn_start[ids], self.cfg.alice_steps)
-        objects = add_goal_features(obs["objects"], None, None, self.goal_pos[ids], self.goal_quat[ids],
+        obs, actions = self.buffers[ALICE].segment(ids, start, self.cfg.alice_steps)
+        objects = add_goal_features(obs["objects"], None, None, goal_pos, goal_quat,
                                     mask=obs["obj_mask"], symmetric=self.game_config.goal.symmetric)
-        self.demos.append(({"robot": obs["robot"], "objects": objects, "obj_mask": obs["obj_mask"]}, actions))
+        self._demos.append(({"robot": obs["robot"], "objects": objects, "obj_mask": obs["obj_mask"]}, actions))
 
     # -- update ---------------------------------------------------------------------------
 
@@ -206,6 +278,7 @@ class Trainer:
         a rank with none runs the same steps on an empty storage (zero gradient).
         """
         out: dict[str, float] = {}
+        self._flush_demos()
         for role, name in ((ALICE, "alice"), (BOB, "bob")):
             ppo, buf = self.ppo[role], self.buffers[role]
             storage = buf.storage(ppo.config.gamma, ppo.config.gae_lambda)
@@ -227,20 +300,21 @@ class Trainer:
             out[f"{name}/steps"] = float(storage.mask.sum())
             out[f"{name}/reward_per_step"] = float(storage.rewards[storage.mask].mean())
         if self.cfg.abc:
-            out["bob/demos"] = float(sum(a.shape[1] for _, a in self.demos))
-        self.demos = []
+            out["bob/demos"] = float(sum(a.shape[1] for _, a in self._demos))
+        self._demos = []
         self.update_count += 1
         if self.cfg.pool_every and self.update_count % self.cfg.pool_every == 0:
             self.pool.append({r: copy.deepcopy(a.state_dict()) for r, a in self.agents.items()})
             del self.pool[: -self.cfg.pool_size]
         self._pick_opponents()
+        self.game.prefetch()
         return out
 
     def _demo_storage(self) -> DemoStorage | None:
-        if not self.demos:
+        if not self._demos:
             return None
-        obs = {k: torch.cat([o[k] for o, _ in self.demos], 1) for k in OBS_KEYS}
-        actions = torch.cat([a for _, a in self.demos], 1)
+        obs = {k: torch.cat([o[k] for o, _ in self._demos], 1) for k in OBS_KEYS}
+        actions = torch.cat([a for _, a in self._demos], 1)
         return DemoStorage(obs, actions, torch.ones(actions.shape[:2], dtype=torch.bool, device=self.device))
 
     def _pick_opponents(self) -> None:
@@ -281,7 +355,7 @@ class Trainer:
 
     def _rank_state(self) -> dict[str, object]:
         """What differs between ranks: random streams and the opponents picked (the weights are shared)."""
-        return {"rng": self.rng.bit_generator.state, "world_rng": self.game.world.rng.bit_generator.state,
+        return {"rng": self.rng.bit_generator.state, "world_rng": self.game.rng_state(),
                 "generator": self.generator.get_state(), "torch_rng": torch.get_rng_state(),
                 "shuffle": {r: p.generator.get_state() for r, p in self.ppo.items()},
                 "past_pick": dict(self.past_pick)}
@@ -309,7 +383,7 @@ class Trainer:
 
     def _load_rank_state(self, own: dict[str, object]) -> None:
         self.rng.bit_generator.state = own["rng"]
-        self.game.world.rng.bit_generator.state = own["world_rng"]
+        self.game.set_rng_state(own["world_rng"])
         self.generator.set_state(own["generator"])
         torch.set_rng_state(own["torch_rng"])
         for r, g in own.get("shuffle", {}).items():
