@@ -318,6 +318,8 @@ def bench_selfplay_one(cfg: BenchConfig, n: int) -> tuple[dict[str, float | int 
             game.step(bins_to_actions(b))
 
     play(bins[:2])
+    if hasattr(game, "prefetch"):
+        game.prefetch()
     clock.start()
     game_s = _timed(dev, lambda: play(bins[2:]))
     game_phases = clock.totals()

@@ -1,0 +1,29 @@
+"""`asp bench --selfplay`: every rate, the ratios and a phase table from one small mujoco run."""
+
+from __future__ import annotations
+
+import pytest
+
+from asp.bench import PHASES, BenchConfig, bench_selfplay
+from asp.cli import main
+
+
+def test_selfplay_bench_rates_ratios_and_phases() -> None:
+    rates, phases = bench_selfplay(BenchConfig(backend="mujoco", num_envs="2", steps=3, selfplay=True,
+                                               preset="smoke", updates=1))
+    (row,) = rates
+    for key in ("backend", "game", "collect", "train"):
+        assert row[f"{key}_steps_per_s"] > 0
+    assert row["game/backend"] == pytest.approx(row["game_steps_per_s"] / row["backend_steps_per_s"])
+    assert [p["run"] for p in phases] == ["game+backend", "training"]
+    game, train = phases
+    assert game["physics_ms"] > 0 and game["policy_ms"] == 0 and game["update_ms"] == 0
+    assert all(train[f"{p}_ms"] > 0 for p in ("physics", "game", "policy", "storage", "update"))
+    assert sum(train[f"{p}_%"] for p in PHASES) == pytest.approx(100)
+
+
+def test_cli_prints_both_tables(capsys: pytest.CaptureFixture[str]) -> None:
+    main(["bench", "--selfplay", "--backend", "mujoco", "--num-envs", "2", "--steps", "2", "--preset", "smoke",
+          "--updates", "1"])
+    out = capsys.readouterr().out
+    assert "train/backend" in out and "policy_ms" in out
