@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# One device call for issue 10: bench/gpu_session.sh LIMIT_S
+# Trains blocks1 with ABC and without, concurrently on the one GPU (the same budget for both), from the
+# source snapshot .gpu/src/new.tar; if a run dies within its first 150 s it falls back to .gpu/src/old.tar
+# (the last snapshot that ran on a GPU) for the time left. Each run's results land in $OUT/<run>-<snapshot>.
+set -uo pipefail
+LIMIT=$1; T0=$SECONDS
+for v in new old; do mkdir -p "/tmp/src_$v" && tar -xf ".gpu/src/$v.tar" -C "/tmp/src_$v"; done
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
+pair() {  # pair SNAPSHOT LIMIT: start both runs, wait for both
+  ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "abc-$1" "$2" ) > "$OUT/abc-$1.txt" 2>&1 &
+  local a=$!
+  ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "noabc-$1" "$2" --no-abc ) > "$OUT/noabc-$1.txt" 2>&1 &
+  local b=$!
+  wait $a $b
+}
+pair new "$LIMIT"
+if [ ! -s "$OUT/abc-new/bob.pt" ] && [ $((SECONDS - T0)) -lt 150 ]; then
+  echo "new snapshot died early; falling back to the old one" | tee "$OUT/fallback.txt"
+  pair old $((LIMIT - (SECONDS - T0) - 20))
+fi
+nvidia-smi --query-gpu=name --format=csv,noheader >> "$OUT/gpu.txt"
