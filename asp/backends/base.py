@@ -6,7 +6,9 @@ The game and the learner see only what is defined here, so any engine that imple
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import functools
+import operator
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields
 from typing import Any, Protocol, runtime_checkable
 
@@ -27,6 +29,13 @@ MIN_QUAT_NORM = 1e-6
 ENGINE_FIELDS = ("arm_qpos", "arm_qvel", "finger_qpos", "finger_qvel", "obj_pos", "obj_quat", "obj_linvel",
                  "obj_angvel", "pid_integral")
 """SimState fields a CPU engine keeps per world (the rest is the controller's targets and the mask)"""
+STATE_FAULTS = {"nonfinite": ("arm_qpos", "finger_qpos"), "speed": ("arm_qvel", "finger_qvel", "obj_linvel", "obj_angvel"),
+                "outside_world": ("obj_pos",), "bad_quat": ("obj_quat",)}
+"""fault kinds a world's state shows, each from fields of `unsimulable`"""
+FAULT_KINDS = (*STATE_FAULTS, "engine")
+"""the kinds every backend's fault_kinds() reports; 'engine': the engine itself gave up on the world (a MuJoCo
+warning and reset); an engine may add its own (warp: contact_overflow, constraint_overflow), and a backend
+whose value checks cannot read the device adds 'bad_action' (see `host_checks`)"""
 
 
 @dataclass(frozen=True)
@@ -136,13 +145,32 @@ class Backend(Protocol):
         """uint8 (N, H, W, 3) images of the named cameras."""
         ...
 
+    def set_state_where(self, state: SimState, mask: torch.Tensor) -> None:
+        """Restore the worlds where mask (N,) bool from the rows of a full-batch `state`; no host read on a GPU."""
+        ...
+
     def faults(self) -> torch.Tensor:
         """bool (N,): worlds that went unstable, or that the engine itself reset, since their last reset or set_state."""
         ...
 
+    def fault_kinds(self) -> dict[str, torch.Tensor]:
+        """Per kind, bool (N,): why each world in faults() faulted (their union is faults())."""
+        ...
 
-def check_action(action: torch.Tensor, num_envs: int, device: torch.device) -> torch.Tensor:
-    """Raise ValueError unless `action` is a finite float32 (N, 6) tensor on `device`."""
+
+def host_checks(device: torch.device) -> bool:
+    """Whether value checks (finite actions) may read tensors on `device` and raise: free on the CPU, a sync on CUDA."""
+    return device.type != "cuda"
+
+
+def check_action(action: torch.Tensor, num_envs: int, device: torch.device,
+                 read: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """The action clamped to [-1, 1], and which rows were not finite; ValueError unless it is a float32 (N, 6)
+    tensor on `device`.
+
+    With `read` (host_checks) a NaN or inf also raises; without, those rows become zeros and come back
+    flagged (N,) bool, for the caller to report as faults, and nothing is read on the host.
+    """
     if not isinstance(action, torch.Tensor):
         raise ValueError(f"action must be a torch.Tensor, got {type(action).__name__}")
     if action.shape != (num_envs, ACTION_DIM):
@@ -151,9 +179,26 @@ def check_action(action: torch.Tensor, num_envs: int, device: torch.device) -> t
         raise ValueError(f"action must be float32, got {action.dtype}")
     if action.device.type != device.type:
         raise ValueError(f"action must be on device {device}, got {action.device}")
-    if not torch.isfinite(action).all():
-        raise ValueError("action contains NaN or inf")
-    return action.detach().clamp(-1.0, 1.0)
+    action = action.detach()
+    if read:
+        if not torch.isfinite(action).all():
+            raise ValueError("action contains NaN or inf")
+        return action.clamp(-1.0, 1.0), None
+    bad = ~torch.isfinite(action).all(1)
+    return torch.where(bad.unsqueeze(-1), 0.0, action).clamp(-1.0, 1.0), bad
+
+
+def check_mask(mask: torch.Tensor, num_envs: int, device: torch.device) -> torch.Tensor:
+    """Raise ValueError unless mask is a bool (N,) tensor on `device` (its values are not read)."""
+    if not isinstance(mask, torch.Tensor):
+        raise ValueError(f"mask must be a torch.Tensor, got {type(mask).__name__}")
+    if mask.dtype != torch.bool:
+        raise ValueError(f"mask must be bool, got {mask.dtype}")
+    if mask.shape != (num_envs,):
+        raise ValueError(f"mask must have shape ({num_envs},), got {tuple(mask.shape)}")
+    if mask.device.type != device.type:
+        raise ValueError(f"mask must be on device {device}, got {mask.device}")
+    return mask.detach()
 
 
 def check_env_ids(env_ids: torch.Tensor | None, num_envs: int, device: torch.device) -> torch.Tensor:
@@ -173,25 +218,31 @@ def check_env_ids(env_ids: torch.Tensor | None, num_envs: int, device: torch.dev
     return env_ids.to(device=device, dtype=torch.long)
 
 
-def check_state(state: SimState, env_ids: torch.Tensor, num_objects: int, device: torch.device) -> SimState:
-    """The state detached on `device`; ValueError naming the field and env unless every world can be simulated.
-
-    Row j of `state` is meant for env env_ids[j].
-    """
+def check_state_shapes(state: SimState, num_envs: int, num_objects: int, device: torch.device) -> SimState:
+    """The state detached on `device`; ValueError unless every field is a tensor of its shape (values not read)."""
     if not isinstance(state, SimState):
         raise ValueError(f"state must be a SimState, got {type(state).__name__}")
-    for name, shape in state_shapes(env_ids.numel(), num_objects).items():
+    for name, shape in state_shapes(num_envs, num_objects).items():
         t = getattr(state, name)
         if not isinstance(t, torch.Tensor):
             raise ValueError(f"state.{name} must be a torch.Tensor")
         if tuple(t.shape) != shape:
             raise ValueError(f"state.{name} must have shape {shape}, got {tuple(t.shape)}")
-        if name == "obj_mask":
-            if t.dtype != torch.bool:
-                raise ValueError(f"state.obj_mask must be bool, got {t.dtype}")
-        elif not torch.isfinite(t).all():
-            raise ValueError(f"state.{name} of env {_first_bad(~torch.isfinite(t), env_ids)} contains NaN or inf")
-    state = SimState(**{f.name: getattr(state, f.name).detach().to(device) for f in fields(state)})
+        if name == "obj_mask" and t.dtype != torch.bool:
+            raise ValueError(f"state.obj_mask must be bool, got {t.dtype}")
+    return SimState(**{f.name: getattr(state, f.name).detach().to(device) for f in fields(state)})
+
+
+def check_state(state: SimState, env_ids: torch.Tensor, num_objects: int, device: torch.device) -> SimState:
+    """The state detached on `device`; ValueError naming the field and env unless every world can be simulated.
+
+    Row j of `state` is meant for env env_ids[j].
+    """
+    state = check_state_shapes(state, env_ids.numel(), num_objects, device)
+    for f in fields(state):
+        t = getattr(state, f.name)
+        if f.name != "obj_mask" and not torch.isfinite(t).all():
+            raise ValueError(f"state.{f.name} of env {_first_bad(~torch.isfinite(t), env_ids)} contains NaN or inf")
     bad = unsimulable({f: getattr(state, f) for f in ENGINE_FIELDS})
     if torch.stack(list(bad.values())).any():  # one device sync when all is well
         name = next(n for n, b in bad.items() if b.any())
@@ -246,10 +297,77 @@ def unsimulable(s: Mapping[str, Any]) -> dict[str, Any]:
     }
 
 
-def unstable_worlds(s: Mapping[str, np.ndarray]) -> np.ndarray:
-    """bool (N,): worlds whose engine arrays break the `unsimulable` rule (a faults() check)."""
+def any_of(flags: Iterable[Any]) -> Any:
+    """The elementwise or of bool arrays or tensors."""
+    return functools.reduce(operator.or_, flags)
+
+
+def state_fault_kinds(s: Mapping[str, Any]) -> dict[str, Any]:
+    """Per kind of STATE_FAULTS, bool (N,): worlds whose engine fields (numpy or torch) break `unsimulable`."""
     with np.errstate(all="ignore"):
-        return np.any(np.stack(list(unsimulable(s).values())), axis=0)
+        bad = unsimulable(s)
+    return {kind: any_of(bad[f] for f in names) for kind, names in STATE_FAULTS.items()}
+
+
+def row_faults(state: SimState) -> dict[str, torch.Tensor]:
+    """Per kind of STATE_FAULTS, bool (N,): rows of a state no engine can simulate; a NaN or inf in a field
+    that `unsimulable` does not cover (the controller's targets, the PID integral) counts as 'nonfinite'."""
+    kinds = state_fault_kinds({f: getattr(state, f) for f in ENGINE_FIELDS})
+    n = state.num_envs
+    rest = [getattr(state, f.name) for f in fields(state) if f.name not in UNSIMULABLE and f.name != "obj_mask"]
+    kinds["nonfinite"] = any_of([kinds["nonfinite"], *(~torch.isfinite(t).reshape(n, -1).all(1) for t in rest)])
+    return kinds
+
+
+class FaultLog:
+    """Per kind, bool (N,) flags of the worlds that faulted since their last write.
+
+    numpy for a CPU engine (its threads and workers flag worlds one by one, for free), torch on the
+    device for a GPU one (flags set and cleared without a host read).
+    """
+
+    def __init__(self, kinds: Iterable[str], num_envs: int, device: torch.device | None = None) -> None:
+        self.device = device
+        self.flags = {k: self._zeros(num_envs) for k in kinds}
+
+    def _zeros(self, n: int) -> Any:
+        if self.device is None:
+            return np.zeros(n, dtype=bool)
+        return torch.zeros(n, dtype=torch.bool, device=self.device)
+
+    def _own(self, x: Any) -> Any:
+        """x as the log's own array type."""
+        if self.device is None:
+            return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+        return torch.as_tensor(x, device=self.device)
+
+    def add(self, kinds: Mapping[str, Any]) -> None:
+        """Flag the worlds of each kind (bool (N,) each)."""
+        for kind, hit in kinds.items():
+            self.flags[kind] |= self._own(hit)
+
+    def clear(self, ids: Any) -> None:
+        """Clear every kind of the worlds `ids` (an index array)."""
+        ids = self._own(ids)
+        for f in self.flags.values():
+            f[ids] = False
+
+    def clear_where(self, mask: Any) -> None:
+        """Clear every kind of the worlds where mask (N,) bool."""
+        keep = ~self._own(mask)
+        for f in self.flags.values():
+            f &= keep
+
+    def any(self) -> torch.Tensor:
+        """bool (N,) torch: the worlds with a fault of any kind."""
+        return self._tensor(any_of(self.flags.values()))
+
+    def kinds(self) -> dict[str, torch.Tensor]:
+        """Per kind, a bool (N,) torch copy."""
+        return {k: self._tensor(v) for k, v in self.flags.items()}
+
+    def _tensor(self, x: Any) -> torch.Tensor:
+        return torch.from_numpy(x.copy()) if isinstance(x, np.ndarray) else x.clone()
 
 
 def check_cameras(cameras: tuple[str, ...], known: tuple[str, ...]) -> None:
@@ -261,6 +379,15 @@ def check_cameras(cameras: tuple[str, ...], known: tuple[str, ...]) -> None:
     for c in cameras:
         if c not in known:
             raise ValueError(f"unknown camera {c!r}; this scene has {known}")
+
+
+def targets_where(mask: torch.Tensor, new: ControlTargets, old: ControlTargets) -> ControlTargets:
+    """The rows of `new` where mask (N,) bool, of `old` elsewhere (both full batches), in old's dtypes."""
+    out = {}
+    for f in fields(old):
+        o = getattr(old, f.name)
+        out[f.name] = torch.where(mask.view(-1, *([1] * (o.dim() - 1))), getattr(new, f.name).to(o.device, o.dtype), o)
+    return ControlTargets(**out)
 
 
 def state_subset(state: SimState, env_ids: torch.Tensor, num_envs: int) -> SimState:
@@ -306,13 +433,20 @@ def initial_state(controller: TCPController, rng: np.random.Generator, n: int) -
 
 
 class BackendBase:
-    """What every engine shares: setup, the controller's targets, the boundary checks, the order of a call.
+    """What every engine shares: setup, the controller's targets, the boundary checks, the order of a call, faults.
 
     Each call checks all its input and computes what it will store before it changes anything,
     so a call that raises leaves the backend exactly as it was. An engine implements `_advance`
-    (the physics of one control step), `_write` (engine fields of some worlds), get_state,
-    faults and the sensing methods.
+    (the physics of one control step), `_write` (engine fields of some worlds), get_state and the
+    sensing methods, and records its worlds' faults in `fault_log` (made by `_fault_log`).
+
+    Checks of shape, dtype, device and env ids always raise ValueError. Checks of values raise
+    only where reading them costs nothing (`host_checks`: tensors on the CPU); on a CUDA device
+    step() and set_state_where() never read the host, and bad values become faults instead.
     """
+
+    ENGINE_FAULTS: tuple[str, ...] = ()
+    """fault kinds this engine reports beyond FAULT_KINDS"""
 
     def __init__(self, spec: SceneSpec, num_envs: int, device: str | torch.device, seed: int) -> None:
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
@@ -324,17 +458,30 @@ class BackendBase:
             # The engines step on their own threads or processes; torch's intra-op pool only fights them
             # (measured: a 6x6 batched solve went from 0.03 ms to 7 ms with 2 intra-op threads).
             torch.set_num_threads(1)
+        self.host_checks = host_checks(self.device)
+        """value checks raise (True) or become faults without a host read (False, on CUDA)"""
         self.controller = TCPController(spec, self.device)
         self.rng = np.random.default_rng(seed)
         self.targets = self.controller.home(self.num_envs)
         self.obj_mask = torch.ones(self.num_envs, spec.num_objects, dtype=torch.bool, device=self.device)
 
+    def _fault_log(self, device: torch.device | None = None) -> FaultLog:
+        """The log of this backend's fault kinds: numpy flags (device None) or torch flags on `device`."""
+        kinds = (*FAULT_KINDS, *self.ENGINE_FAULTS, *(() if self.host_checks else ("bad_action",)))
+        return FaultLog(kinds, self.num_envs, device)
+
     def step(self, action: torch.Tensor) -> None:
-        """One control step: new IK targets, then the engine's substeps; the targets are kept once they ran."""
-        action = check_action(action, self.num_envs, self.device)
+        """One control step: new IK targets, then the engine's substeps; the targets are kept once they ran.
+
+        A NaN or inf action raises ValueError where host_checks; on CUDA its world steps with a zero action
+        instead and reports a 'bad_action' fault.
+        """
+        action, bad = check_action(action, self.num_envs, self.device, self.host_checks)
         targets = self.controller.apply(action, self.targets)
         self._advance(targets)
         self.targets = targets
+        if bad is not None:
+            self.fault_log.add({"bad_action": bad})
 
     def reset(self, env_ids: torch.Tensor | None = None) -> SimState:
         """Fresh sampled initial states for env_ids (default all): home pose, objects placed apart."""
@@ -343,14 +490,55 @@ class BackendBase:
         return self.get_state()
 
     def set_state(self, state: SimState, env_ids: torch.Tensor | None = None) -> None:
-        """Restore env_ids (default all) from a full-batch state or a sub-batch of len(env_ids)."""
+        """Restore env_ids (default all) from a full-batch state or a sub-batch of len(env_ids).
+
+        Every check raises ValueError (ids, shapes, NaN, unsimulable values) at the cost of host reads; the
+        game's per-step writes use set_state_where, which reads nothing.
+        """
         ids = check_env_ids(env_ids, self.num_envs, self.device)
         state = check_state(state_subset(state, ids, self.num_envs), ids, self.spec.num_objects, self.device)
         targets = self.targets.replace_envs(ids, ControlTargets(
             state.tcp_target_pos, state.tcp_target_rot, state.gripper_target, state.arm_target))
         self._write(state, ids)
+        self.fault_log.clear(ids)
         self.obj_mask[ids] = state.obj_mask
         self.targets = targets
+
+    def set_state_where(self, state: SimState, mask: torch.Tensor) -> None:
+        """Restore the worlds where mask (N,) bool from the same rows of a full-batch `state`; the others untouched.
+
+        The rows where mask is False are never read (they may hold anything). A masked row no engine can
+        simulate (NaN or inf anywhere, or what `unsimulable` refuses) does not raise: its world keeps the
+        state it had and reports a fault of that kind (faults(), fault_kinds()) until its next write. Only
+        the types, shapes and devices of `state` and `mask` raise ValueError. A CPU engine reads the mask
+        on the host; a GPU engine writes every row through `where` and reads nothing.
+        """
+        mask = check_mask(mask, self.num_envs, self.device)
+        state = check_state_shapes(state, self.num_envs, self.spec.num_objects, self.device)
+        bad = {k: b & mask for k, b in row_faults(state).items()}
+        ok = mask & ~any_of(bad.values())
+        targets = targets_where(ok, ControlTargets(
+            state.tcp_target_pos, state.tcp_target_rot, state.gripper_target, state.arm_target), self.targets)
+        self._write_where(state, ok)
+        self.fault_log.clear_where(ok)
+        self.fault_log.add(bad)
+        self.obj_mask = torch.where(ok.unsqueeze(-1), state.obj_mask, self.obj_mask)
+        self.targets = targets
+
+    def _write_where(self, state: SimState, ok: torch.Tensor) -> None:
+        """Write the rows of a full-batch state where ok into those worlds: a CPU engine's _write on their ids."""
+        ids = ok.nonzero().squeeze(-1)  # the host read a CPU engine makes anyway
+        if ids.numel():
+            self._write(state.index(ids), ids)
+
+    def faults(self) -> torch.Tensor:
+        """bool (N,): worlds that went unstable, or that the engine itself gave up on, since their last write."""
+        return self.fault_log.any().to(self.device)
+
+    def fault_kinds(self) -> dict[str, torch.Tensor]:
+        """Per kind (FAULT_KINDS, the engine's own, 'bad_action' on CUDA), bool (N,): a world may show several;
+        their union is faults()."""
+        return {k: v.to(self.device) for k, v in self.fault_log.kinds().items()}
 
     def controller_state(self, dtype: torch.dtype) -> dict[str, torch.Tensor]:
         """The SimState fields that are not the engine's (targets and mask), as copies in `dtype`."""
@@ -372,7 +560,7 @@ class BackendBase:
         raise NotImplementedError
 
     def _write(self, state: SimState, ids: torch.Tensor) -> None:
-        """Write the engine fields of a checked state into worlds ids and clear their faults."""
+        """Write the engine fields of a checked state into worlds ids (set_state clears their faults)."""
         raise NotImplementedError
 
     def close(self) -> None:

@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import torch
 
-from asp.backends.base import ENGINE_FIELDS, Backend, SimState, unsimulable
+from asp.backends.base import ENGINE_FIELDS, STATE_FAULTS, Backend, SimState, unsimulable
 from asp.game.goals import GoalConfig, all_at_goal, objects_at_goal, validate_goal
 from asp.game.observations import Obs
 from asp.game.rewards import (
@@ -101,9 +101,6 @@ class StepInfo(NamedTuple):
 _COUNTERS = ("alice_turns", "valid_goals", "out_of_zone", "bob_turns", "bob_successes", "skipped",
              "episodes", "episode_goals", "faults", "alice_reward_sum", "alice_rewards", "bob_return_sum",
              "bob_turn_steps")
-STATE_FAULTS = {"nonfinite": ("arm_qpos", "finger_qpos"), "speed": ("arm_qvel", "finger_qvel", "obj_linvel", "obj_angvel"),
-                "outside_world": ("obj_pos",), "bad_quat": ("obj_quat",)}
-"""fault kinds seen in the state itself (asp.backends.base.unsimulable's fields); the rest are the engine's"""
 
 
 class SelfPlayGame:

@@ -62,11 +62,12 @@ class MultiCategorical:
         """Entropy of the joint distribution: the sum of the heads' entropies."""
         return -(self.logits.exp() * self.logits).sum(-1).sum(-1)
 
-    def sample(self, generator: torch.Generator | None = None) -> Tensor:
-        """Draw one action (..., D) by the Gumbel-max trick."""
-        u = torch.rand(
-            self.logits.shape, generator=generator, device=self.logits.device
-        ).clamp_(1e-20, 1.0)
+    def sample(self, generator: torch.Generator | None = None, noise: Tensor | None = None) -> Tensor:
+        """Draw one action (..., D) by the Gumbel-max trick; `noise` gives the uniform draws (..., D, bins)
+        (so that one draw can serve every group of envs), else they come from `generator`."""
+        if noise is None:
+            noise = torch.rand(self.logits.shape, generator=generator, device=self.logits.device)
+        u = noise.clamp(1e-20, 1.0)
         return (self.logits - torch.log(-torch.log(u))).argmax(-1)
 
     def mode(self) -> Tensor:
@@ -167,8 +168,10 @@ def run_lstm(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
     """Run a single-layer LSTM over x (T, B, F) with per-step resets (done) and holds (~mask).
 
     Runs of steps with no reset and every row active go through one fused LSTM call; other
-    steps go one at a time.
+    steps go one at a time. One step (T = 1, the rollout's) reads nothing on the host.
     """
+    if x.shape[0] == 1:
+        return _lstm_step(lstm, x, state, done[0], None if mask is None else mask[0])
     t_len = x.shape[0]
     h, c = state
     if mask is None:
@@ -197,6 +200,18 @@ def run_lstm(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
         outs.append(out)
         t = end
     return torch.cat(outs, 0), (h, c)
+
+
+def _lstm_step(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
+               mask: Tensor | None) -> tuple[Tensor, LSTMState]:
+    """run_lstm at T = 1 with resets and holds as `where`: the same arithmetic, no branch on the values."""
+    reset = done.unsqueeze(-1)
+    h, c = (torch.where(reset, torch.zeros_like(t), t) for t in state)
+    out, (h1, c1) = lstm(x, (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous()))
+    if mask is None:
+        return out, (h1[0], c1[0])
+    active = mask.unsqueeze(-1)
+    return out, (torch.where(active, h1[0], h), torch.where(active, c1[0], c))
 
 
 class _RecurrentNet(nn.Module):
@@ -337,13 +352,16 @@ class ActorCritic(nn.Module):
 
     @torch.no_grad()
     def act(self, obs: Obs, state: AgentState, done: Tensor, mask: Tensor | None = None,
-            deterministic: bool = False, generator: torch.Generator | None = None
+            deterministic: bool = False, generator: torch.Generator | None = None, noise: Tensor | None = None
             ) -> tuple[Tensor, Tensor, Tensor, AgentState]:
-        """Sample an action for one step: (action (B, D) long, logp (B,), value (B,), new state)."""
+        """Sample an action for one step: (action (B, D) long, logp (B,), value (B,), new state); no host read.
+
+        `noise` (B, D, bins) gives the sampler's uniform draws (MultiCategorical.sample).
+        """
         logits, (pi_h, pi_c) = self.policy(obs, (state.pi_h, state.pi_c), done, mask)
         value, (vf_h, vf_c) = self.value(obs, (state.vf_h, state.vf_c), done, mask)
         dist = MultiCategorical(logits)
-        action = dist.mode() if deterministic else dist.sample(generator)
+        action = dist.mode() if deterministic else dist.sample(generator, noise)
         return action, dist.log_prob(action), value, AgentState(pi_h, pi_c, vf_h, vf_c)
 
     @torch.no_grad()

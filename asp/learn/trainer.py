@@ -39,7 +39,7 @@ from asp.learn.config import TrainConfig
 from asp.learn.distributed import Context, probe, processes
 from asp.learn.evaluate import HoldoutEvaluator
 from asp.learn.logger import QuietLogger, RunLogger, truncate_metrics
-from asp.learn.networks import ActorCritic, AgentState, MultiCategorical, bins_to_actions
+from asp.learn.networks import ActorCritic, AgentState, bins_to_actions
 from asp.learn.ppo import PPO
 from asp.learn.rundir import atomic_write_text, claim_run_dir_on_main
 from asp.learn.storage import DemoStorage
@@ -63,23 +63,6 @@ def _rows(obs: Obs, ids: Tensor) -> Obs:
 def _set_rows(state: AgentState, ids: Tensor, new: AgentState) -> None:
     for dst, src in zip(state, new, strict=True):
         dst[ids] = src
-
-
-def _recurrent_step(net: nn.Module, obs: Obs, h: Tensor, c: Tensor, reset: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """One step of a PolicyNet or ValueNet body (normalise, encode, MLP, LSTM after the reset): the
-    arithmetic of its forward at T = 1 without run_lstm's host-side branching over the batch."""
-    robot = net.robot_norm(obs["robot"])
-    objects = net.object_norm(obs["objects"])
-    x = net.mlp(torch.cat([net.encoder(robot, objects, obs["obj_mask"]), robot], -1))
-    keep = reset.unsqueeze(-1)
-    h, c = torch.where(keep, torch.zeros_like(h), h), torch.where(keep, torch.zeros_like(c), c)
-    out, (h1, c1) = net.lstm(x.unsqueeze(0), (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous()))
-    return out[0], h1[0], c1[0]
-
-
-def _gumbel_sample(dist: MultiCategorical, noise: Tensor) -> Tensor:
-    """MultiCategorical.sample with the uniform draws given (so one draw can serve every group of envs)."""
-    return (dist.logits - torch.log(-torch.log(noise.clamp(1e-20, 1.0)))).argmax(-1)
 
 
 class Trainer:
@@ -204,13 +187,8 @@ class Trainer:
     @staticmethod
     def _infer(agent: ActorCritic, obs: Obs, state: AgentState, starts: Tensor, noise: Tensor
                ) -> tuple[Tensor, Tensor, Tensor, AgentState]:
-        """ActorCritic.act for one step with its uniform draws given: (action, logp, value, new state)."""
-        pi, pi_h, pi_c = _recurrent_step(agent.policy, obs, state.pi_h, state.pi_c, starts)
-        vf, vf_h, vf_c = _recurrent_step(agent.value, obs, state.vf_h, state.vf_c, starts)
-        cfg = agent.config
-        dist = MultiCategorical(agent.policy.head(pi).unflatten(-1, (cfg.action_dims, cfg.num_bins)))
-        action = _gumbel_sample(dist, noise)
-        return action, dist.log_prob(action), agent.value.head(vf).squeeze(-1), AgentState(pi_h, pi_c, vf_h, vf_c)
+        """ActorCritic.act for one step with its uniform draws given (a method apart, for bench's timing)."""
+        return agent.act(obs, state, starts, noise=noise)
 
     def _record(self, info: object) -> None:
         """Rewards, turn ends and ABC demonstrations of one step into the buffers (masks only, no device read)."""

@@ -13,6 +13,7 @@ from asp.learn.networks import (
     PolicyNet,
     actions_to_bins,
     bins_to_actions,
+    run_lstm,
 )
 
 
@@ -166,6 +167,33 @@ def test_multicategorical_sampling_frequencies() -> None:
     dist = MultiCategorical(probs.log().expand(4000, 1, 3))
     counts = torch.bincount(dist.sample(torch.Generator().manual_seed(1)).flatten(), minlength=3)
     torch.testing.assert_close(counts / 4000.0, probs, atol=0.03, rtol=0)
+
+
+def test_given_noise_samples_as_the_generator_would() -> None:
+    logits = torch.randn(5, 6, 11, generator=torch.Generator().manual_seed(0))
+    dist = MultiCategorical(logits)
+    noise = torch.rand(5, 6, 11, generator=torch.Generator().manual_seed(3))
+    assert torch.equal(dist.sample(noise=noise), dist.sample(torch.Generator().manual_seed(3)))
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_one_lstm_step_is_the_general_path_and_reads_nothing(masked: bool) -> None:
+    """T = 1 resets and holds by `where`: the same numbers as the step-by-step path, and no value read."""
+    from tests.learn.test_no_sync import count_syncs
+
+    torch.manual_seed(0)
+    lstm = torch.nn.LSTM(4, 3)
+    x, h, c = torch.randn(2, 5, 4), torch.randn(5, 3), torch.randn(5, 3)
+    done = torch.tensor([[True, False, False, True, False], [False, True, False, False, False]])
+    mask = torch.tensor([[True, False, True, False, True], [True, True, False, True, True]]) if masked else None
+    want, want_state = run_lstm(lstm, x, (h, c), done, mask)
+    state = (h, c)
+    for t in range(2):
+        with count_syncs(watched=None) as reads:
+            out, state = run_lstm(lstm, x[t : t + 1], state, done[t : t + 1], None if mask is None else mask[t : t + 1])
+        assert reads.calls == [], reads.calls
+        assert torch.equal(out[0], want[t])
+    assert all(torch.equal(a, b) for a, b in zip(state, want_state, strict=True))
 
 
 def test_bins_and_actions() -> None:

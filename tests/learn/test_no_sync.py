@@ -24,8 +24,10 @@ from tests.learn.test_same_metrics import scripted_help
 from tests.learn.test_trainer import tiny_config
 
 ROOT = Path(__file__).resolve().parents[2] / "asp"
-WATCHED = (ROOT / "game", ROOT / "learn" / "trainer.py", ROOT / "learn" / "buffer.py", ROOT / "learn" / "storage.py")
-"""the collection code path: the game, the trainer and its storage (not the backends, not the networks)"""
+WATCHED = (ROOT / "game", ROOT / "learn" / "trainer.py", ROOT / "learn" / "buffer.py", ROOT / "learn" / "storage.py",
+           ROOT / "learn" / "networks.py")
+"""the collection code path: the game, the trainer, its storage and the policies' inference (not the backends:
+a CPU engine reads its own data; tests/backends/test_warp.py checks the GPU one)"""
 
 READS = {"item", "tolist", "__bool__", "__int__", "__float__", "__index__", "nonzero", "argwhere", "numpy", "cpu",
          "unique", "unique_consecutive", "masked_select", "nonzero_static"}
@@ -33,9 +35,9 @@ READS = {"item", "tolist", "__bool__", "__int__", "__float__", "__index__", "non
 TORCH = Path(torch.__file__).resolve().parent
 
 
-def _watched(filename: str) -> bool:
+def _watched(filename: str, watched: tuple[Path, ...] = WATCHED) -> bool:
     path = Path(filename).resolve()
-    return any(path == w or w in path.parents for w in WATCHED)
+    return any(path == w or w in path.parents for w in watched)
 
 
 def _has_bool_index(index: object) -> bool:
@@ -58,10 +60,11 @@ def _syncs(func: Callable[..., object], args: tuple[object, ...], kwargs: dict[s
 
 
 class SyncCounter(TorchFunctionMode):
-    """Where (file:line) the watched code called something that synchronises a CUDA device."""
+    """Where (file:line) the watched code (default WATCHED; None: any) called something that synchronises a CUDA device."""
 
-    def __init__(self) -> None:
+    def __init__(self, watched: tuple[Path, ...] | None = WATCHED) -> None:
         super().__init__()
+        self.watched = watched
         self.calls: list[str] = []
 
     def __torch_function__(self, func, types, args=(), kwargs=None):  # noqa: ANN001, ANN204
@@ -71,15 +74,15 @@ class SyncCounter(TorchFunctionMode):
             frame = sys._getframe(1)
             while frame is not None and TORCH in Path(frame.f_code.co_filename).resolve().parents:
                 frame = frame.f_back
-            if frame is not None and _watched(frame.f_code.co_filename):
+            if frame is not None and (self.watched is None or _watched(frame.f_code.co_filename, self.watched)):
                 self.calls.append(f"{Path(frame.f_code.co_filename).name}:{frame.f_lineno} {what}")
         return func(*args, **kwargs)
 
 
 @contextmanager
-def count_syncs() -> Iterator[SyncCounter]:
-    """Count, for the duration, the synchronising torch calls that watched code makes."""
-    with SyncCounter() as counter:
+def count_syncs(watched: tuple[Path, ...] | None = WATCHED) -> Iterator[SyncCounter]:
+    """Count, for the duration, the synchronising torch calls that watched code (None: any code) makes."""
+    with SyncCounter(watched) as counter:
         yield counter
 
 
@@ -102,17 +105,6 @@ def test_the_counter_sees_a_sync_in_watched_code() -> None:
         counter.calls
 
 
-def masked_write(sim: object) -> None:
-    """Give a backend the masked state write the game prefers (set_state_where), built on set_state."""
-
-    def set_state_where(state: object, mask: torch.Tensor) -> None:
-        ids = mask.nonzero().squeeze(-1)
-        if ids.numel():
-            sim.set_state(state.index(ids), ids)
-
-    sim.set_state_where = set_state_where
-
-
 def _collect(trainer: Trainer, rollouts: int = 3) -> list[str]:
     calls = []
     for _ in range(rollouts):
@@ -127,9 +119,10 @@ def _collect(trainer: Trainer, rollouts: int = 3) -> list[str]:
 
 @pytest.mark.parametrize("lettered", [False, True])
 def test_collect_steps_never_read_the_device(lettered: bool) -> None:
+    """On the mujoco backend's own set_state_where (its host read of the mask is the CPU engine's, not watched)."""
     with pytest.MonkeyPatch.context() as mp:
         trainer = _helped_trainer(mp, lettered=lettered, num_objects=2)
-        masked_write(trainer.sim)
+        assert callable(trainer.sim.set_state_where)
         calls = _collect(trainer)
     assert calls == [], "\n".join(calls)
 
@@ -137,6 +130,7 @@ def test_collect_steps_never_read_the_device(lettered: bool) -> None:
 def test_without_a_masked_write_the_turn_changes_index_once_a_step() -> None:
     with pytest.MonkeyPatch.context() as mp:
         trainer = _helped_trainer(mp)
+        mp.setattr(trainer.sim, "set_state_where", None, raising=False)  # a backend without the masked write
         calls = _collect(trainer, rollouts=1)
     assert len(calls) == trainer.cfg.rollout_steps and {c.split()[0].split(":")[0] for c in calls} == {"game.py"}, calls
 

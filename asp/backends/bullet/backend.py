@@ -12,6 +12,7 @@ import torch
 
 from asp.backends.base import (
     ENGINE_FIELDS,
+    STATE_FAULTS,
     BackendBase,
     Contacts,
     SimState,
@@ -72,7 +73,7 @@ class BulletBackend(BackendBase):
             self.worlds: LocalWorlds | ProcessWorlds = ProcessWorlds(spec, num_envs, self.workers, solver_iterations)
         else:
             self.worlds = LocalWorlds(spec, num_envs, solver_iterations)
-        self._faults = np.zeros(num_envs, dtype=bool)
+        self.fault_log = self._fault_log()
         self.reset()
 
     def _t(self, x: np.ndarray) -> torch.Tensor:
@@ -84,11 +85,8 @@ class BulletBackend(BackendBase):
         """`substeps` physics steps with the gripper PID in every world."""
         arm_target = targets.arm_target.double().cpu().numpy()
         grip = targets.gripper_target.double().cpu().numpy()
-        self._faults = self.worlds.step(arm_target, grip)
-
-    def faults(self) -> torch.Tensor:
-        """bool (N,): worlds that went unstable since their last reset or set_state."""
-        return self._t(self._faults.copy())
+        kinds = self.worlds.step(arm_target, grip)
+        self.fault_log.add({k: kinds[:, i] for i, k in enumerate(STATE_FAULTS)})
 
     # -- state ----------------------------------------------------------------------------
 
@@ -102,7 +100,6 @@ class BulletBackend(BackendBase):
         arrays = {k: getattr(state, k).double().cpu().numpy() for k in ENGINE_FIELDS}
         ids_np = ids.cpu().numpy()
         self.worlds.set(ids_np, arrays, state.arm_target.double().cpu().numpy())
-        self._faults[ids_np] = False
 
     # -- sensing --------------------------------------------------------------------------
 

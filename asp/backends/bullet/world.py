@@ -12,7 +12,7 @@ import weakref
 import numpy as np
 import pybullet as pb
 
-from asp.backends.base import unstable_worlds
+from asp.backends.base import STATE_FAULTS, state_fault_kinds
 from asp.backends.bullet.model import (
     ARM_JOINTS,
     FINGER_JOINTS,
@@ -59,7 +59,6 @@ class BulletWorld:
         self.arm_force = list(arm.force_limit)
         self.movable = [*ARM_JOINTS, *FINGER_JOINTS]
         self.integral = np.zeros(2)
-        self.fault = False
         self.hidden = False
         h, w = spec.image_size
         self.projection = {
@@ -91,8 +90,9 @@ class BulletWorld:
             velocityGains=(self.arm_kd * dt / den).tolist(), physicsClientId=cid,
         )
 
-    def step(self, arm_target: np.ndarray, grip: float) -> None:
-        """One control step: servo targets, then substeps of [gripper PID, object weights, physics]."""
+    def step(self, arm_target: np.ndarray, grip: float) -> np.ndarray:
+        """One control step: servo targets, then substeps of [gripper PID, object weights, physics]; the fault
+        kinds the state shows after it (bool, one per STATE_FAULTS)."""
         cid, robot, g = self.cid, self.w.robot, self.spec.gripper
         dt = self.spec.timing.timestep
         self.servo(arm_target)
@@ -110,12 +110,12 @@ class BulletWorld:
                 pb.applyExternalForce(body, -1, weight, com, pb.WORLD_FRAME, physicsClientId=cid)
             pb.stepSimulation(physicsClientId=cid)
         self.integral = np.array([ia, ib])
-        if not self._stable():
-            self.fault = True
+        return self.fault_kinds()
 
-    def _stable(self) -> bool:
-        """Finite, within the world, nothing faster than MAX_SPEED: the rule set_state applies."""
-        return not unstable_worlds({k: v[None] for k, v in self.get().items()})[0]
+    def fault_kinds(self) -> np.ndarray:
+        """bool (len(STATE_FAULTS),): how the state breaks the rule set_state applies (finite, in the world, slow)."""
+        kinds = state_fault_kinds({k: v[None] for k, v in self.get().items()})
+        return np.array([kinds[k][0] for k in STATE_FAULTS])
 
     # -- state ----------------------------------------------------------------------------
 
@@ -159,7 +159,7 @@ class BulletWorld:
         ]
 
     def set(self, s: dict[str, np.ndarray], arm_target: np.ndarray) -> None:
-        """Write a state (the arrays of `get`) and the servo targets; clears the fault flag."""
+        """Write a state (the arrays of `get`) and the servo targets."""
         cid, robot = self.cid, self.w.robot
         self._respawn()
         for j, q, v in zip(self.arm_joints, s["arm_qpos"], s["arm_qvel"], strict=True):
@@ -173,7 +173,6 @@ class BulletWorld:
                                  physicsClientId=cid)
         self.servo(arm_target)
         self.integral = np.array(s["pid_integral"], dtype=np.float64)
-        self.fault = False
 
     # -- sensing --------------------------------------------------------------------------
 

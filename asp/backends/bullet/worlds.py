@@ -24,10 +24,8 @@ class LocalWorlds:
         self.worlds = [BulletWorld(spec, solver_iterations) for _ in range(n)]
 
     def step(self, arm_target: np.ndarray, grip: np.ndarray) -> np.ndarray:
-        """Step every world; bool (n,) faults since their last set."""
-        for w, a, g in zip(self.worlds, arm_target, grip, strict=True):
-            w.step(a, float(g))
-        return np.array([w.fault for w in self.worlds], dtype=bool)
+        """Step every world; bool (n, len(STATE_FAULTS)): the fault kinds each world's state shows now."""
+        return np.stack([w.step(a, float(g)) for w, a, g in zip(self.worlds, arm_target, grip, strict=True)])
 
     def get(self) -> dict[str, np.ndarray]:
         """Every world's state, stacked along a leading axis."""
@@ -107,7 +105,7 @@ class ProcessWorlds:
         return self._call(method, [()] * len(self.conns))
 
     def step(self, arm_target: np.ndarray, grip: np.ndarray) -> np.ndarray:
-        """Step every chunk in parallel; bool (n,) faults."""
+        """Step every chunk in parallel; bool (n, len(STATE_FAULTS)) fault kinds."""
         return np.concatenate(self._call("step", [(arm_target[c], grip[c]) for c in self.chunks]))
 
     def get(self) -> dict[str, np.ndarray]:

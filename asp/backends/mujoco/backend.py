@@ -19,7 +19,7 @@ from asp.backends.base import (
     Contacts,
     SimState,
     check_cameras,
-    unstable_worlds,
+    state_fault_kinds,
 )
 from asp.backends.mujoco.model import ROBOT_GROUP, build_model, model_index
 from asp.robot.controller import ControlTargets
@@ -68,7 +68,7 @@ class MujocoBackend(BackendBase):
         self.idx = model_index(self.model, spec.num_objects)
         self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
         self.pid_integral = np.zeros((num_envs, 2))
-        self._faults = np.zeros(num_envs, dtype=bool)
+        self.fault_log = self._fault_log()
         # One thread per 16 worlds at most: below that the GIL hand-offs of the per-substep loop
         # cost more than a second core gives (measured on 2 cores: 8 worlds 5.6 ms on one thread,
         # 8.2 ms on two; 32 worlds 24.8 ms and 20.3 ms).
@@ -95,7 +95,7 @@ class MujocoBackend(BackendBase):
             self._step_chunk(self._chunks[0], arm_target, grip)
         else:
             list(self._pool.map(lambda c: self._step_chunk(c, arm_target, grip), self._chunks))
-        self._faults |= unstable_worlds(self._engine_fields())
+        self.fault_log.add(state_fault_kinds(self._engine_fields()))
 
     def _step_chunk(self, envs: np.ndarray, arm_target: np.ndarray, grip: np.ndarray) -> None:
         # Scalar Python floats in the substep loop: numpy calls on 2-element arrays held the GIL
@@ -115,11 +115,7 @@ class MujocoBackend(BackendBase):
                 mujoco.mj_step(m, d)
             self.pid_integral[e] = (ia, ib)
             if take_warnings(d):
-                self._faults[e] = True
-
-    def faults(self) -> torch.Tensor:
-        """bool (N,): worlds that went unstable, or that MuJoCo warned about (and maybe reset), since their last set."""
-        return torch.from_numpy(self._faults.copy()).to(self.device)
+                self.fault_log.flags["engine"][e] = True  # MuJoCo warned about (and maybe reset) this world
 
     # -- state ----------------------------------------------------------------------------
 
@@ -172,7 +168,6 @@ class MujocoBackend(BackendBase):
             take_warnings(d)
             mujoco.mj_forward(self.model, d)
             self.pid_integral[e] = s["pid_integral"][j]
-            self._faults[e] = False
 
     # -- sensing --------------------------------------------------------------------------
 

@@ -2,11 +2,13 @@
 
 State lives on the device; torch tensors are zero-copy views of the warp arrays, so the TCP/IK
 controller, get_state, set_state and contacts never copy through the host. One control step
-(substeps x [gripper PID kernel + mjw.step]) is one CUDA graph launch on a GPU.
+(substeps x [gripper PID kernel + mjw.step]) is one CUDA graph launch on a GPU. On CUDA, step,
+set_state_where, get_state, faults, fault_kinds, contacts and tcp_pose never read the device.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -21,12 +23,21 @@ from asp.backends.base import (
     Contacts,
     SimState,
     check_cameras,
-    unsimulable,
+    state_fault_kinds,
 )
 from asp.backends.mujoco.model import ROBOT_GROUP, build_model, model_index
 from asp.quaternions import matrix_to_quat, quat_conj, quat_rotate
 from asp.robot.controller import ControlTargets
 from asp.scene import SceneSpec
+
+_OVERFLOW = mjw.OverflowType
+CONTACT_OVERFLOW = int(_OVERFLOW.BROADPHASE | _OVERFLOW.NARROWPHASE | _OVERFLOW.CCD | _OVERFLOW.HFIELD
+                       | _OVERFLOW.EPA_HORIZON)
+"""d.overflow bits of a full collision buffer; the contact pool is shared, so one world's excess flags others"""
+CONSTRAINT_OVERFLOW = int(_OVERFLOW.NEFC | _OVERFLOW.NJMAX_NNZ | _OVERFLOW.NVMAX)
+"""d.overflow bits of a full constraint buffer (more than njmax rows in a world: some were dropped)"""
+SOLVER_LIMIT = int(_OVERFLOW.ITERATIONS | _OVERFLOW.LS_ITERATIONS)
+"""d.overflow bits of a solver that stopped at its iteration limit: no fault, as MuJoCo C stops there silently"""
 
 
 @wp.kernel
@@ -56,6 +67,8 @@ def _gripper_pid(
 
 class WarpBackend(BackendBase):
     """N worlds of one SceneSpec stepped together by MuJoCo Warp on a GPU (or warp's CPU device)."""
+
+    ENGINE_FAULTS = ("contact_overflow", "constraint_overflow")
 
     def __init__(
         self,
@@ -93,7 +106,9 @@ class WarpBackend(BackendBase):
         self.pid_integral, self.grip_target = t(self._pid_integral), t(self._grip_target)
         self.site_xpos, self.site_xmat = t(self.d.site_xpos), t(self.d.site_xmat)
         self.overflow = t(self.d.overflow)
-        self._faults = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
+        self.fault_log = self._fault_log(self.device)
+        self.solver_limited = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
+        """worlds whose constraint solver stopped at its iteration limit since their last write (not faults)"""
         self._lookups()
         self.use_graph = self.device.type == "cuda" if use_graph is None else use_graph
         self._graph = None
@@ -152,22 +167,26 @@ class WarpBackend(BackendBase):
                 self._substeps()
             else:
                 wp.capture_launch(self._graph)
-            bad = torch.stack(list(unsimulable(self._engine_fields()).values())).any(0)
-            self._faults |= bad | (self.overflow != 0)
+            self.fault_log.add({**state_fault_kinds(self._engine_fields()), **self._overflow_kinds()})
+            self.solver_limited |= (self.overflow & SOLVER_LIMIT) != 0
             self.overflow.zero_()
+
+    def _overflow_kinds(self) -> dict[str, torch.Tensor]:
+        """The fault kinds in d.overflow's bits: contact and constraint buffers apart, any other bit 'engine'."""
+        ov = self.overflow
+        other = ~(CONTACT_OVERFLOW | CONSTRAINT_OVERFLOW | SOLVER_LIMIT)
+        return {"contact_overflow": (ov & CONTACT_OVERFLOW) != 0,
+                "constraint_overflow": (ov & CONSTRAINT_OVERFLOW) != 0,
+                "engine": (ov & other) != 0}
 
     def _capture(self) -> object:
         """The substeps as one CUDA graph; a first plain run, undone after, compiles every kernel."""
         before = self.get_state()
         self._substeps()
-        self._write_state(before, torch.arange(self.num_envs, device=self.device))
+        self._write_rows(before, torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
         with wp.ScopedCapture() as cap:
             self._substeps()
         return cap.graph
-
-    def faults(self) -> torch.Tensor:
-        """bool (N,): worlds that went unstable or overflowed their contact/constraint buffers since their last set."""
-        return self._faults.clone()
 
     # -- state ----------------------------------------------------------------------------
 
@@ -193,50 +212,65 @@ class WarpBackend(BackendBase):
         return SimState(**{k: v.contiguous() for k, v in s.items()}, **self.controller_state(torch.float32))
 
     def _write(self, state: SimState, ids: torch.Tensor) -> None:
-        """Write the checked rows into worlds ids on the device."""
-        with self._on_warp_stream():
-            self._write_state(state, ids)
+        """Write the checked rows into worlds ids on the device (set_state's sub-batch, spread to a full batch)."""
+        mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        mask[ids] = True
+        full = {}
+        for f in dataclasses.fields(state):
+            t = getattr(state, f.name)
+            full[f.name] = t.new_zeros(self.num_envs, *t.shape[1:]).index_copy_(0, ids, t)
+        self._write_where(SimState(**full), mask)
 
-    def _write_state(self, s: SimState, ids: torch.Tensor) -> None:
+    def _write_where(self, state: SimState, ok: torch.Tensor) -> None:
+        """Write the rows of a full-batch state where ok through torch.where on the warp arrays (no host read)."""
+        with self._on_warp_stream():
+            self._write_rows(state, ok)
+
+    def _write_rows(self, s: SimState, ok: torch.Tensor) -> None:
+        """The engine fields of the rows where ok into qpos, qvel, ctrl and the PID integrals, their overflow
+        bits cleared; then kinematics and collision, which MuJoCo Warp runs over every world (it has no
+        per-world forward): the other worlds' state is untouched, their tcp_pose and contacts refreshed
+        to their current qpos (a step leaves them one substep behind)."""
         f32 = torch.float32
         quat = s.obj_quat.to(f32)
-        quat = quat / quat.norm(dim=-1, keepdim=True)
+        quat = quat / quat.norm(dim=-1, keepdim=True)  # NaN only in rows not written
         local_w = quat_rotate(quat_conj(quat), s.obj_angvel.to(f32))
-        rows = ids[:, None]
-        self.qpos[rows, self._arm_q] = s.arm_qpos.to(f32)
-        self.qvel[rows, self._arm_v] = s.arm_qvel.to(f32)
-        self.qpos[rows, self._fq] = s.finger_qpos.to(f32)
-        self.qvel[rows, self._fv] = s.finger_qvel.to(f32)
-        obj_q = torch.cat([s.obj_pos.to(f32), quat], -1)
-        obj_v = torch.cat([s.obj_linvel.to(f32), local_w], -1)
-        self.qpos[ids[:, None, None], self._oq] = obj_q
-        self.qvel[ids[:, None, None], self._ov] = obj_v
-        self.ctrl[rows, self._arm_c] = s.arm_target.to(f32)
-        self.pid_integral[ids] = s.pid_integral.to(f32)
-        self._faults[ids] = False
-        self.overflow[ids] = 0
-        mjw.forward(self.m, self.d)
+        qpos, qvel, ctrl = self.qpos.clone(), self.qvel.clone(), self.ctrl.clone()
+        qpos[:, self._arm_q] = s.arm_qpos.to(f32)
+        qvel[:, self._arm_v] = s.arm_qvel.to(f32)
+        qpos[:, self._fq] = s.finger_qpos.to(f32)
+        qvel[:, self._fv] = s.finger_qvel.to(f32)
+        qpos[:, self._oq] = torch.cat([s.obj_pos.to(f32), quat], -1)
+        qvel[:, self._ov] = torch.cat([s.obj_linvel.to(f32), local_w], -1)
+        ctrl[:, self._arm_c] = s.arm_target.to(f32)
+        rows = ok.unsqueeze(-1)
+        self.qpos.copy_(torch.where(rows, qpos, self.qpos))
+        self.qvel.copy_(torch.where(rows, qvel, self.qvel))
+        self.ctrl.copy_(torch.where(rows, ctrl, self.ctrl))
+        self.pid_integral.copy_(torch.where(rows, s.pid_integral.to(f32), self.pid_integral))
+        self.overflow.copy_(torch.where(ok, 0, self.overflow))
+        self.solver_limited &= ~ok
+        mjw.kinematics(self.m, self.d)
+        mjw.collision(self.m, self.d)
 
     # -- sensing --------------------------------------------------------------------------
 
     def contacts(self) -> Contacts:
-        """Object-finger and object-table contacts, computed on the device from the contact list."""
+        """Object-finger and object-table contacts from the whole contact pool: fixed shapes, no host read."""
         n, k, dev = self.num_envs, self.spec.num_objects, self.device
+        top = self.mjm.ngeom - 1
         geom = wp.to_torch(self.d.contact.geom).long()
-        world = wp.to_torch(self.d.contact.worldid).long()
+        world = wp.to_torch(self.d.contact.worldid).long().clamp(0, n - 1)
         valid = torch.arange(geom.shape[0], device=dev) < wp.to_torch(self.d.nacon)[0]
         grip = torch.zeros(n, k, 2, device=dev)
         table = torch.zeros(n, k, device=dev)
         for a, b in ((geom[:, 0], geom[:, 1]), (geom[:, 1], geom[:, 0])):
-            obj = self._owner[a.clamp_min(0)]
-            side = self._side[b.clamp_min(0)]
+            obj = self._owner[a.clamp(0, top)]
+            side = self._side[b.clamp(0, top)]
             hit = valid & (a >= 0) & (obj >= 0)
-            f = hit & (side >= 0)
-            grip.index_put_((world[f], obj[f], side[f]), torch.ones_like(world[f], dtype=grip.dtype),
-                            accumulate=True)
-            tb = hit & (b == self.idx.table_geom)
-            table.index_put_((world[tb], obj[tb]), torch.ones_like(world[tb], dtype=table.dtype),
-                             accumulate=True)
+            obj = obj.clamp_min(0)
+            grip.index_put_((world, obj, side.clamp_min(0)), (hit & (side >= 0)).to(grip.dtype), accumulate=True)
+            table.index_put_((world, obj), (hit & (b == self.idx.table_geom)).to(table.dtype), accumulate=True)
         return Contacts(grip > 0, table > 0)
 
     def tcp_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
