@@ -9,7 +9,8 @@ import pytest
 import torch
 
 import asp
-from asp.backends.base import SimState, state_shapes
+from asp.backends import base
+from asp.backends.base import FAULT_KINDS, SimState, state_shapes
 from asp.robot import scripted
 from asp.robot.kinematics import rotation_error, tcp_rotation
 from tests.conftest import build
@@ -368,3 +369,134 @@ def test_images(backend_name: str) -> None:
     red = (wrist[..., 0] > 150) & (wrist[..., 1] < 80) & (wrist[..., 2] < 80)
     red_before = (wrist_before[..., 0] > 150) & (wrist_before[..., 1] < 80) & (wrist_before[..., 2] < 80)
     assert red.float().mean() > 0.02 and red.float().mean() > red_before.float().mean()
+
+
+def settled_pair(sim) -> tuple[SimState, SimState]:
+    """Two different restorable states of the same worlds: a stepped one and a fresh reset."""
+    gen = torch.Generator().manual_seed(4)
+    for _ in range(3):
+        sim.step(torch.rand(sim.num_envs, 6, generator=gen) * 2 - 1)
+    sim.set_state(sim.get_state())
+    stepped = sim.get_state()
+    fresh = sim.reset()
+    sim.set_state(stepped)
+    return stepped, fresh
+
+
+def test_set_state_where_writes_the_masked_rows_as_set_state_would_and_nothing_else(backend_name: str) -> None:
+    sim = build(backend_name, SPEC, num_envs=3)
+    here, other = settled_pair(sim)
+    ids, mask = torch.tensor([0, 2]), torch.tensor([True, False, True])
+    sim.set_state(other.index(ids), ids)
+    want = sim.get_state()
+    sim.set_state(here)
+    break_engine(sim, 1)
+    sim.step(torch.zeros(3, 6))
+    assert sim.faults().tolist() == [False, True, False]
+    broken = sim.get_state()
+    sim.set_state_where(other, mask)
+    got = sim.get_state()
+    for f in dataclasses.fields(SimState):
+        g, w, b = getattr(got, f.name), getattr(want, f.name), getattr(broken, f.name)
+        assert torch.equal(g[mask], w[mask]), f"masked rows of {f.name} differ from set_state's"
+        torch.testing.assert_close(g[1], b[1], rtol=0, atol=0, equal_nan=True, msg=f"unmasked row of {f.name} changed")
+    assert sim.faults().tolist() == [False, True, False], "a write clears its worlds' faults only"
+
+
+def test_set_state_where_with_nothing_masked_changes_no_later_step(sim) -> None:
+    here, other = settled_pair(sim)
+    gen = torch.Generator().manual_seed(5)
+    actions = [torch.rand(2, 6, generator=gen) * 2 - 1 for _ in range(3)]
+    runs = []
+    for write in (False, False, True):  # the first run leaves the engine's warm start as the others find it
+        sim.set_state(here)
+        if write:
+            sim.set_state_where(other, torch.zeros(2, dtype=torch.bool))
+            assert_states_equal(sim.get_state(), runs[-1][0], "a write of no row")
+        runs.append([sim.get_state()])
+        for a in actions:
+            sim.step(a)
+        runs[-1].append(sim.get_state())
+    assert_states_equal(runs[2][1], runs[1][1], "stepping after a write of no row")
+
+
+BAD_ROWS = [
+    ("obj_linvel", torch.tensor([0.0, 0.0, 1e6]), "speed"),
+    ("obj_angvel", torch.tensor([0.0, 60.0, 0.0]), "speed"),
+    ("arm_qvel", torch.tensor(-51.0), "speed"),
+    ("obj_quat", torch.tensor([0.0, 0.0, 0.0, 0.0]), "bad_quat"),
+    ("obj_pos", torch.tensor([0.5, 0.0, 100.0]), "outside_world"),
+    ("obj_pos", torch.tensor([float("inf"), 0.0, 0.5]), "outside_world"),
+    ("arm_qpos", torch.tensor(float("nan")), "nonfinite"),
+    ("tcp_target_pos", torch.tensor(float("nan")), "nonfinite"),
+    ("pid_integral", torch.tensor(float("inf")), "nonfinite"),
+]
+
+
+def test_set_state_where_turns_a_bad_masked_row_into_a_fault_of_its_kind(sim) -> None:
+    here, other = settled_pair(sim)
+    both = torch.ones(2, dtype=torch.bool)
+    for name, value, kind in BAD_ROWS:
+        sim.set_state(here)
+        before = sim.get_state()
+        sim.set_state_where(with_row(other, name, 1, value), torch.tensor([False, True]) & ~both)
+        assert not sim.faults().any(), "an unmasked bad row is never read"
+        sim.set_state_where(with_row(other, name, 1, value), both)
+        got, kinds = sim.get_state(), sim.fault_kinds()
+        assert sim.faults().tolist() == [False, True], name
+        assert kinds[kind].tolist() == [False, True], f"{name}: {kind} expected in {kinds}"
+        for f in dataclasses.fields(SimState):
+            g = getattr(got, f.name)
+            assert torch.equal(g[1], getattr(before, f.name)[1]), f"{name}: the bad row's world changed {f.name}"
+        sim.set_state_where(other, both)
+        assert not sim.faults().any(), "a good write clears the fault"
+
+
+def test_set_state_where_checks_types_and_shapes(sim) -> None:
+    state = sim.get_state()
+    faults = sim.faults()
+    for mask in (torch.ones(3, dtype=torch.bool), torch.ones(2), [True, True], torch.ones(2, 1, dtype=torch.bool)):
+        with pytest.raises(ValueError, match="mask"):
+            sim.set_state_where(state, mask)
+    with pytest.raises(ValueError, match="obj_pos"):
+        sim.set_state_where(dataclasses.replace(state, obj_pos=state.obj_pos[:1]), torch.ones(2, dtype=torch.bool))
+    with pytest.raises(ValueError, match="SimState"):
+        sim.set_state_where({"arm_qpos": state.arm_qpos}, torch.ones(2, dtype=torch.bool))
+    assert_states_equal(sim.get_state(), state, "a refused set_state_where")
+    assert torch.equal(sim.faults(), faults)
+
+
+def test_fault_kinds_name_why_and_add_up_to_faults(sim, monkeypatch, tmp_path) -> None:
+    monkeypatch.chdir(tmp_path)
+    kinds = sim.fault_kinds()
+    assert set(FAULT_KINDS) <= set(kinds)
+    assert all(v.dtype == torch.bool and v.shape == (2,) and not v.any() for v in kinds.values())
+    state = place_block(sim, sim.reset(), 0, (0.55, 0.05))
+    sim.set_state(with_row(state, "obj_linvel", 1, state.obj_linvel[1] + torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, 45.0]])))
+    for _ in range(5):
+        sim.step(torch.zeros(2, 6))
+    kinds = sim.fault_kinds()
+    assert kinds["outside_world"].tolist() == [False, True]
+    assert torch.equal(torch.stack(list(kinds.values())).any(0), sim.faults())
+    break_engine(sim, 0)
+    sim.step(torch.zeros(2, 6))
+    kinds = sim.fault_kinds()
+    assert torch.equal(torch.stack(list(kinds.values())).any(0), sim.faults())
+    assert sim.faults().tolist() == [True, True]
+    if type(sim).__name__ == "MujocoBackend":
+        assert kinds["engine"].tolist() == [True, False], "MuJoCo warned about world 0 and reset it"
+    sim.reset()
+    assert not any(v.any() for v in sim.fault_kinds().values())
+
+
+def test_where_values_are_not_read_a_nan_action_is_a_fault(backend_name: str, monkeypatch) -> None:
+    """The CUDA rule, forced on the CPU: a NaN action row steps as zeros and reports 'bad_action'."""
+    monkeypatch.setattr(base, "host_checks", lambda device: False)
+    sims = [build(backend_name, SPEC, num_envs=2) for _ in range(2)]
+    action = torch.tensor([[0.5, -0.2, 0.1, 0.3, 0.0, 1.0], [float("nan"), 0.0, 0.0, 0.0, 0.0, 0.0]])
+    sims[0].step(action)
+    sims[1].step(torch.nan_to_num(action, nan=0.0) * torch.tensor([[1.0], [0.0]]))
+    assert_states_equal(sims[0].get_state(), sims[1].get_state(), "a NaN row against a zero row")
+    assert sims[0].faults().tolist() == [False, True]
+    assert sims[0].fault_kinds()["bad_action"].tolist() == [False, True]
+    assert not sims[1].faults().any()

@@ -1,4 +1,5 @@
-"""Warp-only behaviour: contact buffers too small for the scene show up in faults(), never silently.
+"""Warp-only behaviour: contact buffers too small for the scene show up in faults(), never silently; d.overflow's
+bits become fault kinds; the per-step calls read nothing on the host.
 
 MuJoCo Warp pools contacts over all worlds (nconmax per world times nworld), and its narrowphase
 flags every world that runs out of room in that pool, so a world that overflows may flag its
@@ -8,11 +9,17 @@ neighbours too; what must never happen is an overflow that no world reports.
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
+import pytest
 import torch
 
 import asp
+from asp.backends import base
 from tests.conftest import skip_unless_backend
+from tests.learn.test_no_sync import count_syncs
+
+BACKENDS = Path(asp.__file__).resolve().parent / "backends"
 
 
 def test_contact_overflow_is_reported_in_faults() -> None:
@@ -27,7 +34,73 @@ def test_contact_overflow_is_reported_in_faults() -> None:
     faults = sim.faults()
     print(f"faults with room for {sim.nconmax} contact per world: {faults.tolist()}")
     assert bool(faults[1]), "world 1's block rests on the table with 4 contacts: it must report the overflow"
+    kinds = sim.fault_kinds()
+    assert torch.equal(kinds["contact_overflow"], faults) and not kinds["constraint_overflow"].any()
     roomy = asp.make_backend("warp", spec, num_envs=2, device="cpu")
     roomy.set_state(dataclasses.replace(state, obj_pos=pos))
     roomy.step(torch.zeros(2, 6))
     assert not roomy.faults().any()
+
+
+def test_overflow_bits_are_kinds_and_a_solver_limit_is_no_fault() -> None:
+    """d.overflow as MuJoCo Warp leaves it: buffers full are faults of their kind, an iteration limit is not."""
+    skip_unless_backend("warp")
+    from mujoco_warp import OverflowType
+
+    sim = asp.make_backend("warp", asp.scene.blocks(1), num_envs=4, device="cpu")
+    bits = [OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS, OverflowType.NEFC, OverflowType.NARROWPHASE,
+            OverflowType.TACTILE]
+    sim.overflow.copy_(torch.tensor([int(b) for b in bits], dtype=sim.overflow.dtype))
+    sim.step(torch.zeros(4, 6))
+    kinds = sim.fault_kinds()
+    assert sim.faults().tolist() == [False, True, True, True]
+    assert sim.solver_limited.tolist() == [True, False, False, False]
+    assert kinds["constraint_overflow"].tolist() == [False, True, False, False]
+    assert kinds["contact_overflow"].tolist() == [False, False, True, False]
+    assert kinds["engine"].tolist() == [False, False, False, True]
+    assert not sim.overflow.any(), "the bits are taken once"
+    sim.set_state_where(sim.get_state(), torch.tensor([True, True, False, False]))
+    assert sim.faults().tolist() == [False, False, True, True] and not sim.solver_limited.any()
+
+
+def test_the_per_step_calls_read_nothing_on_the_host(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The CUDA path (host_checks off) on warp's CPU device: no torch call in asp/backends reads a value."""
+    skip_unless_backend("warp")
+    monkeypatch.setattr(base, "host_checks", lambda device: False)
+    sim = asp.make_backend("warp", asp.scene.blocks(2), num_envs=2, device="cpu")
+    other = sim.get_state()
+    sim.step(torch.zeros(2, 6))
+    with count_syncs(watched=(BACKENDS,)) as counter:
+        sim.step(torch.full((2, 6), 0.5))
+        state = sim.get_state()
+        sim.faults(), sim.fault_kinds(), sim.contacts(), sim.tcp_pose()
+        sim.set_state_where(other, torch.tensor([True, False]))
+        sim.set_state_where(state, torch.zeros(2, dtype=torch.bool))
+        sim.step(torch.full((2, 6), float("nan")))
+    assert counter.calls == [], counter.calls
+    assert sim.fault_kinds()["bad_action"].all()
+
+
+def test_no_sync_on_cuda() -> None:
+    """torch's sync debug mode as an error around every per-step call of the warp backend on a GPU."""
+    skip_unless_backend("warp")
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA device: test_the_per_step_calls_read_nothing_on_the_host stands in")
+    sim = asp.make_backend("warp", asp.scene.blocks(2), num_envs=64, device="cuda")
+    other = sim.get_state()
+    action = torch.rand(64, 6, device="cuda") * 2 - 1
+    sim.step(action)  # the first step captures the CUDA graph
+    mask = torch.rand(64, device="cuda") < 0.5
+    torch.cuda.synchronize()
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        for _ in range(3):
+            sim.step(action)
+            state = sim.get_state()
+            sim.faults(), sim.fault_kinds(), sim.contacts(), sim.tcp_pose()
+            sim.set_state_where(other, mask)
+            other = state
+        sim.step(torch.full((64, 6), float("nan"), device="cuda"))
+    finally:
+        torch.cuda.set_sync_debug_mode("default")
+    assert sim.fault_kinds()["bad_action"].all().item()
