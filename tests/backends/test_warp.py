@@ -104,3 +104,35 @@ def test_no_sync_on_cuda() -> None:
     finally:
         torch.cuda.set_sync_debug_mode("default")
     assert sim.fault_kinds()["bad_action"].all().item()
+
+
+def test_set_state_where_on_cuda_writes_what_set_state_writes() -> None:
+    """The GPU path of the masked write: masked rows as set_state's, the others bit for bit, bad rows faults."""
+    skip_unless_backend("warp")
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA device: the contract tests check the same on warp's CPU device")
+    n = 64
+    sim = asp.make_backend("warp", asp.scene.blocks(2), num_envs=n, device="cuda")
+    for _ in range(3):
+        sim.step(torch.rand(n, 6, device="cuda") * 2 - 1)
+    here = sim.get_state()
+    other = sim.reset()
+    mask = torch.arange(n, device="cuda") % 3 == 0
+    ids = mask.nonzero().squeeze(-1)
+    sim.set_state(here)
+    sim.set_state(other.index(ids), ids)
+    want = sim.get_state()
+    sim.set_state(here)
+    before = sim.get_state()
+    bad = other.clone()
+    bad.obj_quat[3] = 0.0  # env 3 is masked: its world keeps `before` and reports bad_quat
+    sim.set_state_where(bad, mask)
+    got = sim.get_state()
+    ok = mask.clone()
+    ok[3] = False
+    for f in dataclasses.fields(got):
+        g = getattr(got, f.name)
+        assert torch.equal(g[ok], getattr(want, f.name)[ok]), f.name
+        assert torch.equal(g[~ok], getattr(before, f.name)[~ok]), f.name
+    assert sim.faults().nonzero().flatten().tolist() == [3]
+    assert sim.fault_kinds()["bad_quat"][3].item()
