@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One device call for issue 10: bench/gpu_session.sh LIMIT_S
+# One device call for issues 10 and 11: bench/gpu_session.sh LIMIT_S (BENCH_S: seconds for the self-play bench first)
 # Trains blocks1 with ABC and without, concurrently on the one GPU (the same budget for both), from the
 # source snapshot .gpu/src/new.tar; if a run dies within its first 150 s it falls back to .gpu/src/old.tar
 # (the last snapshot that ran on a GPU) for the time left. Each run's results land in $OUT/<run>-<snapshot>.
@@ -7,6 +7,9 @@ set -uo pipefail
 LIMIT=$1; T0=$SECONDS
 for v in new old; do mkdir -p "/tmp/src_$v" && tar -xf ".gpu/src/$v.tar" -C "/tmp/src_$v"; done
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
+( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site" MUJOCO_GL=disable timeout "${BENCH_S:-100}" python -m asp bench \
+  --selfplay --backend warp --num-objects 1 --num-envs 4096 --steps 32 --updates 3 ) > "$OUT/bench_selfplay.txt" 2>&1
+LIMIT=$((LIMIT - (SECONDS - T0)))
 pair() {  # pair SNAPSHOT LIMIT: start both runs, wait for both
   ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "abc-$1" "$2" ) > "$OUT/abc-$1.txt" 2>&1 &
   local a=$!
