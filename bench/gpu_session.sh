@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# One device call for issues 10 and 11: bench/gpu_session.sh LIMIT_S (BENCH_S: seconds for the self-play bench first)
+# One device call for issues 10 and 11: bench/gpu_session.sh LIMIT_S (BENCH_S: seconds for the self-play bench first;
+# SOLO=1: the ABC run alone)
 # Trains blocks1 with ABC and without, concurrently on the one GPU (the same budget for both), from the
 # source snapshot .gpu/src/new.tar; if a run dies within its first 150 s it falls back to .gpu/src/old.tar
 # (the last snapshot that ran on a GPU) for the time left. Each run's results land in $OUT/<run>-<snapshot>.
@@ -13,6 +14,7 @@ LIMIT=$((LIMIT - (SECONDS - T0)))
 pair() {  # pair SNAPSHOT LIMIT: start both runs, wait for both
   ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "abc-$1" "$2" ) > "$OUT/abc-$1.txt" 2>&1 &
   local a=$!
+  if [ -n "${SOLO:-}" ]; then wait $a; return; fi
   ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "noabc-$1" "$2" --no-abc ) > "$OUT/noabc-$1.txt" 2>&1 &
   local b=$!
   wait $a $b
