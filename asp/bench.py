@@ -106,7 +106,7 @@ def raw_mujoco_rate(sim: object, steps: int) -> float:
     """Physics steps/s of bare mj_step on one core, no asp code around it, from world 0's current state."""
     src = sim.datas[0]
     d = mujoco.MjData(sim.model)
-    d.qpos[:], d.qvel[:], d.ctrl[:] = src.qpos, src.qvel, src.ctrl
+    d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = src.qpos, src.qvel, src.act, src.ctrl
     mujoco.mj_forward(sim.model, d)
     n = steps * sim.spec.timing.substeps
     t0 = time.perf_counter()

@@ -4,7 +4,8 @@ Five scenarios run side by side as the five worlds of one batch (each world its 
 a TCP reach through 5 targets, the gripper closing and opening on nothing, a 10 cm push, a
 grasp-and-lift, and a grasp-lift-place of one block onto the other. The actions are open loop,
 computed once from the shared initial state, so every backend gets exactly the same inputs.
-MuJoCo is the reference. Warp runs the very same MjModel, so it must follow MuJoCo step by step;
+MuJoCo is the reference. Warp runs the same MjModel (but for the fingers: MuJoCo's pid actuator there,
+warp's kernel of the same law with the same damping bias), so it must follow MuJoCo step by step;
 another engine (bullet) must agree on where things settle and on what the manipulation achieved.
 """
 

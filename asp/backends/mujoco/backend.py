@@ -1,7 +1,8 @@
 """The reference backend: N CPU MuJoCo worlds stepped across all cores, with mujoco.Renderer cameras.
 
-MuJoCo's bindings release the GIL inside mj_step, so a thread pool over chunks of worlds uses
-every core; the gripper PID runs in Python between substeps, the same law as every backend.
+The gripper PID is MuJoCo's own pid actuator (asp.robot.gripper's law), so a control step of a
+world is one mj_step(nstep=substeps) call that holds no GIL; a persistent thread pool over
+chunks of worlds then uses every core.
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ from asp.backends.base import (
 )
 from asp.backends.mujoco.model import ROBOT_GROUP, build_model, model_index
 from asp.robot.controller import ControlTargets
-from asp.robot.gripper import pid_force
 from asp.scene import SceneSpec
 
 
@@ -67,12 +67,9 @@ class MujocoBackend(BackendBase):
         self.model = build_model(spec)
         self.idx = model_index(self.model, spec.num_objects)
         self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
-        self.pid_integral = np.zeros((num_envs, 2))
         self.fault_log = self._fault_log()
-        # One thread per 16 worlds at most: below that the GIL hand-offs of the per-substep loop
-        # cost more than a second core gives (measured on 2 cores: 8 worlds 5.6 ms on one thread,
-        # 8.2 ms on two; 32 worlds 24.8 ms and 20.3 ms).
-        threads = num_threads or max(1, min(os.cpu_count() or 1, num_envs // 16))
+        # A world's control step holds the GIL only to enter mj_step, so every core helps from 2 worlds.
+        threads = num_threads or min(os.cpu_count() or 1, num_envs)
         self.num_threads = max(1, min(threads, num_envs))
         self._pool = ThreadPoolExecutor(self.num_threads) if self.num_threads > 1 else None
         self._chunks = np.array_split(np.arange(num_envs), self.num_threads)
@@ -88,32 +85,25 @@ class MujocoBackend(BackendBase):
     # -- stepping -------------------------------------------------------------------------
 
     def _advance(self, targets: ControlTargets) -> None:
-        """`substeps` physics steps with the gripper PID in every world, chunks of worlds on threads."""
+        """`substeps` physics steps of every world, the gripper law inside them, chunks of worlds on threads."""
         arm_target = targets.arm_target.double().cpu().numpy()
         grip = targets.gripper_target.double().cpu().numpy()
+        ix = self.idx
+        for e, d in enumerate(self.datas):
+            d.ctrl[ix.arm_ctrl] = arm_target[e]
+            d.ctrl[ix.finger_ctrl] = grip[e]
         if self._pool is None:
-            self._step_chunk(self._chunks[0], arm_target, grip)
+            self._step_chunk(self._chunks[0])
         else:
-            list(self._pool.map(lambda c: self._step_chunk(c, arm_target, grip), self._chunks))
+            list(self._pool.map(self._step_chunk, self._chunks))
         self.fault_log.add(state_fault_kinds(self._engine_fields()))
 
-    def _step_chunk(self, envs: np.ndarray, arm_target: np.ndarray, grip: np.ndarray) -> None:
-        # Scalar Python floats in the substep loop: numpy calls on 2-element arrays held the GIL
-        # longer than mj_step runs, so threads could not overlap (measured on 16 cores).
-        m, ix, g = self.model, self.idx, self.spec.gripper
-        dt = self.spec.timing.timestep
-        (qa, qb), (va, vb), (ca, cb) = ix.finger_qpos.tolist(), ix.finger_qvel.tolist(), ix.finger_ctrl.tolist()
-        for e in envs:
+    def _step_chunk(self, envs: np.ndarray) -> None:
+        """One control step of each world in envs: one GIL-free mj_step call per world."""
+        m, n = self.model, self.spec.timing.substeps
+        for e in envs.tolist():
             d = self.datas[e]
-            d.ctrl[ix.arm_ctrl] = arm_target[e]
-            target = float(grip[e])
-            ia, ib = self.pid_integral[e].tolist()
-            qpos, qvel, ctrl = d.qpos, d.qvel, d.ctrl
-            for _ in range(self.spec.timing.substeps):
-                ctrl[ca], ia = pid_force(float(qpos[qa]), float(qvel[va]), target, ia, dt, g)
-                ctrl[cb], ib = pid_force(float(qpos[qb]), float(qvel[vb]), target, ib, dt, g)
-                mujoco.mj_step(m, d)
-            self.pid_integral[e] = (ia, ib)
+            mujoco.mj_step(m, d, n)
             if take_warnings(d):
                 self.fault_log.flags["engine"][e] = True  # MuJoCo warned about (and maybe reset) this world
 
@@ -135,7 +125,7 @@ class MujocoBackend(BackendBase):
             "obj_quat": obj_q[..., 3:7],
             "obj_linvel": obj_v[..., :3],
             "obj_angvel": obj_v[..., 3:6],
-            "pid_integral": self.pid_integral.copy(),
+            "pid_integral": np.stack([d.act for d in self.datas])[:, ix.finger_act],
         }
 
     def get_state(self) -> SimState:
@@ -148,7 +138,7 @@ class MujocoBackend(BackendBase):
     def _write(self, state: SimState, ids: torch.Tensor) -> None:
         """Write the checked rows into the MjData of worlds ids, then recompute derived quantities."""
         ix = self.idx
-        s = {f: getattr(state, f).double().cpu().numpy() for f in (*ENGINE_FIELDS, "arm_target")}
+        s = {f: getattr(state, f).double().cpu().numpy() for f in (*ENGINE_FIELDS, "arm_target", "gripper_target")}
         quat = s["obj_quat"] / np.linalg.norm(s["obj_quat"], axis=-1, keepdims=True)
         local_w = quat_rotate(quat_conj(quat), s["obj_angvel"])
         for j, e in enumerate(ids.tolist()):
@@ -164,10 +154,11 @@ class MujocoBackend(BackendBase):
                 d.qvel[v : v + 3] = s["obj_linvel"][j, k]
                 d.qvel[v + 3 : v + 6] = local_w[j, k]
             d.ctrl[ix.arm_ctrl] = s["arm_target"][j]
+            d.ctrl[ix.finger_ctrl] = s["gripper_target"][j]
+            d.act[ix.finger_act] = s["pid_integral"][j]
             d.time = 0.0
             take_warnings(d)
             mujoco.mj_forward(self.model, d)
-            self.pid_integral[e] = s["pid_integral"][j]
 
     # -- sensing --------------------------------------------------------------------------
 

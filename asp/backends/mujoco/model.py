@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from asp.scene import CameraSpec, ObjectSpec, SceneSpec, face_marks
+from asp.scene import CameraSpec, GripperSpec, ObjectSpec, SceneSpec, face_marks
 
 # Collision bits: (contype & other.conaffinity) or (other.contype & conaffinity) collides.
 TABLE, OBJECT, ARM, GRIPPER = 1, 2, 4, 8
@@ -51,8 +51,11 @@ def _add_face_marks(body: mujoco.MjsBody, obj: ObjectSpec) -> None:
                       density=0.0, group=1)
 
 
-def build_spec(spec: SceneSpec) -> mujoco.MjSpec:
-    """The MjSpec of a SceneSpec: floor, table, pedestal, arm, gripper, objects, cameras."""
+def build_spec(spec: SceneSpec, native_pid: bool = True) -> mujoco.MjSpec:
+    """The MjSpec of a SceneSpec: floor, table, pedestal, arm, gripper, objects, cameras.
+
+    native_pid: the fingers' PID law as MuJoCo pid actuators; False leaves its P and I terms to a kernel.
+    """
     s = mujoco.MjSpec()
     s.modelname = "asp"
     s.compiler.degree = False
@@ -84,7 +87,7 @@ def build_spec(spec: SceneSpec) -> mujoco.MjSpec:
         world.add_geom(name="pedestal", type=GEOM.mjGEOM_BOX, pos=[base[0], base[1], t.height + ped / 2],
                        size=[0.09, 0.09, ped / 2], rgba=[0.3, 0.3, 0.3, 1], contype=TABLE,
                        conaffinity=0, group=ROBOT_GROUP)
-    _build_arm(s, spec)
+    _build_arm(s, spec, native_pid)
     for i, obj in enumerate(spec.objects):
         body = world.add_body(name=f"obj{i}", pos=[0.0, 0.0, t.height + obj.half_size[2] + 0.01 + 0.1 * i])
         body.add_freejoint(name=f"obj{i}_free")
@@ -103,7 +106,7 @@ def build_spec(spec: SceneSpec) -> mujoco.MjSpec:
     return s
 
 
-def _build_arm(s: mujoco.MjSpec, spec: SceneSpec) -> None:
+def _build_arm(s: mujoco.MjSpec, spec: SceneSpec, native_pid: bool) -> None:
     arm = spec.arm
     parent = s.worldbody
     pos, quat = np.array(arm.base_pos), np.array([np.cos(arm.base_yaw / 2), 0, 0, np.sin(arm.base_yaw / 2)])
@@ -131,11 +134,11 @@ def _build_arm(s: mujoco.MjSpec, spec: SceneSpec) -> None:
         act.set_to_position(kp=arm.servo_kp[i], kv=arm.servo_kd[i])
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.forcerange = [-arm.force_limit[i], arm.force_limit[i]]
-    _build_gripper(s, parent, pos, quat, spec)
+    _build_gripper(s, parent, pos, quat, spec, native_pid)
 
 
 def _build_gripper(s: mujoco.MjSpec, flange_parent: mujoco.MjsBody, pos: np.ndarray,
-                   quat: np.ndarray, spec: SceneSpec) -> None:
+                   quat: np.ndarray, spec: SceneSpec, native_pid: bool) -> None:
     g = spec.gripper
     palm = flange_parent.add_body(name="palm", pos=pos, quat=quat, gravcomp=1.0)
     px, py, pz = g.palm_half
@@ -167,9 +170,22 @@ def _build_gripper(s: mujoco.MjSpec, flange_parent: mujoco.MjsBody, pos: np.ndar
                         contype=GRIPPER, conaffinity=TABLE, group=ROBOT_GROUP)
         act = s.add_actuator(name=f"finger_{side}", target=f"finger_{side}",
                              trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        act.set_to_motor()
-        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        act.ctrlrange = [-g.force_limit, g.force_limit]
+        _finger_law(act, g, native_pid)
+
+
+def _finger_law(act: mujoco.MjsActuator, g: GripperSpec, native_pid: bool) -> None:
+    """asp.robot.gripper's law: MuJoCo's own pid actuator (ctrl is the finger target, act the integral),
+    or, for engines without it (MuJoCo Warp), its damping alone (ctrl is kp * err + ki * integral)."""
+    if native_pid:
+        act.set_to_pid(kp=g.kp, kv=g.kd, ki=g.ki, imax=g.integral_limit, ctrlspec=int(mujoco.mjtCtrlInput.mjINPUT_POS))
+        act.actearly = True  # the integral term uses this substep's integral, as the law does
+    else:
+        act.gaintype, act.biastype = mujoco.mjtGain.mjGAIN_FIXED, mujoco.mjtBias.mjBIAS_AFFINE
+        act.gainprm[0] = 1.0
+        act.biasprm[:3] = [0.0, 0.0, -g.kd]  # as the pid actuator's bias: implicit in implicitfast
+    act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+    act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+    act.forcerange = [-g.force_limit, g.force_limit]
 
 
 @dataclass(frozen=True)
@@ -184,6 +200,7 @@ class ModelIndex:
     obj_qvel: np.ndarray  # (K,) start of each free joint in qvel
     arm_ctrl: np.ndarray
     finger_ctrl: np.ndarray
+    finger_act: np.ndarray  # (2,) the pid actuators' integral in act; empty without native_pid
     obj_geom: np.ndarray  # (K,)
     finger_geoms: tuple[np.ndarray, np.ndarray]  # left, right finger + pad geom ids
     table_geom: int
@@ -215,6 +232,7 @@ def model_index(m: mujoco.MjModel, num_objects: int) -> ModelIndex:
         obj_qvel=m.jnt_dofadr[obj_j].copy(),
         arm_ctrl=np.array([aid(f"servo{i}") for i in range(6)]),
         finger_ctrl=np.array([aid("finger_left"), aid("finger_right")]),
+        finger_act=m.actuator_actadr[[aid("finger_left"), aid("finger_right")]][: 2 if m.na else 0].copy(),
         obj_geom=np.array([gid(f"obj{i}") for i in range(num_objects)]),
         finger_geoms=(
             np.array([gid("finger_left"), gid("pad_left")]),
@@ -226,6 +244,6 @@ def model_index(m: mujoco.MjModel, num_objects: int) -> ModelIndex:
     )
 
 
-def build_model(spec: SceneSpec) -> mujoco.MjModel:
-    """Compile the scene into an MjModel."""
-    return build_spec(spec).compile()
+def build_model(spec: SceneSpec, native_pid: bool = True) -> mujoco.MjModel:
+    """Compile the scene into an MjModel (see build_spec for native_pid)."""
+    return build_spec(spec, native_pid).compile()

@@ -1,4 +1,4 @@
-"""GPU-batched MuJoCo Warp backend: the mujoco backend's very MjModel, N worlds in one batch.
+"""GPU-batched MuJoCo Warp backend: the mujoco backend's MjModel (fingers without the pid actuator), N worlds.
 
 State lives on the device; torch tensors are zero-copy views of the warp arrays, so the TCP/IK
 controller, get_state, set_state and contacts never copy through the host. One control step
@@ -43,26 +43,25 @@ SOLVER_LIMIT = int(_OVERFLOW.ITERATIONS | _OVERFLOW.LS_ITERATIONS)
 @wp.kernel
 def _gripper_pid(
     qpos: wp.array2d(dtype=float),
-    qvel: wp.array2d(dtype=float),
     target: wp.array(dtype=float),
     integral: wp.array2d(dtype=float),
     ctrl: wp.array2d(dtype=float),
     qadr: wp.array(dtype=int),
-    vadr: wp.array(dtype=int),
     cadr: wp.array(dtype=int),
     dt: float,
     kp: float,
     ki: float,
-    kd: float,
     ilimit: float,
-    flimit: float,
 ):
-    """asp.robot.gripper.pid_force, the same law, one (world, finger) per thread."""
+    """asp.robot.gripper's law, one (world, finger) per thread: its P and I terms into ctrl; the model's
+    actuator adds the damping bias and clamps at the force limit, as MuJoCo's pid actuator does."""
     w, f = wp.tid()
     err = target[w] - qpos[w, qadr[f]]
-    i = wp.clamp(integral[w, f] + err * dt, -ilimit, ilimit)
+    i = integral[w, f]
+    if not ((i >= ilimit and err > 0.0) or (i <= -ilimit and err < 0.0)):
+        i = i + err * dt
     integral[w, f] = i
-    ctrl[w, cadr[f]] = wp.clamp(kp * err + ki * i - kd * qvel[w, vadr[f]], -flimit, flimit)
+    ctrl[w, cadr[f]] = kp * err + ki * i
 
 
 class WarpBackend(BackendBase):
@@ -85,7 +84,7 @@ class WarpBackend(BackendBase):
         super().__init__(spec, num_envs, device, seed)
         num_envs = self.num_envs
         self.wp_device = "cpu" if self.device.type == "cpu" else f"cuda:{self.device.index or 0}"
-        self.mjm = build_model(spec)
+        self.mjm = build_model(spec, native_pid=False)  # MuJoCo Warp has no pid actuator: the kernel below
         self.idx = model_index(self.mjm, spec.num_objects)
         k = spec.num_objects
         # Contacts a world can hold: box-box up to 8 per pair; objects vs table, fingers, each other.
@@ -99,7 +98,6 @@ class WarpBackend(BackendBase):
             self._pid_integral = wp.zeros((num_envs, 2), dtype=float)
             self._grip_target = wp.zeros(num_envs, dtype=float)
             self._qadr = wp.array(self.idx.finger_qpos.astype(np.int32), dtype=int)
-            self._vadr = wp.array(self.idx.finger_qvel.astype(np.int32), dtype=int)
             self._cadr = wp.array(self.idx.finger_ctrl.astype(np.int32), dtype=int)
         t = wp.to_torch
         self.qpos, self.qvel, self.ctrl = t(self.d.qpos), t(self.d.qvel), t(self.d.ctrl)
@@ -150,9 +148,8 @@ class WarpBackend(BackendBase):
         for _ in range(self.spec.timing.substeps):
             wp.launch(
                 _gripper_pid, dim=(self.num_envs, 2),
-                inputs=[self.d.qpos, self.d.qvel, self._grip_target, self._pid_integral, self.d.ctrl,
-                        self._qadr, self._vadr, self._cadr, self.spec.timing.timestep,
-                        g.kp, g.ki, g.kd, g.integral_limit, g.force_limit],
+                inputs=[self.d.qpos, self._grip_target, self._pid_integral, self.d.ctrl, self._qadr,
+                        self._cadr, self.spec.timing.timestep, g.kp, g.ki, g.integral_limit],
             )
             mjw.step(self.m, self.d)
 
