@@ -16,6 +16,9 @@ import torch
 
 from asp.backends.base import (
     ENGINE_FIELDS,
+    MAX_SPEED,
+    MIN_QUAT_NORM,
+    WORLD_EXTENT,
     BackendBase,
     Contacts,
     SimState,
@@ -74,6 +77,8 @@ class MujocoBackend(BackendBase):
         self._pool = ThreadPoolExecutor(self.num_threads) if self.num_threads > 1 else None
         self._chunks = np.array_split(np.arange(num_envs), self.num_threads)
         self._renderer: mujoco.Renderer | None = None
+        self._obj_pos_cols = self.idx.obj_qpos[:, None] + np.arange(3)
+        self._obj_quat_cols = self.idx.obj_qpos[:, None] + np.arange(3, 7)
         # Which object owns each geom, and which finger (0 left, 1 right): -1 for none.
         self._geom_owner = np.full(self.model.ngeom, -1)
         self._geom_owner[self.idx.obj_geom] = np.arange(spec.num_objects)
@@ -96,7 +101,21 @@ class MujocoBackend(BackendBase):
             self._step_chunk(self._chunks[0])
         else:
             list(self._pool.map(self._step_chunk, self._chunks))
-        self.fault_log.add(state_fault_kinds(self._engine_fields()))
+        if not self._plainly_sound():
+            self.fault_log.add(state_fault_kinds(self._engine_fields()))
+
+    def _plainly_sound(self) -> bool:
+        """Whether no world can break `unsimulable`, from a few whole-batch bounds (a tenth of its cost).
+
+        Stricter than the rule (component speeds to half MAX_SPEED bound the object speed norms), so
+        False only means the full check must run.
+        """
+        qpos = np.stack([d.qpos for d in self.datas])
+        qvel = np.stack([d.qvel for d in self.datas])
+        quat = qpos[:, self._obj_quat_cols]
+        return bool(np.isfinite(qpos).all() and np.abs(qvel).max() <= MAX_SPEED / 2
+                    and np.abs(qpos[:, self._obj_pos_cols]).max(initial=0.0) <= WORLD_EXTENT
+                    and ((quat * quat).sum(-1) >= MIN_QUAT_NORM**2).all())
 
     def _step_chunk(self, envs: np.ndarray) -> None:
         """One control step of each world in envs: one GIL-free mj_step call per world."""
