@@ -103,16 +103,22 @@ def time_steps(sim: object, steps: int, device: torch.device) -> float:
 
 
 def raw_mujoco_rate(sim: object, steps: int) -> float:
-    """Physics steps/s of bare mj_step on one core, no asp code around it, from world 0's current state."""
-    src = sim.datas[0]
-    d = mujoco.MjData(sim.model)
-    d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = src.qpos, src.qvel, src.act, src.ctrl
-    mujoco.mj_forward(sim.model, d)
+    """Physics steps/s of bare mj_step on one core, no asp code around it, from every world's current state.
+
+    Every world, not world 0 alone: the cost of a step depends on the state (contacts, moving arm).
+    """
     n = steps * sim.spec.timing.substeps
+    copies = []
+    for src in sim.datas:
+        d = mujoco.MjData(sim.model)
+        d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = src.qpos, src.qvel, src.act, src.ctrl
+        mujoco.mj_forward(sim.model, d)
+        copies.append(d)
     t0 = time.perf_counter()
-    for _ in range(n):
-        mujoco.mj_step(sim.model, d)
-    return n / (time.perf_counter() - t0)
+    for d in copies:
+        for _ in range(n):
+            mujoco.mj_step(sim.model, d)
+    return n * len(copies) / (time.perf_counter() - t0)
 
 
 def raw_warp_rate(sim: object, steps: int) -> float:
