@@ -116,6 +116,8 @@ class ArmSpec:
     servo_kd: tuple[float, ...] = (400.0, 400.0, 300.0, 100.0, 100.0, 50.0)
     armature: tuple[float, ...] = (0.5, 0.5, 0.3, 0.1, 0.1, 0.05)
     force_limit: tuple[float, ...] = (330.0, 330.0, 150.0, 56.0, 56.0, 56.0)
+    max_joint_speed: tuple[float, ...] = (2.094, 2.094, 3.142, 3.142, 3.142, 3.142)
+    """rad/s the joint targets may move (UR16e datasheet: 120 deg/s base and shoulder, 180 deg/s the rest)"""
     seed_qpos: tuple[float, ...] = (0.0, -1.2, 1.6, -1.971, -1.571, 0.0)
 
 

@@ -60,6 +60,7 @@ class TCPController:
         self.rot_step = torch.tensor([c.yaw_step, c.pitch_step], device=self.device)
         self.rot_high = torch.tensor([c.yaw_limit, c.pitch_limit], device=self.device)
         self.rot_low = -self.rot_high
+        self.max_joint_step = torch.tensor(spec.arm.max_joint_speed, device=self.device) * spec.timing.control_dt
 
     def home(self, n: int) -> ControlTargets:
         """Targets of the home pose: TCP over the placement area, pointing down, gripper open."""
@@ -86,4 +87,8 @@ class TCPController:
         rot = rot.clamp(self.rot_low, self.rot_high)
         grip = torch.add(prev.gripper_target, action[:, 5], alpha=self.grip_step).clamp(0.0, self.travel)
         q = self.ik.yaw_pitch(pos, rot, prev.arm_target).to(self.device)
+        # The joint targets move at most at the arm's rated speed: where the IK solution jumps (another
+        # branch, a wrap, an out-of-reach target) the arm would otherwise whip and fling what it holds.
+        prev_q = prev.arm_target.to(q.dtype)
+        q = prev_q + (q - prev_q).clamp(-self.max_joint_step.to(q.dtype), self.max_joint_step.to(q.dtype))
         return ControlTargets(pos, rot, grip, q)

@@ -1,8 +1,8 @@
 """A fixed seed gives the same training on the CPU as the recorded one (issue 11: speed-ups change nothing).
 
 The fixture was written at commit 6c0217f, before the per-step collection went sync-free, and matched after it;
-it was regenerated after commit 2322851, whose native MuJoCo gripper law (issue 12) changes the trajectories by
-design. Regenerate it only for a deliberate change of behaviour:
+it was regenerated for two changes of the trajectories by design: the native MuJoCo gripper law (issue 12) and
+the joint-speed limit on the arm's targets. Regenerate it only for a deliberate change of behaviour:
 `PYTHONPATH=. .venv/bin/python -m tests.learn.test_same_metrics`.
 """
 
