@@ -150,7 +150,7 @@ def load_bob_state(path: Path, device: torch.device | str = "cpu") -> tuple[Trai
         try:
             state = torch.load(path, map_location=device, weights_only=False)
         except Exception as e:
-            raise ValueError(f"cannot load {path}: {_damage(path, e)}") from e
+            raise ValueError(f"cannot load checkpoint {path}: {_damage(path, e)}") from e
         if isinstance(state, dict) and state.get("kind") == POLICY_KIND:
             return config_from_dict(state["config"]), state["bob"]
     from asp.game import BOB
