@@ -20,13 +20,15 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/activate
 install: $(VENV)/.installed
 
 DEMO_DIR := runs/demo
+SHIPPED_BOB := docs/results/cpu-2026-12-16/bob.pt
 
 demo: install
 	rm -rf $(DEMO_DIR)
 	$(BIN)/asp train --backend mujoco --preset smoke --run-dir $(DEMO_DIR)
 	$(BIN)/asp report $(DEMO_DIR)
 	$(BIN)/asp render --checkpoint $(DEMO_DIR) --holdout push-1 --out $(DEMO_DIR)/push-1.gif
-	@echo "demo done: plots in $(DEMO_DIR)/report/, video $(DEMO_DIR)/push-1.gif, TensorBoard: $(BIN)/tensorboard --logdir $(DEMO_DIR)/tb"
+	$(BIN)/asp render --checkpoint $(SHIPPED_BOB) --holdout push-1 --out $(DEMO_DIR)/shipped-bob-push-1.gif
+	@echo "demo done: plots in $(DEMO_DIR)/report/, videos $(DEMO_DIR)/push-1.gif (this run) and $(DEMO_DIR)/shipped-bob-push-1.gif (docs/results), TensorBoard: $(BIN)/tensorboard --logdir $(DEMO_DIR)/tb"
 
 test: install
 	$(BIN)/ruff check asp tests
