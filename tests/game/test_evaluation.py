@@ -105,6 +105,7 @@ def test_evaluate_runs_exactly_the_episodes_asked_for() -> None:
 
     out = evaluate(sim, quick("push-1", 2), idle, episodes=3)
     assert out["episodes"] == 3 and out["goals"] == 3 and out["success_rate"] == 0
+    assert out["first_goals"] == 3 and out["later_goals"] == 0 and out["first_success_rate"] == 0
     assert out["steps"] == 4, "env 0 plays two episodes of 2 steps, env 1 one"
     assert sum(int(s.sum()) for s in starts) == 3 and starts[0].all()
 
@@ -119,6 +120,8 @@ def test_evaluate_scores_a_perfect_bob() -> None:
 
     out = evaluate(sim, quick("pick-and-place-2", 5), perfect, episodes=2)
     assert out["success_rate"] == 1 and out["goals"] == 10 and out["successes_per_episode"] == 5
+    assert (out["first_goals"], out["later_goals"]) == (2, 8), "each episode's first goal is counted apart"
+    assert out["first_success_rate"] == out["later_success_rate"] == 1
     assert out["steps"] == 5
 
 

@@ -136,3 +136,21 @@ def test_truncate_of_a_healthy_file_warns_nothing(tmp_path: Path, recwarn: pytes
 def test_resume_option_lists_name_real_fields() -> None:
     names = {f.name for f in dataclasses.fields(TrainConfig)}
     assert set(checkpoint.RESUME_OPTIONS + checkpoint.RESUME_FROM_CLI + checkpoint.RESUME_IGNORED) <= names
+
+
+def test_exported_bob_is_small_and_loads_the_same_weights(tmp_path: Path) -> None:
+    from asp.learn.evaluate import load_bob
+    from asp.learn.trainer import Trainer, _save
+    from tests.learn.test_trainer import tiny_config
+
+    trainer = Trainer(tiny_config())
+    _save(trainer, tmp_path)
+    out = checkpoint.export_bob(tmp_path / "checkpoint.pt", tmp_path / "bob.pt")
+    assert out.stat().st_size < (tmp_path / "checkpoint.pt").stat().st_size / 2
+    for source in (tmp_path, out):
+        bob = load_bob(str(source), torch.device("cpu"))
+        for name, value in trainer.agents[1].state_dict().items():
+            assert torch.equal(bob.state_dict()[name], value), f"{source}: {name} differs"
+    (tmp_path / "broken.pt").write_bytes(b"\x80garbage")
+    with pytest.raises(ValueError, match="cannot load checkpoint .*broken.pt"):
+        load_bob(str(tmp_path / "broken.pt"), torch.device("cpu"))

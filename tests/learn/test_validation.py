@@ -101,10 +101,13 @@ def test_eval_options(tmp_path: Path) -> None:
     ckpt = tmp_path / "checkpoint.pt"
     ckpt.write_bytes(b"not loaded by validation")
     validate_eval_config(EvalConfig(checkpoint=str(tmp_path)))
-    bad = EvalConfig(checkpoint=str(ckpt), holdout="juggle", episodes=0, num_envs=0, backend="physx", seed=-2)
+    bad = EvalConfig(checkpoint=str(ckpt), holdout="juggle", episodes=0, num_envs=0, backend="physx", seed=-2,
+                     modes=("argmax", "greedy"))
     with pytest.raises(ValueError) as e:
         validate_eval_config(bad)
-    assert all(f in str(e.value) for f in ("--holdout", "--episodes", "--num-envs", "--backend", "--seed"))
+    assert all(f in str(e.value) for f in ("--holdout", "--episodes", "--num-envs", "--backend", "--seed", "--modes"))
+    with pytest.raises(ValueError, match="--modes"):
+        validate_eval_config(EvalConfig(checkpoint=str(ckpt), modes=()))
     validate_eval_config(EvalConfig(checkpoint=str(ckpt), holdout="juggle", all=True))
 
 
