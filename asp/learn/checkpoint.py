@@ -40,6 +40,12 @@ def _damage(path: Path, error: Exception) -> str:
 
 def load_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict[str, Any]:
     """Read a checkpoint (a file or a run directory's) onto `device`; a missing, damaged or foreign file is a ValueError naming it."""
+    path, state = _read(path, device)
+    return _training_state(path, state)
+
+
+def _read(path: Path, device: torch.device | str) -> tuple[Path, dict[str, Any]]:
+    """The file behind `path` (a run directory's checkpoint.pt) and the dict it holds, or a ValueError naming it."""
     path = Path(path)
     if path.is_dir():
         path = path / CHECKPOINT
@@ -53,6 +59,11 @@ def load_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict[str,
         raise ValueError(f"cannot load checkpoint {path}: {_damage(path, e)}") from e
     if not isinstance(state, dict):
         raise ValueError(f"{path} is not an asp training checkpoint (it holds a {type(state).__name__}, not a dict)")
+    return path, state
+
+
+def _training_state(path: Path, state: dict[str, Any]) -> dict[str, Any]:
+    """`state` if it holds everything a training checkpoint must, else a ValueError naming what it lacks."""
     missing = [k for k in REQUIRED if k not in state]
     if missing:
         raise ValueError(f"{path} is not an asp training checkpoint (it lacks {', '.join(missing)})")
@@ -139,21 +150,16 @@ def export_bob(checkpoint: Path, out: Path) -> Path:
               "update_count": state["update_count"], "env_steps": state["env_steps"]}
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(policy, out)
+    save_checkpoint(out, policy)
     return out
 
 
 def load_bob_state(path: Path, device: torch.device | str = "cpu") -> tuple[TrainConfig, dict[str, Any]]:
     """The run's config and Bob's weights from an exported policy file or a training checkpoint (file or run dir)."""
-    path = Path(path)
-    if path.is_file():
-        try:
-            state = torch.load(path, map_location=device, weights_only=False)
-        except Exception as e:
-            raise ValueError(f"cannot load checkpoint {path}: {_damage(path, e)}") from e
-        if isinstance(state, dict) and state.get("kind") == POLICY_KIND:
-            return config_from_dict(state["config"]), state["bob"]
+    path, state = _read(path, device)
+    if state.get("kind") == POLICY_KIND:
+        return config_from_dict(state["config"]), state["bob"]
     from asp.game import BOB
 
-    state = load_checkpoint(path, device)
+    state = _training_state(path, state)
     return config_from_dict(state["config"]), state["ppo"][BOB]["agent"]
