@@ -271,7 +271,7 @@ def _train_config(cfg: BenchConfig, num_envs: int) -> object:
 
 def _wrap_trainer(clock: PhaseClock, trainer: object) -> None:
     """Every phase's entry points on this trainer, its backend, game, networks and buffers."""
-    for name in ("get_state", "set_state", "contacts", "tcp_pose", "faults"):
+    for name in ("get_state", "set_state", "set_state_where", "contacts", "tcp_pose", "faults", "fault_kinds"):
         clock.wrap(trainer.sim, name, "state_io")
     clock.wrap(trainer.sim, "step", "physics")
     clock.wrap(trainer.game, "step", "game")

@@ -360,7 +360,8 @@ class FaultLog:
 
     def any(self) -> torch.Tensor:
         """bool (N,) torch: the worlds with a fault of any kind."""
-        return self._tensor(any_of(self.flags.values()))
+        x = any_of(self.flags.values())  # a new array: there are always several kinds
+        return torch.from_numpy(x) if isinstance(x, np.ndarray) else x
 
     def kinds(self) -> dict[str, torch.Tensor]:
         """Per kind, a bool (N,) torch copy."""

@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import torch
 
-from asp.backends.base import ENGINE_FIELDS, STATE_FAULTS, Backend, SimState, unsimulable
+from asp.backends.base import Backend, SimState
 from asp.game.goals import GoalConfig, all_at_goal, objects_at_goal, validate_goal
 from asp.game.observations import Obs
 from asp.game.rewards import (
@@ -244,7 +244,7 @@ class SelfPlayGame:
         where_rows(self.alice_state, goal_set, state)
         where_rows(self.bob_state, bob_end, state)
         self._count(alice_end, goal_set, skipped, bob_end, success, episode_end, faulted, alice_reward, ready)
-        self._count_faults(faulted, state)
+        self._count_faults()
         self._change_turns(to_bob, to_alice, alice_again, episode_end)
 
         return StepInfo(
@@ -290,7 +290,7 @@ class SelfPlayGame:
         """Swap the next role's snapshot into each env whose turn changed, in one state write."""
         s0 = self.initial.take(new_episode)
         rows = select_rows(to_bob, self.bob_state, select_rows(to_alice, self.alice_state, s0))
-        self._write_worlds(rows, to_bob | to_alice | new_episode)
+        self.sim.set_state_where(rows, to_bob | to_alice | new_episode)
         self.fresh = self.fresh | new_episode
         self._fresh_pending = True
         self.goals_set = torch.where(new_episode, 0, self.goals_set)
@@ -309,17 +309,6 @@ class SelfPlayGame:
         self.prev_at_goal = torch.where(to_bob.unsqueeze(-1), at_start, self.prev_at_goal)
         self.bob_return = torch.where(to_bob, 0.0, self.bob_return)
 
-    def _write_worlds(self, rows: SimState, mask: torch.Tensor) -> None:
-        """Write rows (a full batch) into the worlds where mask: the backend's masked write when it has one,
-        else set_state on the mask's indices (that index is this step's one device read)."""
-        masked = getattr(self.sim, "set_state_where", None)
-        if masked is not None:
-            masked(rows, mask)
-            return
-        ids = mask.nonzero().squeeze(-1)
-        if ids.numel():
-            self.sim.set_state(rows.index(ids), ids)
-
     # -- metrics --------------------------------------------------------------------------
 
     def _count(self, alice_end: torch.Tensor, goal_set: torch.Tensor, skipped: torch.Tensor,
@@ -335,20 +324,9 @@ class SelfPlayGame:
             torch.where(bob_end, self.bob_return.to(f), zero).sum(), (self.turn_step * bob_end).sum(),
         ]).to(f)
 
-    def fault_kinds(self, faulted: torch.Tensor, state: SimState) -> dict[str, torch.Tensor]:
-        """(N,) bool per kind for the faulted worlds: the backend's own kinds where it reports them
-        (fault_kinds()), else what the state shows (STATE_FAULTS) and 'engine' for the rest (a MuJoCo
-        warning, a contact or constraint buffer overflow)."""
-        report = getattr(self.sim, "fault_kinds", None)
-        if report is not None:
-            return {k: v.to(self.device) & faulted for k, v in report().items()}
-        bad = unsimulable({f: getattr(state, f) for f in ENGINE_FIELDS})
-        kinds = {k: torch.stack([bad[f] for f in names]).any(0) & faulted for k, names in STATE_FAULTS.items()}
-        kinds["engine"] = faulted & ~torch.stack(list(kinds.values())).any(0)
-        return kinds
-
-    def _count_faults(self, faulted: torch.Tensor, state: SimState) -> None:
-        for kind, hit in self.fault_kinds(faulted, state).items():
+    def _count_faults(self) -> None:
+        """Each kind the backend reports (every kind lies within faults())."""
+        for kind, hit in self.sim.fault_kinds().items():
             if kind not in self._fault_counts:
                 self._fault_counts[kind] = torch.zeros((), dtype=torch.float64, device=self.device)
             self._fault_counts[kind] += hit.sum()

@@ -62,7 +62,8 @@ class RoleBuffer:
 
         def put(buf: Tensor, row: Tensor | float | bool) -> None:
             m = mask.view(-1, *([1] * (buf.dim() - 2)))
-            buf[p, ids] = torch.where(m, torch.as_tensor(row, dtype=buf.dtype, device=buf.device), buf[p, ids])
+            value = row.to(buf.dtype) if torch.is_tensor(row) else row  # a Python scalar: no host-to-device copy
+            buf[p, ids] = torch.where(m, value, buf[p, ids])
 
         for key, buf in self.obs.items():
             put(buf, obs[key])

@@ -134,7 +134,7 @@ def resume_config(saved: TrainConfig, cli: TrainConfig, run_dir: Path) -> TrainC
         raise ValueError(f"--resume {run_dir}: a resumed run keeps its own options, cannot change "
                          f"{'; '.join(refused)} (a resume may set {', '.join(map(_flag, RESUME_OPTIONS))})")
     applied = {k: v for k, v in given.items() if k in RESUME_OPTIONS}
-    applied.update({k: getattr(cli, k) for k in RESUME_FROM_CLI if hasattr(cli, k)})
+    applied.update({k: getattr(cli, k) for k in RESUME_FROM_CLI})
     return dataclasses.replace(saved, **applied, resume=str(run_dir), run_dir=str(run_dir))
 
 

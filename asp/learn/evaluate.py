@@ -136,9 +136,11 @@ def run_eval(cfg: EvalConfig) -> dict[str, dict[str, float]]:
     print(f"{'holdout':<20} {'mode':<8} {'success':>8}  99% interval    {'first goals':<22} "
           f"{'later goals':<11} goals episodes")
     for name in names:
+        sim = make_holdout_backend(name, cfg.backend, num_envs=min(cfg.num_envs, cfg.episodes), device=device,
+                                   seed=cfg.seed)
         for mode in cfg.modes:
-            r = evaluate_holdout(bob, name, cfg.backend, min(cfg.num_envs, cfg.episodes), cfg.episodes, device,
-                                 cfg.seed, EVAL_MODES[mode])
+            r = evaluate_holdout(bob, name, cfg.backend, sim.num_envs, cfg.episodes, device, cfg.seed,
+                                 EVAL_MODES[mode], sim=sim)
             results[f"{name}/{mode}"] = r
             print(f"{name:<20} {mode:<8} {r['success_rate']:>8.3f}  [{r['ci99_low']:.3f}, {r['ci99_high']:.3f}]  "
                   f"{r['first_success_rate']:.3f} [{r['first_ci99_low']:.3f}, {r['first_ci99_high']:.3f}]  "

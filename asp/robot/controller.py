@@ -61,6 +61,7 @@ class TCPController:
         self.rot_high = torch.tensor([c.yaw_limit, c.pitch_limit], device=self.device)
         self.rot_low = -self.rot_high
         self.max_joint_step = torch.tensor(spec.arm.max_joint_speed, device=self.device) * spec.timing.control_dt
+        self.min_joint_step = -self.max_joint_step
 
     def home(self, n: int) -> ControlTargets:
         """Targets of the home pose: TCP over the placement area, pointing down, gripper open."""
@@ -86,9 +87,8 @@ class TCPController:
         rot = torch.addcmul(prev.tcp_target_rot, action[:, 3:5], self.rot_step)
         rot = rot.clamp(self.rot_low, self.rot_high)
         grip = torch.add(prev.gripper_target, action[:, 5], alpha=self.grip_step).clamp(0.0, self.travel)
-        q = self.ik.yaw_pitch(pos, rot, prev.arm_target).to(self.device)
+        q = self.ik.yaw_pitch(pos, rot, prev.arm_target)
         # The joint targets move at most at the arm's rated speed: where the IK solution jumps (another
         # branch, a wrap, an out-of-reach target) the arm would otherwise whip and fling what it holds.
-        prev_q = prev.arm_target.to(q.dtype)
-        q = prev_q + (q - prev_q).clamp(-self.max_joint_step.to(q.dtype), self.max_joint_step.to(q.dtype))
+        q = prev.arm_target + (q - prev.arm_target).clamp(self.min_joint_step, self.max_joint_step)
         return ControlTargets(pos, rot, grip, q)

@@ -127,14 +127,6 @@ def test_collect_steps_never_read_the_device(lettered: bool) -> None:
     assert calls == [], "\n".join(calls)
 
 
-def test_without_a_masked_write_the_turn_changes_index_once_a_step() -> None:
-    with pytest.MonkeyPatch.context() as mp:
-        trainer = _helped_trainer(mp)
-        mp.setattr(trainer.sim, "set_state_where", None, raising=False)  # a backend without the masked write
-        calls = _collect(trainer, rollouts=1)
-    assert len(calls) == trainer.cfg.rollout_steps and {c.split()[0].split(":")[0] for c in calls} == {"game.py"}, calls
-
-
 def _cuda_trainer(mp: pytest.MonkeyPatch) -> Trainer:
     if not torch.cuda.is_available():
         pytest.skip("no CUDA device: the CPU counter above stands in")

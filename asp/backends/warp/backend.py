@@ -199,13 +199,14 @@ class WarpBackend(BackendBase):
             "obj_quat": obj_q[..., 3:7],
             "obj_linvel": obj_v[..., :3],
             "obj_angvel": obj_v[..., 3:6],
-            "pid_integral": self.pid_integral.clone(),
+            "pid_integral": self.pid_integral,
         }
 
     def get_state(self) -> SimState:
         """A float32 snapshot of every world, taken on the device."""
         s = self._engine_fields()
         s["obj_angvel"] = quat_rotate(s["obj_quat"], s["obj_angvel"])
+        s["pid_integral"] = s["pid_integral"].clone()  # contiguous() would hand back the live buffer
         return SimState(**{k: v.contiguous() for k, v in s.items()}, **self.controller_state(torch.float32))
 
     def _write(self, state: SimState, ids: torch.Tensor) -> None:
