@@ -1,15 +1,24 @@
 #!/usr/bin/env bash
-# One device call for issues 10 and 11: bench/gpu_session.sh LIMIT_S (BENCH_S: seconds for the self-play bench first;
-# SOLO=1: the ABC run alone)
+# One device call for issues 10 and 11: bench/gpu_session.sh LIMIT_S
+#   TEST_S: seconds for the CUDA-only tests first (0: skip); BENCH_S: seconds for the self-play bench
+#   (0: skip) at BENCH_ENVS worlds; SOLO=1: the ABC run alone; SNAP=old: train from the old snapshot.
 # Trains blocks1 with ABC and without, concurrently on the one GPU (the same budget for both), from the
-# source snapshot .gpu/src/new.tar; if a run dies within its first 150 s it falls back to .gpu/src/old.tar
-# (the last snapshot that ran on a GPU) for the time left. Each run's results land in $OUT/<run>-<snapshot>.
+# source snapshot .gpu/src/$SNAP.tar (a later call on the same machine resumes both runs from /tmp/runs);
+# if a new run dies within its first 150 s it falls back to .gpu/src/old.tar (the last snapshot that
+# ran on a GPU) for the time left. Each run's results land in $OUT/<run>-<snapshot>.
 set -uo pipefail
-LIMIT=$1; T0=$SECONDS
+LIMIT=$1; T0=$SECONDS; SNAP=${SNAP:-new}
 for v in new old; do mkdir -p "/tmp/src_$v" && tar -xf ".gpu/src/$v.tar" -C "/tmp/src_$v"; done
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
-( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site" MUJOCO_GL=disable timeout "${BENCH_S:-100}" python -m asp bench \
-  --selfplay --backend warp --num-objects 1 --num-envs 4096 --steps 32 --updates 3 ) > "$OUT/bench_selfplay.txt" 2>&1
+if [ "${TEST_S:-0}" -gt 0 ]; then
+  ( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site" MUJOCO_GL=disable timeout "$TEST_S" python -m pytest -q -rs \
+    tests/backends/test_warp.py tests/learn/test_no_sync.py -k cuda ) > "$OUT/tests_cuda.txt" 2>&1
+fi
+if [ "${BENCH_S:-100}" -gt 0 ]; then
+  ( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site" MUJOCO_GL=disable timeout "$BENCH_S" python -m asp bench \
+    --selfplay --backend warp --num-objects 1 --num-envs "${BENCH_ENVS:-4096}" --steps 32 --updates 3 ) \
+    > "$OUT/bench_selfplay.txt" 2>&1
+fi
 LIMIT=$((LIMIT - (SECONDS - T0)))
 pair() {  # pair SNAPSHOT LIMIT: start both runs, wait for both
   ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "abc-$1" "$2" ) > "$OUT/abc-$1.txt" 2>&1 &
@@ -19,8 +28,8 @@ pair() {  # pair SNAPSHOT LIMIT: start both runs, wait for both
   local b=$!
   wait $a $b
 }
-pair new "$LIMIT"
-if [ ! -s "$OUT/abc-new/bob.pt" ] && [ $((SECONDS - T0)) -lt 150 ]; then
+pair "$SNAP" "$LIMIT"
+if [ "$SNAP" = new ] && [ ! -s "$OUT/abc-new/bob.pt" ] && [ $((SECONDS - T0)) -lt 150 ]; then
   echo "new snapshot died early; falling back to the old one" | tee "$OUT/fallback.txt"
   pair old $((LIMIT - (SECONDS - T0) - 20))
 fi
