@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import mujoco
 import torch
 
-from asp.backends import make_backend
+from asp.backends import make_backend, resolve_device
 from asp.scene import blocks
 
 
@@ -74,12 +74,6 @@ def commit() -> str:
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
-
-
-def _resolve_device(cfg: BenchConfig) -> str:
-    if cfg.device != "auto":
-        return cfg.device
-    return "cuda" if cfg.backend == "warp" and torch.cuda.is_available() else "cpu"
 
 
 def random_actions(num_envs: int, steps: int, device: torch.device, seed: int = 0) -> torch.Tensor:
@@ -151,7 +145,7 @@ def raw_warp_rate(sim: object, steps: int) -> float:
 
 def bench_steps(cfg: BenchConfig) -> list[dict[str, float | int | str]]:
     """One row per batch size (and thread count): control steps/s, physics steps/s, the engine-alone rate."""
-    device = _resolve_device(cfg)
+    device = resolve_device(cfg.backend, cfg.device)
     spec = blocks(cfg.num_objects)
     threads = [int(x) for x in cfg.threads.split(",") if x] if cfg.backend == "mujoco" else []
     rows = []
@@ -183,7 +177,7 @@ def bench_cameras(cfg: BenchConfig) -> list[dict[str, float | int | str]]:
     cams = tuple(c for c in cfg.cameras.split(",") if c)
     if not cams:
         return []
-    device = _resolve_device(cfg)
+    device = resolve_device(cfg.backend, cfg.device)
     n = cfg.render_envs or max(int(x) for x in cfg.num_envs.split(",") if x)
     rows = []
     for size in [int(x) for x in cfg.image_sizes.split(",") if x]:

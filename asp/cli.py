@@ -22,7 +22,8 @@ def _train(argv: list[str]) -> None:
 def _eval(argv: list[str]) -> None:
     import tyro
 
-    from asp.learn.evaluate import EvalConfig, run_eval
+    from asp.learn.config import EvalConfig
+    from asp.learn.evaluate import run_eval
 
     run_eval(tyro.cli(EvalConfig, args=argv, prog="asp eval"))
 

@@ -16,7 +16,14 @@ BACKENDS: dict[str, tuple[str, str, str]] = {
     "bullet": ("asp.backends.bullet.backend", "BulletBackend", "pybullet"),
 }
 
-__all__ = ["BACKENDS", "Backend", "Contacts", "SimState", "available_backends", "make_backend"]
+__all__ = ["BACKENDS", "Backend", "Contacts", "SimState", "available_backends", "make_backend", "resolve_device"]
+
+
+def resolve_device(backend: str, device: str) -> str:
+    """'auto' means the GPU for warp when there is one, else the CPU."""
+    if device != "auto":
+        return device
+    return "cuda" if backend == "warp" and torch.cuda.is_available() else "cpu"
 
 
 def available_backends() -> list[str]:

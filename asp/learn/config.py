@@ -104,8 +104,32 @@ def preset(name: str) -> TrainConfig:
     return dataclasses.replace(TrainConfig(), preset=name, **PRESETS[name])
 
 
+@dataclass
+class EvalConfig:
+    """Bob's zero-shot success on holdout tasks, from a training checkpoint."""
+
+    checkpoint: str
+    """checkpoint.pt of a run (or the run directory)"""
+    holdout: str = "push-1"
+    """holdout task name"""
+    all: bool = False
+    """evaluate every holdout instead of one"""
+    episodes: int = 100
+    """episodes per holdout"""
+    backend: str = "mujoco"
+    """physics engine"""
+    num_envs: int = 10
+    """worlds in parallel"""
+    device: str = "auto"
+    """torch device (auto: cuda for warp when present)"""
+    seed: int = 0
+    """seed of the holdout's initial states and goals"""
+    modes: tuple[str, ...] = ("argmax", "sampled")
+    """how Bob picks actions: argmax (each head's most likely bin) and/or sampled (from the policy)"""
+
+
 def parse_train_args(argv: list[str]) -> TrainConfig:
-    """`asp train [--preset NAME] [overrides]`: the preset's values as defaults for tyro's parser."""
+    """`asp train [--preset NAME] [overrides]`: the preset's values as defaults for tyro's parser (train() checks them)."""
     import tyro
 
     name = "custom"
@@ -123,7 +147,4 @@ def parse_train_args(argv: list[str]) -> TrainConfig:
     cfg = tyro.cli(TrainConfig, default=default, args=rest, prog="asp train",
                    description="Train Alice and Bob by asymmetric self-play. --preset {smoke,blocks1,blocks2} "
                                "sets the defaults below.")
-    from asp.learn.validation import validate_train_config  # imports this module: loaded late
-
-    validate_train_config(cfg)
     return cfg

@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
+from asp.backends import resolve_device
 from asp.game import BOB_OBJECT_DIM, ROBOT_DIM, PolicyFn, evaluate, holdout_names, make_holdout_backend
 from asp.game.observations import Obs
-from asp.learn.config import TrainConfig
+from asp.learn.config import EvalConfig, TrainConfig
 from asp.learn.networks import ActorCritic, bins_to_actions
 
 Z_99 = 2.5758293035489004
@@ -89,30 +89,6 @@ class HoldoutEvaluator:
         return row
 
 
-@dataclass
-class EvalConfig:
-    """Bob's zero-shot success on holdout tasks, from a training checkpoint."""
-
-    checkpoint: str
-    """checkpoint.pt of a run (or the run directory)"""
-    holdout: str = "push-1"
-    """holdout task name"""
-    all: bool = False
-    """evaluate every holdout instead of one"""
-    episodes: int = 100
-    """episodes per holdout"""
-    backend: str = "mujoco"
-    """physics engine"""
-    num_envs: int = 10
-    """worlds in parallel"""
-    device: str = "auto"
-    """torch device (auto: cuda for warp when present)"""
-    seed: int = 0
-    """seed of the holdout's initial states and goals"""
-    modes: tuple[str, ...] = ("argmax", "sampled")
-    """how Bob picks actions: argmax (each head's most likely bin) and/or sampled (from the policy)"""
-
-
 def load_bob(checkpoint: str, device: torch.device) -> ActorCritic:
     """Bob's network from a training checkpoint (a file or a run directory) or an exported policy file."""
     from asp.learn.checkpoint import load_bob_state
@@ -125,7 +101,6 @@ def load_bob(checkpoint: str, device: torch.device) -> ActorCritic:
 
 def run_eval(cfg: EvalConfig) -> dict[str, dict[str, float]]:
     """Evaluate and print a table of success rates with 99% intervals (options checked before any work)."""
-    from asp.learn.trainer import resolve_device
     from asp.learn.validation import validate_eval_config
 
     validate_eval_config(cfg)

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from asp.backends import make_backend
+from asp.backends import make_backend, resolve_device
 from asp.game import (
     ALICE,
     BOB,
@@ -47,13 +47,6 @@ from asp.learn.validation import validate_train_config
 from asp.scene import blocks
 
 OBS_KEYS = ("robot", "objects", "obj_mask")
-
-
-def resolve_device(backend: str, device: str) -> str:
-    """'auto' means the GPU for warp when there is one, else the CPU."""
-    if device != "auto":
-        return device
-    return "cuda" if backend == "warp" and torch.cuda.is_available() else "cpu"
 
 
 def _rows(obs: Obs, ids: Tensor) -> Obs:

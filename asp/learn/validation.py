@@ -4,17 +4,13 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import torch
 
 from asp.backends import BACKENDS, available_backends
 from asp.backends.base import ACTION_DIM
-from asp.learn.config import PRESETS, TrainConfig
+from asp.learn.config import PRESETS, EvalConfig, TrainConfig
 from asp.scene import BLOCK_COLOURS
-
-if TYPE_CHECKING:
-    from asp.learn.evaluate import EvalConfig
 
 NUM_BINS = 11
 """bins per action dimension that the action mapping (bins_to_actions) assumes"""

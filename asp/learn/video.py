@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from asp.backends import resolve_device
 from asp.game import HoldoutGame, make_holdout_backend
 from asp.learn.evaluate import bob_policy, load_bob
 
@@ -41,8 +42,6 @@ class RenderConfig:
 def render_video(cfg: RenderConfig) -> Path:
     """Record the episodes and write the video; returns its path."""
     import imageio.v2 as imageio
-
-    from asp.learn.trainer import resolve_device
 
     out = Path(cfg.out)
     if out.suffix not in (".gif", ".mp4"):

@@ -120,13 +120,14 @@ def test_lettered_training_compares_full_rotations() -> None:
 
 def test_presets_and_bad_options() -> None:
     from asp.learn.config import parse_train_args
+    from asp.learn.validation import validate_train_config
 
     assert preset("smoke").num_envs < preset("blocks1").num_envs
     cfg = parse_train_args(["--preset", "smoke", "--num-envs", "3", "--no-abc"])
     assert cfg.num_envs == 3 and not cfg.abc and cfg.preset == "smoke"
     for bad in (["--preset", "nope"], ["--alice-reward", "sometimes"]):
         try:
-            parse_train_args(bad)
+            validate_train_config(parse_train_args(bad))
         except (ValueError, SystemExit):
             continue
         raise AssertionError(f"{bad} was accepted")

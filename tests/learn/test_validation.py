@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from asp.learn.config import PRESETS, TrainConfig, preset
-from asp.learn.evaluate import EvalConfig, run_eval
+from asp.learn.config import PRESETS, EvalConfig, TrainConfig, preset
+from asp.learn.evaluate import run_eval
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
 from asp.learn.validation import train_config_problems, validate_eval_config, validate_train_config
