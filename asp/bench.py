@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import mujoco
 import torch
 
+from asp.actions import bins_to_actions, random_bins
 from asp.backends import make_backend, resolve_device
 from asp.scene import blocks
 
@@ -78,9 +79,7 @@ def _sync(device: torch.device) -> None:
 
 def random_actions(num_envs: int, steps: int, device: torch.device, seed: int = 0) -> torch.Tensor:
     """(steps, N, 6) binned random actions, as a policy's 11-bin heads emit them."""
-    g = torch.Generator().manual_seed(seed)
-    bins = torch.randint(0, 11, (steps, num_envs, 6), generator=g)
-    return (bins.float() / 5.0 - 1.0).to(device)
+    return bins_to_actions(random_bins((steps, num_envs), torch.Generator().manual_seed(seed))).to(device)
 
 
 def time_steps(sim: object, steps: int, device: torch.device) -> float:
@@ -301,14 +300,13 @@ def _phase_row(n: int, run: str, steps: int, totals: dict[str, float]) -> dict[s
 
 def bench_selfplay_one(cfg: BenchConfig, n: int) -> tuple[dict[str, float | int | str], list[dict]]:
     """One batch size: backend alone, game + backend with random players, full training, on one Trainer's worlds."""
-    from asp.learn.networks import bins_to_actions
     from asp.learn.trainer import Trainer
 
     trainer = Trainer(_train_config(cfg, n))
     sim, game, dev = trainer.sim, trainer.game, trainer.device
     backend_s = time_steps(sim, cfg.steps, dev) * cfg.steps
     trainer.start_episodes()
-    bins = torch.randint(0, 11, (cfg.steps + 2, n, 6), generator=torch.Generator().manual_seed(0)).to(dev)
+    bins = random_bins((cfg.steps + 2, n), torch.Generator().manual_seed(0)).to(dev)
     clock = PhaseClock(dev)
     _wrap_trainer(clock, trainer)
 

@@ -13,6 +13,7 @@ import sys
 
 import torch
 
+from asp.actions import bins_to_actions, random_bins
 from asp.backends import make_backend
 from asp.game.goals import GoalConfig, validate_goal
 from asp.scene import blocks
@@ -32,7 +33,7 @@ def run(alpha: float, pos_step: float, seed: int = 0) -> dict[str, float]:
     valid = torch.zeros(NUM_ENVS, dtype=torch.bool)
     for t in range(BOB_STEPS):
         # robogym's smoothing: the applied action is alpha times the last applied one plus (1 - alpha) the policy's.
-        applied = torch.lerp(torch.randint(0, 11, (NUM_ENVS, 6), generator=g).float() / 5 - 1, applied, alpha)
+        applied = torch.lerp(bins_to_actions(random_bins((NUM_ENVS,), g)), applied, alpha)
         sim.step(applied)
         state = sim.get_state()
         tcp, _ = sim.tcp_pose()

@@ -11,6 +11,7 @@ import sys
 
 import torch
 
+from asp.actions import bins_to_actions, random_bins
 from asp.backends import make_backend
 from asp.scene import blocks
 
@@ -29,7 +30,7 @@ def main(mode: str) -> None:
     speeds, errors = [], []
     prev = sim.get_state().arm_target.clone()
     for _ in range(STEPS):
-        sim.step(torch.randint(0, 11, (NUM_ENVS, 6), generator=g).float() / 5 - 1)
+        sim.step(bins_to_actions(random_bins((NUM_ENVS,), g)))
         state = sim.get_state()
         jumps += int(((state.arm_target - prev).abs() > JUMP).any(-1).sum())
         speeds.append(state.arm_qvel.abs().max(-1).values)

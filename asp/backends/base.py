@@ -15,11 +15,11 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import torch
 
+from asp.actions import ACTION_DIM
 from asp.objects import sample_placement
 from asp.robot.controller import ControlTargets, TCPController
 from asp.scene import SceneSpec
 
-ACTION_DIM = 6
 MAX_SPEED = 50.0
 """m/s or rad/s: a world moving faster than this is unstable and reported by faults()"""
 WORLD_EXTENT = 5.0

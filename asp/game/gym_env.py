@@ -19,12 +19,12 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from asp.actions import ACTION_DIM, NUM_BINS, bins_to_actions
 from asp.backends import make_backend
 from asp.game.evaluation import HoldoutGame
 from asp.game.holdouts import Holdout, holdout_names, load_holdout
 from asp.game.observations import BOB_OBJECT_DIM, ROBOT_DIM, Obs
 
-NUM_BINS = 11
 OBS_LIMIT = 100.0
 TASKS: dict[str, tuple[str, int]] = {
     "BlockPush": ("push", 1),
@@ -38,12 +38,12 @@ TASKS: dict[str, tuple[str, int]] = {
 def bins_to_action(bins: np.ndarray) -> torch.Tensor:
     """float32 protocol actions of bin indices (..., 6): bin b -> -1 + 2 b / (NUM_BINS - 1); other values are refused."""
     b = np.asarray(bins)
-    if b.shape[-1:] != (6,):
-        raise ValueError(f"action must hold 6 bin indices per world, got shape {b.shape}")
+    if b.shape[-1:] != (ACTION_DIM,):
+        raise ValueError(f"action must hold {ACTION_DIM} bin indices per world, got shape {b.shape}")
     if not (np.issubdtype(b.dtype, np.integer) or np.issubdtype(b.dtype, np.floating)) or not np.isfinite(b).all() \
             or (b != np.round(b)).any() or (b < 0).any() or (b >= NUM_BINS).any():
         raise ValueError(f"action must be integer bins in 0..{NUM_BINS - 1}, got {np.array2string(b, threshold=24)}")
-    return torch.from_numpy(b.astype(np.float32) * (2.0 / (NUM_BINS - 1)) - 1.0)
+    return bins_to_actions(torch.from_numpy(b.astype(np.int64)))
 
 
 def observation_space(holdout: Holdout, cameras: tuple[str, ...], image_size: tuple[int, int]) -> spaces.Dict:
@@ -147,7 +147,7 @@ class BlockEnv(gym.Env):
         self.game = HoldoutGame(self.sim, self.holdout, cameras=tuple(cameras), auto_reset=False)
         self.render_mode = render_mode
         self.observation_space = observation_space(self.holdout, tuple(cameras), image_size)
-        self.action_space = spaces.MultiDiscrete(np.full(6, NUM_BINS))
+        self.action_space = spaces.MultiDiscrete(np.full(ACTION_DIM, NUM_BINS))
 
     def _obs(self) -> dict[str, np.ndarray]:
         return {k: v[0] for k, v in to_numpy(self.game.observe().bob).items()}
@@ -208,7 +208,7 @@ class BlockVectorEnv(VectorEnv):
         self.render_mode = render_mode
         self.single_observation_space = observation_space(self.holdout, tuple(cameras), image_size)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
-        self.single_action_space = spaces.MultiDiscrete(np.full(6, NUM_BINS))
+        self.single_action_space = spaces.MultiDiscrete(np.full(ACTION_DIM, NUM_BINS))
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._needs_reset = torch.zeros(num_envs, dtype=torch.bool, device=self.game.device)
 

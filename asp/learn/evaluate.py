@@ -7,11 +7,12 @@ from pathlib import Path
 
 import torch
 
+from asp.actions import bins_to_actions
 from asp.backends import resolve_device
 from asp.game import BOB_OBJECT_DIM, ROBOT_DIM, PolicyFn, evaluate, holdout_names, make_holdout_backend
 from asp.game.observations import Obs
 from asp.learn.config import EvalConfig, TrainConfig
-from asp.learn.networks import ActorCritic, bins_to_actions
+from asp.learn.networks import ActorCritic
 
 Z_99 = 2.5758293035489004
 

@@ -23,6 +23,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
+from asp.actions import ACTION_DIM, NUM_BINS
 from asp.learn.normalizer import Reduce, RunningNorm
 
 Obs = dict[str, Tensor]
@@ -33,17 +34,6 @@ LSTMState = tuple[Tensor, Tensor]
 
 Demos = tuple[Obs, Tensor, Tensor, Tensor]
 """Demonstrations for ABC: obs (L, M, ...), starts (L, M), actions (L, M, D), mask (L, M)."""
-
-
-def bins_to_actions(bins: Tensor, num_bins: int = 11) -> Tensor:
-    """Map bin indices to the protocol's continuous actions: bin i -> -1 + 2 i / (num_bins - 1)."""
-    return bins.to(torch.float32) * (2.0 / (num_bins - 1)) - 1.0
-
-
-def actions_to_bins(actions: Tensor, num_bins: int = 11) -> Tensor:
-    """Map continuous actions in [-1, 1] to the nearest bin index (long); outside values clamp."""
-    idx = torch.round((actions.to(torch.float32) + 1.0) * ((num_bins - 1) / 2.0))
-    return idx.clamp(0, num_bins - 1).to(torch.long)
 
 
 class MultiCategorical:
@@ -95,9 +85,9 @@ class NetworkConfig:
     """number of layers of that MLP"""
     lstm_size: int = 256
     """hidden units of the single-layer LSTM memory"""
-    num_bins: int = 11
+    num_bins: int = NUM_BINS
     """bins per action dimension (the paper's 11)"""
-    action_dims: int = 6
+    action_dims: int = ACTION_DIM
     """action dimensions (TCP x, y, z, wrist yaw, pitch, gripper)"""
 
 

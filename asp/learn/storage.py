@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from asp.actions import ACTION_DIM
 from asp.learn.losses import gae
 from asp.learn.networks import AgentState, Obs
 
@@ -69,7 +70,7 @@ class RolloutStorage:
     """One role's rollout: T steps of N envs, filled by ``add`` step by step."""
 
     def __init__(self, num_steps: int, num_envs: int, robot_dim: int, num_objects: int,
-                 object_dim: int, action_dims: int = 6,
+                 object_dim: int, action_dims: int = ACTION_DIM,
                  device: torch.device | str = "cpu") -> None:
         """Allocate buffers for a (num_steps, num_envs) rollout of the given observation dims."""
         self.num_steps = num_steps

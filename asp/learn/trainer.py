@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from asp.actions import bins_to_actions
 from asp.backends import make_backend, resolve_device
 from asp.game import (
     ALICE,
@@ -39,7 +40,7 @@ from asp.learn.config import TrainConfig
 from asp.learn.distributed import Context, probe, processes
 from asp.learn.evaluate import HoldoutEvaluator
 from asp.learn.logger import QuietLogger, RunLogger, truncate_metrics
-from asp.learn.networks import ActorCritic, AgentState, bins_to_actions
+from asp.learn.networks import ActorCritic, AgentState
 from asp.learn.ppo import PPO
 from asp.learn.rundir import atomic_write_text, claim_run_dir_on_main
 from asp.learn.storage import DemoStorage

@@ -7,13 +7,10 @@ from pathlib import Path
 
 import torch
 
+from asp.actions import ACTION_DIM, NUM_BINS
 from asp.backends import BACKENDS, available_backends
-from asp.backends.base import ACTION_DIM
 from asp.learn.config import PRESETS, EvalConfig, TrainConfig
 from asp.scene import BLOCK_COLOURS
-
-NUM_BINS = 11
-"""bins per action dimension that the action mapping (bins_to_actions) assumes"""
 
 
 class _Problems(list[str]):

@@ -13,13 +13,14 @@ import math
 
 import torch
 
+from asp.actions import bins_to_actions
 from asp.backends import make_backend
 from asp.game.goals import GoalConfig, all_at_goal, objects_at_goal
 from asp.game.observations import BOB_OBJECT_DIM, ROBOT_DIM, Obs
 from asp.game.rewards import bob_object_reward, bob_success_reward
 from asp.game.world import World
 from asp.learn.buffer import RoleBuffer
-from asp.learn.networks import ActorCritic, NetworkConfig, bins_to_actions
+from asp.learn.networks import ActorCritic, NetworkConfig
 from asp.learn.ppo import PPO, PPOConfig
 from asp.robot.ik import home_qpos
 from asp.scene import blocks

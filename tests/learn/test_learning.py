@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import torch
 
+from asp.actions import bins_to_actions
 from asp.learn.buffer import RoleBuffer
-from asp.learn.networks import ActorCritic, NetworkConfig, bins_to_actions
+from asp.learn.networks import ActorCritic, NetworkConfig
 from asp.learn.ppo import PPO, PPOConfig
 from asp.learn.storage import DemoStorage
 

@@ -5,14 +5,13 @@ from __future__ import annotations
 import pytest
 import torch
 
+from asp.actions import actions_to_bins, bins_to_actions
 from asp.learn.networks import (
     ActorCritic,
     MultiCategorical,
     NetworkConfig,
     ObjectEncoder,
     PolicyNet,
-    actions_to_bins,
-    bins_to_actions,
     run_lstm,
 )
 

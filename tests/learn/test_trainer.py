@@ -13,10 +13,11 @@ from pathlib import Path
 
 import torch
 
+from asp.actions import bins_to_actions
 from asp.game import ALICE, OBJECT_DIM
 from asp.learn.checkpoint import load_checkpoint, save_checkpoint
 from asp.learn.config import TrainConfig, preset
-from asp.learn.networks import NetworkConfig, bins_to_actions
+from asp.learn.networks import NetworkConfig
 from asp.learn.trainer import Trainer
 from tests.game.helpers import SPOTS, place
 
