@@ -182,8 +182,29 @@ class CameraSpec:
 
 
 @dataclass(frozen=True)
+class MeshSpec:
+    """A mesh object's geometry in its body frame (origin at the centre of mass, principal axes).
+
+    Arrays are read-only; two MeshSpecs are equal when their `key` (a content hash) is.
+    """
+
+    key: str
+    vertices: np.ndarray = field(compare=False, repr=False)
+    """float64 (V, 3): the visual mesh"""
+    faces: np.ndarray = field(compare=False, repr=False)
+    """int32 (F, 3)"""
+    parts: tuple[np.ndarray, ...] = field(compare=False, repr=False)
+    """float64 (P_i, 3) vertices of each convex collision part"""
+    part_faces: tuple[np.ndarray, ...] = field(compare=False, repr=False)
+    """int32 faces of each part's hull"""
+    inertia: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """principal moments of inertia (kg m^2) about the body axes"""
+
+
+@dataclass(frozen=True)
 class ObjectSpec:
-    """One rigid object: a box for now (meshes come with `asp.objects`)."""
+    """One rigid object: a box of `half_size`, or a mesh (then `half_size` bounds it about its centre of
+    mass in x and y, and its z is the centre's height above the table when the object rests upright)."""
 
     name: str
     half_size: tuple[float, float, float]
@@ -191,6 +212,9 @@ class ObjectSpec:
     mass: float
     friction: float = 1.0
     lettered: bool = False
+    mesh: MeshSpec | None = None
+    symmetry: str = "none"
+    """'none' (goals compare the full rotation) or 'axial' (alike turned about the body z axis)"""
 
     @property
     def radius(self) -> float:
@@ -282,5 +306,51 @@ def blocks(
             lettered=lettered,
         )
         for i in range(num_objects)
+    )
+    return SceneSpec(objects=objs, image_size=image_size, timing=timing or TimingSpec())
+
+
+MESH_SOURCES = ("random", "named", "built")
+
+
+def meshes(
+    num_objects: int = 1,
+    *,
+    source: str | tuple[str, ...] = "random",
+    seed: int = 0,
+    convex: str = "auto",
+    size: float | None = None,
+    density: float | None = None,
+    friction: float = 1.0,
+    image_size: tuple[int, int] = (64, 64),
+    timing: TimingSpec | None = None,
+) -> SceneSpec:
+    """A scene of 1..10 mesh objects, every one scaled to fit the gripper, mass from its volume.
+
+    source: 'random' (pybullet_data's random objects, the ShapeNet stand-in, drawn by seed), 'named'
+    (its mug, duck, torus, ... in turn), 'built' (trimesh-built plate, cup, fork, ... in turn), or a
+    tuple of object names (see asp.meshes); convex: 'coacd', 'hull' or 'auto' (see asp.meshes.mesh_object).
+    """
+    from asp import meshes as m
+
+    if not 1 <= num_objects <= 10:
+        raise ValueError(f"num_objects must be in 1..10, got {num_objects}")
+    if isinstance(source, tuple):
+        if len(source) != num_objects:
+            raise ValueError(f"source names {len(source)} objects, num_objects is {num_objects}")
+        names = list(source)
+    elif source == "random":
+        names = m.random_names(num_objects, seed)
+    elif source == "named":
+        names = [list(m.NAMED)[i % len(m.NAMED)] for i in range(num_objects)]
+    elif source == "built":
+        built = ["plate", "cup", "fork", "spoon", "domino", "peg", "ring0"]
+        names = [built[i % len(built)] for i in range(num_objects)]
+    else:
+        raise ValueError(f"source must be one of {MESH_SOURCES} or a tuple of names, got {source!r}")
+    objs = tuple(
+        m.mesh_object(name, rgba=m.PALETTE[i % len(m.PALETTE)], size=size, density=density or m.DENSITY,
+                      friction=friction, convex=convex, label=f"{name.replace('/', '')}_{i}")
+        for i, name in enumerate(names)
     )
     return SceneSpec(objects=objs, image_size=image_size, timing=timing or TimingSpec())

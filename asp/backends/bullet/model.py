@@ -245,6 +245,10 @@ def _face_marks(obj: ObjectSpec) -> list[Part]:
 
 def object_shapes(cid: int, obj: ObjectSpec) -> tuple[int, int]:
     """Collision and visual shapes of an object, made once per client and shared by its respawns."""
+    if obj.mesh is not None:
+        from asp.backends.bullet.meshes import mesh_shapes
+
+        return mesh_shapes(cid, obj)
     col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=list(obj.half_size), physicsClientId=cid)
     parts = [Part(pb.GEOM_BOX, obj.half_size, obj.mass, rgba=obj.rgba)]
     if obj.lettered:
@@ -254,13 +258,15 @@ def object_shapes(cid: int, obj: ObjectSpec) -> tuple[int, int]:
 
 
 def spawn_object(cid: int, obj: ObjectSpec, shapes: tuple[int, int], z: float) -> int:
-    """A new free box body with the object's size, mass and friction."""
+    """A new free body (a box, or a mesh's compound) with the object's size, mass, friction and inertia."""
     body = pb.createMultiBody(obj.mass, shapes[0], shapes[1], basePosition=[0.0, 0.0, z],
                               useMaximalCoordinates=True, physicsClientId=cid)
     pb.changeDynamics(body, -1, lateralFriction=obj.friction, spinningFriction=SPINNING_FRICTION,
                       rollingFriction=0.0, linearDamping=0.0, angularDamping=0.0, restitution=0.0,
                       activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=cid)
     pb.setCollisionFilterGroupMask(body, -1, OBJECT, MASKS[OBJECT], physicsClientId=cid)
+    if obj.mesh is not None:
+        pb.changeDynamics(body, -1, mass=obj.mass, localInertiaDiagonal=list(obj.mesh.inertia), physicsClientId=cid)
     return body
 
 

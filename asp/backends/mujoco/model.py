@@ -51,6 +51,48 @@ def _add_face_marks(body: mujoco.MjsBody, obj: ObjectSpec) -> None:
                       density=0.0, group=1)
 
 
+def _add_mesh_object(s: mujoco.MjSpec, body: mujoco.MjsBody, obj: ObjectSpec, i: int) -> None:
+    """A mesh object: its convex parts as colliding mesh geoms (hidden group 3; the first named obj{i}),
+    its visual mesh in group 0, and the spec's mass and principal inertia at the body origin."""
+    mesh = obj.mesh
+    assert mesh is not None
+    body.explicitinertial = True
+    body.mass = obj.mass
+    body.ipos = [0.0, 0.0, 0.0]
+    body.iquat = [1.0, 0.0, 0.0, 0.0]
+    body.inertia = list(mesh.inertia)
+    for j, (verts, faces) in enumerate(zip(mesh.parts, mesh.part_faces, strict=True)):
+        name = f"obj{i}" if j == 0 else f"obj{i}_part{j}"
+        m = s.add_mesh(name=f"{name}_hull", uservert=verts.ravel().tolist(), userface=faces.ravel().tolist())
+        m.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_CONVEX
+        body.add_geom(
+            name=name, type=GEOM.mjGEOM_MESH, meshname=f"{name}_hull", rgba=obj.rgba, density=0.0,
+            friction=[obj.friction, 0.005, 0.0001], group=3,
+            contype=OBJECT, conaffinity=TABLE | OBJECT | ARM | GRIPPER, condim=4,
+            solref=[0.004, 1.0], solimp=[0.95, 0.99, 0.001, 0.5, 2.0],
+        )
+    vis = s.add_mesh(name=f"obj{i}_visual", uservert=mesh.vertices.ravel().tolist(),
+                     userface=mesh.faces.ravel().tolist())
+    vis.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
+    body.add_geom(name=f"obj{i}_visual", type=GEOM.mjGEOM_MESH, meshname=f"obj{i}_visual", rgba=obj.rgba,
+                  contype=0, conaffinity=0, density=0.0, group=0)
+
+
+def object_geoms(m: mujoco.MjModel, num_objects: int) -> np.ndarray:
+    """The colliding geoms of each object: (K,) for one geom an object, else (P, K) with column k
+    object k's geoms (padded by repeating its first), so `owner[ids] = arange(K)` maps every geom."""
+    cols = []
+    for i in range(num_objects):
+        body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"obj{i}")
+        ids = [g for g in range(m.body_geomadr[body], m.body_geomadr[body] + m.body_geomnum[body])
+               if m.geom_contype[g] or m.geom_conaffinity[g]]
+        cols.append(ids)
+    p = max(len(c) for c in cols)
+    if p == 1:
+        return np.array([c[0] for c in cols])
+    return np.array([[c[min(r, len(c) - 1)] for c in cols] for r in range(p)])
+
+
 def build_spec(spec: SceneSpec, native_pid: bool = True) -> mujoco.MjSpec:
     """The MjSpec of a SceneSpec: floor, table, pedestal, arm, gripper, objects, cameras.
 
@@ -91,6 +133,9 @@ def build_spec(spec: SceneSpec, native_pid: bool = True) -> mujoco.MjSpec:
     for i, obj in enumerate(spec.objects):
         body = world.add_body(name=f"obj{i}", pos=[0.0, 0.0, t.height + obj.half_size[2] + 0.01 + 0.1 * i])
         body.add_freejoint(name=f"obj{i}_free")
+        if obj.mesh is not None:
+            _add_mesh_object(s, body, obj, i)
+            continue
         hs = np.array(obj.half_size)
         body.add_geom(
             name=f"obj{i}", type=GEOM.mjGEOM_BOX, size=hs, rgba=obj.rgba,
@@ -201,7 +246,7 @@ class ModelIndex:
     arm_ctrl: np.ndarray
     finger_ctrl: np.ndarray
     finger_act: np.ndarray  # (2,) the pid actuators' integral in act; empty without native_pid
-    obj_geom: np.ndarray  # (K,)
+    obj_geom: np.ndarray  # (K,), or (P, K) for objects of several convex parts (see object_geoms)
     finger_geoms: tuple[np.ndarray, np.ndarray]  # left, right finger + pad geom ids
     table_geom: int
     tcp_site: int
@@ -233,7 +278,7 @@ def model_index(m: mujoco.MjModel, num_objects: int) -> ModelIndex:
         arm_ctrl=np.array([aid(f"servo{i}") for i in range(6)]),
         finger_ctrl=np.array([aid("finger_left"), aid("finger_right")]),
         finger_act=m.actuator_actadr[[aid("finger_left"), aid("finger_right")]][: 2 if m.na else 0].copy(),
-        obj_geom=np.array([gid(f"obj{i}") for i in range(num_objects)]),
+        obj_geom=object_geoms(m, num_objects),
         finger_geoms=(
             np.array([gid("finger_left"), gid("pad_left")]),
             np.array([gid("finger_right"), gid("pad_right")]),
