@@ -62,8 +62,11 @@ class PPOConfig:
 class PPO:
     """Owns one role's ActorCritic and one Adam optimizer over its policy and value parameters."""
 
-    def __init__(self, agent: ActorCritic, config: PPOConfig | None = None) -> None:
-        """Set up the optimizer and the shuffling generator for ``agent``."""
+    def __init__(self, agent: ActorCritic, config: PPOConfig | None = None, model: nn.Module | None = None,
+                 reduce: Reduce | None = None) -> None:
+        """Set up the optimizer and the shuffling generator for ``agent``; ``model`` is what each minibatch's
+        forward goes through (the agent, or its DDP wrapper), ``reduce`` the sum over processes of the
+        normalizer statistics (None: one process)."""
         self.agent = agent
         self.config = config or PPOConfig()
         self.optimizer = torch.optim.Adam(agent.parameters(), lr=self.config.lr,
@@ -71,10 +74,8 @@ class PPO:
         self.generator = torch.Generator()
         self.generator.manual_seed(self.config.seed)
         self.num_updates = 0
-        self.model: nn.Module = agent
-        """what each minibatch's forward goes through: the agent, or its DDP wrapper across processes"""
-        self.reduce: Reduce | None = None
-        """sum over processes for the normalizer statistics (None: a single process)"""
+        self.model = agent if model is None else model
+        self.reduce = reduce
 
     def compute_returns(self, storage: RolloutStorage, last_value: Tensor) -> None:
         """Fill the storage's advantages and returns with this config's gamma and lambda."""
@@ -90,13 +91,15 @@ class PPO:
         return demos.logp
 
     def update(self, storage: RolloutStorage, demos: DemoStorage | None = None,
-               abc_scale: float = 1.0) -> dict[str, float]:
+               abc_scale: float = 1.0, num_minibatches: int | None = None) -> dict[str, float]:
         """Run epochs x minibatches of PPO (plus ABC if demos are given); return mean metrics.
 
         ``abc_scale`` multiplies the ABC term: processes / processes with demos under DDP, whose
         gradient average would otherwise count the processes without demos as zeros.
+        ``num_minibatches`` overrides the config's (a rollout with fewer env columns than minibatches).
         """
         cfg = self.config
+        batches = cfg.num_minibatches if num_minibatches is None else num_minibatches
         start = time.perf_counter()
         if demos is not None and demos.logp is None:
             self.behaviour_logp(demos)
@@ -104,8 +107,8 @@ class PPO:
         steps = 0
         for _ in range(cfg.update_epochs):
             demo_batches = [] if demos is None else \
-                list(demos.minibatches(cfg.num_minibatches, self.generator))
-            for i, mb in enumerate(storage.minibatches(cfg.num_minibatches, self.generator)):
+                list(demos.minibatches(batches, self.generator))
+            for i, mb in enumerate(storage.minibatches(batches, self.generator)):
                 db = demo_batches[i % len(demo_batches)] if demo_batches else None
                 logp, entropy, value, demo_logp = self.model(
                     mb.obs, mb.initial_state, mb.starts, mb.actions, mb.lstm_mask,

@@ -83,10 +83,8 @@ class Trainer:
         self.agents = {ALICE: ActorCritic(ROBOT_DIM, OBJECT_DIM, cfg.network).to(self.device),
                        BOB: ActorCritic(ROBOT_DIM, BOB_OBJECT_DIM, cfg.network).to(self.device)}
         shuffle = cfg.seed + 2 * self.ctx.rank
-        self.ppo = {ALICE: PPO(self.agents[ALICE], dataclasses.replace(cfg.ppo, seed=shuffle)),
-                    BOB: PPO(self.agents[BOB], dataclasses.replace(cfg.ppo, seed=shuffle + 1))}
-        for role, ppo in self.ppo.items():
-            ppo.model, ppo.reduce = self.ctx.wrap(self.agents[role]), self.ctx.reduce
+        self.ppo = {role: PPO(agent, dataclasses.replace(cfg.ppo, seed=shuffle + role), self.ctx.wrap(agent), self.ctx.reduce)
+                    for role, agent in self.agents.items()}
         self.past = {r: copy.deepcopy(a) for r, a in self.agents.items()}
         self.past_pick = {ALICE: -1, BOB: -1}
         self.pool: list[dict[int, dict[str, Tensor]]] = []
@@ -257,11 +255,11 @@ class Trainer:
             columns = self.ctx.min(None if storage is None else storage.num_envs)
             if columns is None:
                 continue
-            ppo.config.num_minibatches = max(1, min(self.cfg.ppo.num_minibatches, columns))
+            batches = max(1, min(self.cfg.ppo.num_minibatches, columns))
             demos = self._demo_storage() if role == BOB else None
             abc_scale = self.ctx.world_size / max(1, self.ctx.count(demos is not None)) if role == BOB else 1.0
-            trained = storage if storage is not None else buf.empty_storage(ppo.config.num_minibatches)
-            metrics = ppo.update(trained, demos, abc_scale)
+            trained = storage if storage is not None else buf.empty_storage(batches)
+            metrics = ppo.update(trained, demos, abc_scale, batches)
             if storage is None:
                 continue
             shift = buf.advance()
