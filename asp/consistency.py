@@ -26,8 +26,7 @@ import numpy as np
 import torch
 
 from asp.backends import available_backends, make_backend
-from asp.backends.base import SimState
-from asp.backends.initial import initial_state
+from asp.backends.base import SimState, initial_state
 from asp.robot import scripted
 from asp.robot.controller import TCPController
 from asp.scene import SceneSpec, blocks

@@ -7,8 +7,7 @@ from dataclasses import fields
 import numpy as np
 import torch
 
-from asp.backends.base import Backend, SimState
-from asp.backends.initial import initial_state
+from asp.backends.base import Backend, SimState, initial_state
 from asp.game.observations import Obs, ObservationBuilder
 from asp.robot.controller import TCPController
 
@@ -33,7 +32,7 @@ def select_rows(mask: torch.Tensor, a: SimState, b: SimState) -> SimState:
 class World:
     """One backend seen by a game: fresh initial states from the game's own seed, and observations.
 
-    Initial states come from the backend-agnostic sampler (`asp.backends.initial`) driven by the
+    Initial states come from the backend-agnostic sampler (`asp.backends.base.initial_state`) driven by the
     game's generator, so one seed gives the same s0 on every engine and a reseed repeats them.
     """
 

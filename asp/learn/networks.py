@@ -24,10 +24,8 @@ import torch
 from torch import Tensor, nn
 
 from asp.actions import ACTION_DIM, NUM_BINS
+from asp.game.observations import Obs
 from asp.learn.normalizer import Reduce, RunningNorm
-
-Obs = dict[str, Tensor]
-"""An observation batch: ``robot`` (..., Dr), ``objects`` (..., K, Do), ``obj_mask`` (..., K)."""
 
 LSTMState = tuple[Tensor, Tensor]
 """An LSTM state ``(h, c)``, each (B, H) (batch first, no layer axis)."""
@@ -353,13 +351,6 @@ class ActorCritic(nn.Module):
         dist = MultiCategorical(logits)
         action = dist.mode() if deterministic else dist.sample(generator, noise)
         return action, dist.log_prob(action), value, AgentState(pi_h, pi_c, vf_h, vf_c)
-
-    @torch.no_grad()
-    def predict_value(self, obs: Obs, state: AgentState, done: Tensor,
-                      mask: Tensor | None = None) -> Tensor:
-        """Value (B,) of one step without advancing the caller's state (for bootstrapping)."""
-        value, _ = self.value(obs, (state.vf_h, state.vf_c), done, mask)
-        return value
 
     def policy_sequence(self, obs_seq: Obs, state0: AgentState, dones_seq: Tensor,
                         actions: Tensor, mask: Tensor | None = None) -> tuple[Tensor, Tensor]:
