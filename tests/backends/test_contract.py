@@ -500,3 +500,50 @@ def test_where_values_are_not_read_a_nan_action_is_a_fault(backend_name: str, mo
     assert sims[0].faults().tolist() == [False, True]
     assert sims[0].fault_kinds()["bad_action"].tolist() == [False, True]
     assert not sims[1].faults().any()
+
+
+MESH_SPEC = asp.scene.meshes(2, source=("domino", "cup"))
+
+
+def test_mesh_scene_rests_replays_lifts_and_renders(backend_name: str) -> None:
+    """A mesh scene (a one-part domino, a nine-part cup) on every backend: resting contacts, exact restores,
+    a scripted pick of the standing domino, and its colour in the front image."""
+    sim = build(backend_name, MESH_SPEC, num_envs=2)
+    start = sim.reset()
+    settle(sim, 10)
+    rested = sim.get_state()
+    moved = (rested.obj_pos - start.obj_pos).norm(dim=-1).max().item()
+    assert moved < 0.005, f"mesh objects placed at their rest height stay put, moved {moved}"
+    assert sim.contacts().obj_table.all()
+    gen = torch.Generator().manual_seed(1)
+    actions = [torch.rand(2, 6, generator=gen) * 2 - 1 for _ in range(4)]
+    replays = []
+    for _ in range(2):
+        sim.set_state(rested)
+        for a in actions:
+            sim.step(a)
+        replays.append(sim.get_state())
+    for f in dataclasses.fields(SimState):
+        assert torch.equal(getattr(replays[0], f.name), getattr(replays[1], f.name)), f.name
+    pos = rested.obj_pos.clone()
+    pos[:, 0, :2] = torch.tensor([0.55, 0.05], dtype=pos.dtype)
+    pos[:, 1, :2] = torch.tensor([0.40, 0.22], dtype=pos.dtype)
+    quat = torch.zeros_like(rested.obj_quat)
+    quat[..., 0] = 1.0
+    state = dataclasses.replace(sim.reset(), obj_pos=pos, obj_quat=quat)
+    sim.set_state(state)
+    acts = scripted.pick_and_lift(MESH_SPEC, state.tcp_target_pos, state.obj_pos[:, 0], lift=0.15, hold_steps=10)
+    for a in acts:
+        sim.step(a)
+    rise = sim.get_state().obj_pos[:, 0, 2] - state.obj_pos[:, 0, 2]
+    print("domino rise (m)", rise.tolist())
+    assert (rise > 0.13).all(), "the domino rises with the gripper"
+    assert sim.contacts().obj_gripper[:, 0].all()
+    assert not sim.contacts().obj_table[:, 0].any()
+    sim.set_state(state)
+    img = sim.render(("goal",))["goal"].float()
+    reddish = img[..., 0] - img[..., 1:].amax(-1) > 40
+    assert (reddish.sum((1, 2)) >= 4).all(), "the red domino and the orange cup show in the image"
+    sim.set_state(dataclasses.replace(state, obj_pos=state.obj_pos + torch.tensor([0.0, 0.0, -0.2])))
+    gone = sim.render(("goal",))["goal"].float()
+    assert not (gone[..., 0] - gone[..., 1:].amax(-1) > 40).any(), "and only they are reddish"
