@@ -1,0 +1,60 @@
+"""Consistency on mesh objects: a mesh push and a mesh lift, warp step by step with mujoco, bullet by outcome."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import pytest
+
+from asp import consistency
+from asp.scene import SceneSpec, meshes
+from tests.conftest import skip_unless_backend
+
+MESH_SCENARIOS = ("push", "lift")
+MESH_YAW_LIMIT = 0.5
+Recorder = Callable[[str], consistency.Recording]
+
+
+@pytest.fixture(scope="module")
+def spec() -> SceneSpec:
+    """A random pybullet_data object as one hull (pushed, then lifted) and a nine-part cup parked aside.
+
+    The cup's thin walls are not pushed or gripped here: where fingers meet its wedges' edges the two
+    convex colliders (MuJoCo's and MuJoCo Warp's) part by a few millimetres (3.3 mm on the push).
+    """
+    return meshes(2, source=("random/000", "cup"), convex="hull")
+
+
+@pytest.fixture(scope="module")
+def plan(spec: SceneSpec) -> consistency.Plan:
+    return consistency.plan(spec)
+
+
+@pytest.fixture(scope="module")
+def recordings(spec: SceneSpec, plan: consistency.Plan) -> Recorder:
+    cache: dict[str, consistency.Recording] = {}
+
+    def get(name: str) -> consistency.Recording:
+        skip_unless_backend(name)
+        if name not in cache:
+            cache[name] = consistency.record(name, spec, plan)
+        return cache[name]
+
+    return get
+
+
+@pytest.mark.parametrize("other", [pytest.param("warp", marks=pytest.mark.slow), "bullet"])
+def test_mesh_push_and_lift_agree_with_mujoco(other: str, recordings: Recorder, spec: SceneSpec,
+                                              plan: consistency.Plan) -> None:
+    rows = [r for r in consistency.compare(recordings("mujoco"), recordings(other), other, plan, spec)
+            if r.scenario in MESH_SCENARIOS]
+    print(f"\nmeshes, mujoco vs {other}:\n" + consistency.format_table(rows))
+    if other in consistency.SAME_MODEL:
+        assert any(r.limit == 1e-3 and r.quantity.startswith("object diff") for r in rows), "per-step rows checked"
+    else:
+        # An irregular object pushed at one of its vertices turns as the two contact models say: bullet's
+        # final yaw is held to MESH_YAW_LIMIT, not the cube's 0.2 rad (measured 0.24 rad, 2026-12-16).
+        rows = [dataclasses.replace(r, limit=MESH_YAW_LIMIT) if "yaw" in r.quantity else r for r in rows]
+    bad = [f"{r.scenario}: {r.quantity} = {r.measured:.3g} (limit {r.limit})" for r in rows if not r.ok]
+    assert not bad, "; ".join(bad)
