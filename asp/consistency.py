@@ -1,12 +1,14 @@
 """Cross-backend consistency: the same scripted scenarios from one SimState on every engine, compared.
 
-Five scenarios run side by side as the five worlds of one batch (each world its own scenario):
+Six scenarios run side by side as the six worlds of one batch (each world its own scenario):
 a TCP reach through 5 targets, the gripper closing and opening on nothing, a 10 cm push, a
-grasp-and-lift, and a grasp-lift-place of one block onto the other. The actions are open loop,
+grasp-and-lift, a grasp-lift-place of one block onto the other, and a grasp-and-lift of a
+4 kg payload at full speed. The actions are open loop,
 computed once from the shared initial state, so every backend gets exactly the same inputs.
 MuJoCo is the reference. Warp runs the same MjModel (but for the fingers: MuJoCo's pid actuator there,
 warp's kernel of the same law with the same damping bias), so it must follow MuJoCo step by step;
-another engine (bullet) must agree on where things settle and on what the manipulation achieved.
+another engine (bullet) must agree on where things settle and on what the manipulation achieved, and
+its TCP must follow the command as MuJoCo's does under the payload (within 5 mm at every step).
 """
 
 from __future__ import annotations
@@ -31,13 +33,16 @@ from asp.robot import scripted
 from asp.robot.controller import TCPController
 from asp.scene import SceneSpec, blocks
 
-SCENARIOS = ("reach", "gripper", "push", "lift", "place")
+SCENARIOS = ("reach", "gripper", "push", "lift", "place", "payload")
 SAME_MODEL = {"warp"}  # backends that simulate mujoco's own MjModel
 REACH_OFFSETS = ((0.10, 0.0, 0.0), (0.10, 0.12, -0.08), (-0.08, 0.10, -0.12), (-0.10, -0.12, 0.0), (0.0, 0.0, -0.14))
 REACH_STEPS = 10
 GRIP_STEPS = 12
 PUSH_DISTANCE, PUSH_GAP, PUSH_SPEED = 0.10, 0.014, 0.05
 PARKED = ((0.30, 0.25), (0.30, -0.25))  # out-of-the-way spots for blocks a scenario does not use
+PAYLOAD_MASS, PAYLOAD_LIFT = 4.0, 0.25  # kg of block 1 (the payload; only "place" also uses it, as the base), m lifted
+PAYLOAD_TCP = 5e-3  # m: another engine's TCP within this of MuJoCo's at every step of the payload lift
+NUMBERS = {5: "Five", 6: "Six", 7: "Seven"}
 ENGINE_PACKAGES = {"mujoco": "mujoco", "warp": "mujoco-warp", "bullet": "pybullet"}
 
 
@@ -82,8 +87,10 @@ class Row:
 
 
 def scene() -> SceneSpec:
-    """The 2-block scene every scenario runs in."""
-    return blocks(num_objects=2)
+    """The 2-block scene every scenario runs in; block 1 is the payload."""
+    spec = blocks(num_objects=2)
+    heavy = dataclasses.replace(spec.objects[1], mass=PAYLOAD_MASS)
+    return dataclasses.replace(spec, objects=(spec.objects[0], heavy))
 
 
 def _place(state: SimState, env: int, xy: list[tuple[float, float]], spec: SceneSpec) -> None:
@@ -94,12 +101,13 @@ def _place(state: SimState, env: int, xy: list[tuple[float, float]], spec: Scene
 
 
 def plan(spec: SceneSpec) -> Plan:
-    """The five scenarios' start state (one world each) and open-loop actions."""
+    """The scenarios' start state (one world each) and open-loop actions."""
     state = initial_state(TCPController(spec), np.random.default_rng(0), len(SCENARIOS))
     state = dataclasses.replace(state, obj_pos=state.obj_pos.clone(), obj_quat=state.obj_quat.clone())
     block0 = {"push": (0.52, -0.05), "lift": (0.55, -0.06), "place": (0.48, -0.06)}
+    block1 = {"place": (0.62, 0.10), "payload": (0.55, -0.06)}
     for env, name in enumerate(SCENARIOS):
-        xy = [block0.get(name, PARKED[0]), (0.62, 0.10) if name == "place" else PARKED[1]]
+        xy = [block0.get(name, PARKED[0]), block1.get(name, PARKED[1])]
         _place(state, env, xy, spec)
     start = state.tcp_target_pos.float()
     h = spec.objects[0].half_size[2]
@@ -129,7 +137,13 @@ def plan(spec: SceneSpec) -> Plan:
         scripted.Waypoint(drop, 1.0, 14, 0.5), scripted.Waypoint(drop, -1.0, 10),
         scripted.Waypoint(drop + torch.tensor([[0.0, 0.0, 0.1]]), -1.0, 10),
     ])
-    per_env = [reach, grip, push, lift, place]
+    tcp, obj = one(5)
+    held = obj[:, 1]
+    payload = scripted.waypoint_actions(spec, tcp, [
+        scripted.Waypoint(held + torch.tensor([[0.0, 0.0, 0.1]]), -1.0, 12), scripted.Waypoint(held, -1.0, 12, 0.5),
+        scripted.Waypoint(held, 1.0, 12), scripted.Waypoint(held + torch.tensor([[0.0, 0.0, PAYLOAD_LIFT]]), 1.0, 18),
+    ])
+    per_env = [reach, grip, push, lift, place, payload]
     steps = max(len(a) for a in per_env)
     actions = torch.zeros(steps, len(SCENARIOS), 6)
     for env, acts in enumerate(per_env):
@@ -178,7 +192,8 @@ def compare(ref: Recording, other: Recording, name: str, p: Plan, spec: SceneSpe
     for s, e in env.items():
         tcp = np.linalg.norm(ref.tcp[:, e] - other.tcp[:, e], axis=-1).max()
         obj = np.linalg.norm(ref.obj_pos[:, e] - other.obj_pos[:, e], axis=-1).max()
-        rows.append(Row(s, pair, "TCP diff, every step (m)", float(tcp), strict))
+        tcp_limit = PAYLOAD_TCP if strict is None and s == "payload" else strict
+        rows.append(Row(s, pair, "TCP diff, every step (m)", float(tcp), tcp_limit))
         rows.append(Row(s, pair, "object diff, every step (m)", float(obj), strict))
     r = np.linalg.norm(ref.tcp[list(p.reach_checks), env["reach"]] - other.tcp[list(p.reach_checks), env["reach"]],
                        axis=-1)
@@ -202,6 +217,10 @@ def compare(ref: Recording, other: Recording, name: str, p: Plan, spec: SceneSpe
     rows.append(Row("place", pair, "placed block height error on the lower one, larger of the two (m)",
                     float(dz), 0.01))
     rows.append(Row("place", pair, "placed block off-centre, larger of the two (m)", float(dxy), h))
+    e = env["payload"]
+    rise = min(rec.obj_pos[-1, e, 1, 2] - p.state.obj_pos[e, 1, 2].item() for rec in (ref, other))
+    rows.append(Row("payload", pair, "payload rise, smaller of the two (m)", float(rise), PAYLOAD_LIFT - 0.02,
+                    at_least=True))
     return rows
 
 
@@ -248,10 +267,13 @@ def write_report(out: Path, rows: list[Row], backends: list[str], seconds: dict[
         "Generated by `asp consistency --backends " + ",".join(backends) + "` (asp.consistency.main) on "
         + datetime.date.today().isoformat() + f" ({platform.machine()}, {os.cpu_count()} CPUs, {versions}).",
         "",
-        f"Five scripted scenarios ({', '.join(SCENARIOS)}) run as the five worlds of one batch, from one",
+        f"{NUMBERS[len(SCENARIOS)]} scripted scenarios ({', '.join(SCENARIOS)}) run as the"
+        f" {NUMBERS[len(SCENARIOS)].lower()} worlds of one batch, from one",
         f"SimState set on every backend, {p.actions.shape[0]} control steps of the same open-loop actions.",
         "MuJoCo is the reference; warp simulates the same MjModel and must follow it at every step; bullet",
-        "is another engine and must agree on settled poses and on what each manipulation achieved.",
+        "is another engine and must agree on settled poses and on what each manipulation achieved, and",
+        f"follow MuJoCo's TCP within {PAYLOAD_TCP * 1e3:g} mm at every step while it lifts a {PAYLOAD_MASS:g} kg"
+        f" payload {PAYLOAD_LIFT * 100:g} cm at full speed.",
         f"Wall time per backend (building, stepping, reading back): {times}.",
         "",
         format_table(rows),

@@ -88,3 +88,41 @@ def test_a_call_that_fails_in_the_workers_leaves_no_stale_reply() -> None:
     assert torch.equal(sim.get_state().obj_pos, before.obj_pos), "the next call reads its own replies"
     sim.step(torch.zeros(2, 6))
     sim.close()
+
+
+@pytest.mark.parametrize("error", [0.002, 0.3], ids=["within the force limit", "clipped"])
+def test_servo_velocity_is_mujocos_servo_substep(error: float) -> None:
+    """From rest, one substep of bullet's servo law gives MuJoCo's arm velocities (implicitfast, armature,
+    kv implicit only where the servo force is not clipped), with MuJoCo's own joint-space inertia."""
+    skip_unless_backend("bullet")
+    import mujoco
+    import numpy as np
+
+    from asp.backends.bullet.world import servo_velocity
+    from asp.backends.mujoco.model import build_model, model_index
+
+    m = build_model(SPEC)
+    d = mujoco.MjData(m)
+    idx = model_index(m, len(SPEC.objects))
+    rng = np.random.default_rng(3)
+    q = np.array(SPEC.arm.seed_qpos) + rng.uniform(-0.2, 0.2, 6)
+    target = q + error * rng.choice([-1.0, 1.0], 6)
+    d.qpos[idx.arm_qpos] = q
+    d.qpos[idx.finger_qpos] = 0.01
+    for k, adr in enumerate(idx.obj_qpos):  # objects parked far from the arm
+        d.qpos[adr : adr + 3] = [0.3 + 0.2 * k, 0.6, 0.5]
+    d.ctrl[idx.arm_ctrl] = target
+    d.ctrl[idx.finger_ctrl] = 0.01  # the finger PID exerts nothing: no error, no integral, at rest
+    mujoco.mj_forward(m, d)
+    full = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, full)
+    arm, fing = idx.arm_qvel, idx.finger_qvel
+    dt = SPEC.timing.timestep
+    # The fingers' rows, eliminated: their PID's kv and damping are implicit too, and they exert nothing here.
+    finger_implicit = dt * (SPEC.gripper.kd + SPEC.gripper.finger_damping) * np.eye(2)
+    coupling = full[np.ix_(arm, fing)]
+    inertia = full[np.ix_(arm, arm)] - coupling @ np.linalg.solve(full[np.ix_(fing, fing)] + finger_implicit, coupling.T)
+    expected = servo_velocity(SPEC.arm, q, np.zeros(6), target, np.zeros(6), inertia, dt)
+    mujoco.mj_step(m, d)
+    assert np.abs(d.qvel[arm] - expected).max() < 1e-9 * max(1.0, np.abs(expected).max())
+    assert np.abs(expected).max() > 1e-3, "the servos moved the arm"

@@ -1,8 +1,9 @@
 """The PyBullet backend: N worlds, one DIRECT client each, joint servos to the shared IK targets.
 
 The TCP controller (IK) and the gripper PID law are asp.robot's, as in every backend; the arm
-joints are bullet position servos closing errors at the mujoco servos' kp/kd rate, the fingers
-take the PID force at every substep. Cameras use the TinyRenderer.
+joints are bullet velocity motors driven, at every substep, to the velocity MuJoCo's position
+servos would reach under the same load (world.servo_velocity); the fingers take the PID force at
+every substep. Cameras use the TinyRenderer.
 """
 
 from __future__ import annotations
@@ -96,10 +97,10 @@ class BulletBackend(BackendBase):
         return SimState(**{k: self._t(s[k]) for k in ENGINE_FIELDS}, **self.controller_state(torch.float64))
 
     def _write(self, state: SimState, ids: torch.Tensor) -> None:
-        """Write the checked rows into worlds ids (fresh object bodies, servo targets, PID integrals)."""
+        """Write the checked rows into worlds ids (fresh object bodies, joints, PID integrals)."""
         arrays = {k: getattr(state, k).double().cpu().numpy() for k in ENGINE_FIELDS}
         ids_np = ids.cpu().numpy()
-        self.worlds.set(ids_np, arrays, state.arm_target.double().cpu().numpy())
+        self.worlds.set(ids_np, arrays)
 
     # -- sensing --------------------------------------------------------------------------
 

@@ -3,6 +3,14 @@
 No torch here: a world can live in a worker process. Gravity: every robot body is gravity
 compensated (as the mujoco model's gravcomp=1), so the client runs without gravity and each
 object gets its weight as an applied force at every substep.
+
+Arm servos: MuJoCo's position actuators are force laws (kp, kv, forcerange) that implicitfast integrates
+with the joint-space inertia (armature included) and the damping implicit; under a load the joints
+give way by load / kp. A bullet position motor is instead a hard velocity constraint that takes any
+load up to its force limit without giving way: with a 2 kg block lifted at full speed the TCPs of the
+two engines drifted 5 mm apart (8.7 mm at 4 kg) and bullet never sagged. So each substep the motors
+are velocity motors whose target is the velocity MuJoCo's servo would reach, computed here with the
+load the arm felt during the previous substep (`servo_velocity`); see docs/benchmarks.md, issue 12.
 """
 
 from __future__ import annotations
@@ -14,6 +22,7 @@ import pybullet as pb
 
 from asp.backends.base import STATE_FAULTS, state_fault_kinds
 from asp.backends.bullet.model import (
+    ARM_DAMPING,
     ARM_JOINTS,
     FINGER_JOINTS,
     FINGER_SIDE,
@@ -23,11 +32,28 @@ from asp.backends.bullet.model import (
     spawn_object,
 )
 from asp.robot.gripper import pid_force
-from asp.scene import CameraSpec, SceneSpec
+from asp.scene import ArmSpec, CameraSpec, SceneSpec
 
 GRAVITY = 9.81
 CONTACT_DISTANCE = 5e-4  # manifold points farther apart than this are not touching
 NEAR, FAR = 0.01, 5.0
+
+
+def servo_velocity(arm: ArmSpec, q: np.ndarray, v: np.ndarray, target: np.ndarray, load: np.ndarray,
+                   inertia: np.ndarray, dt: float) -> np.ndarray:
+    """Joint velocities after one substep of MuJoCo's arm servos (implicitfast), as bullet's motors' targets.
+
+    The servo force kp (target - q) - kv v is clipped to the force limit; joint damping and, where the
+    servo is not clipped, kv act implicitly (MuJoCo drops a clipped actuator's derivative: measured,
+    the TCPs agree better with it dropped). `inertia` is the arm's joint-space inertia with the armature,
+    `load` the other generalized forces on the joints (the payload, contacts, Coriolis).
+    """
+    kp, kd, limit = np.asarray(arm.servo_kp), np.asarray(arm.servo_kd), np.asarray(arm.force_limit)
+    raw = kp * (target - q) - kd * v
+    free = np.abs(raw) < limit
+    force = np.clip(raw, -limit, limit) - ARM_DAMPING * v + load
+    implicit = np.where(free, kd, 0.0) + ARM_DAMPING
+    return v + dt * np.linalg.solve(inertia + np.diag(dt * implicit), force)
 
 
 def wxyz(q: tuple[float, ...]) -> list[float]:
@@ -54,10 +80,11 @@ class BulletWorld:
         self.weights = [[0.0, 0.0, -o.mass * GRAVITY] for o in spec.objects]
         self.arm_joints, self.finger_joints = list(ARM_JOINTS), list(FINGER_JOINTS)
         arm = spec.arm
-        self.arm_kp, self.arm_kd = np.array(arm.servo_kp), np.array(arm.servo_kd)
-        self.armature = np.array(arm.armature)
+        self.armature = np.diag(arm.armature)
         self.arm_force = list(arm.force_limit)
         self.movable = [*ARM_JOINTS, *FINGER_JOINTS]
+        for j in ARM_JOINTS:  # the damping is in servo_velocity, implicit as in MuJoCo
+            pb.changeDynamics(self.w.robot, j, jointDamping=0.0, physicsClientId=self.cid)
         self.integral = np.zeros(2)
         self.hidden = False
         h, w = spec.image_size
@@ -72,35 +99,33 @@ class BulletWorld:
 
     # -- stepping -------------------------------------------------------------------------
 
-    def servo(self, arm_target: np.ndarray) -> None:
-        """Point the arm's joint servos at new targets, with gains that mimic mujoco's PD servos.
-
-        Bullet's position motor sets v' = v + kp' (q* - q) / dt - kd' v each substep; MuJoCo's
-        implicit PD gives v' = v + dt (kp (q* - q) - kd v) / (I + kd dt). With I the joint's
-        inertia (mass-matrix diagonal at the current pose, plus armature) the two agree.
-        """
-        cid, robot = self.cid, self.w.robot
-        q = [s[0] for s in pb.getJointStates(robot, self.movable, physicsClientId=cid)]
-        inertia = np.diag(np.array(pb.calculateMassMatrix(robot, q, physicsClientId=cid)))[:6] + self.armature
-        dt = self.spec.timing.timestep
-        den = inertia + self.arm_kd * dt
-        pb.setJointMotorControlArray(
-            robot, self.arm_joints, pb.POSITION_CONTROL, targetPositions=arm_target.tolist(),
-            targetVelocities=[0.0] * 6, forces=self.arm_force, positionGains=(self.arm_kp * dt * dt / den).tolist(),
-            velocityGains=(self.arm_kd * dt / den).tolist(), physicsClientId=cid,
-        )
-
     def step(self, arm_target: np.ndarray, grip: float) -> np.ndarray:
-        """One control step: servo targets, then substeps of [gripper PID, object weights, physics]; the fault
-        kinds the state shows after it (bool, one per STATE_FAULTS)."""
-        cid, robot, g = self.cid, self.w.robot, self.spec.gripper
+        """One control step of substeps [arm servos, gripper PID, object weights, physics]; the fault kinds
+        the state shows after it (bool, one per STATE_FAULTS).
+
+        The load on the arm joints is what bullet's dynamics showed over the last substep, inertia times
+        acceleration less the motor torques (none in the first substep: a step depends on the SimState alone).
+        """
+        cid, robot, g, arm = self.cid, self.w.robot, self.spec.gripper, self.spec.arm
         dt = self.spec.timing.timestep
-        self.servo(arm_target)
         # The PID on Python floats, as in the mujoco backend: numpy on 2-element arrays cost three times more.
         target = float(grip)
         ia, ib = self.integral.tolist()
+        states = pb.getJointStates(robot, self.movable, physicsClientId=cid)
+        mass = np.array(pb.calculateMassMatrix(robot, [s[0] for s in states], physicsClientId=cid))[:6, :6]
+        inertia = mass + self.armature
+        load, v_prev = np.zeros(6), None
         for _ in range(self.spec.timing.substeps):
-            (q0, v0, *_), (q1, v1, *_) = pb.getJointStates(robot, self.finger_joints, physicsClientId=cid)
+            q = np.array([s[0] for s in states[:6]])
+            v = np.array([s[1] for s in states[:6]])
+            if v_prev is not None:
+                load = mass @ ((v - v_prev) / dt) - np.array([s[3] for s in states[:6]])
+            pb.setJointMotorControlArray(
+                robot, self.arm_joints, pb.VELOCITY_CONTROL,
+                targetVelocities=servo_velocity(arm, q, v, arm_target, load, inertia, dt).tolist(),
+                forces=self.arm_force, velocityGains=[1.0] * 6, physicsClientId=cid,
+            )
+            (q0, v0, *_), (q1, v1, *_) = states[6:]
             fa, ia = pid_force(q0, v0, target, ia, dt, g)
             fb, ib = pid_force(q1, v1, target, ib, dt, g)
             pb.setJointMotorControlArray(robot, self.finger_joints, pb.TORQUE_CONTROL, forces=[fa, fb],
@@ -109,6 +134,8 @@ class BulletWorld:
                 com = pb.getBasePositionAndOrientation(body, physicsClientId=cid)[0]
                 pb.applyExternalForce(body, -1, weight, com, pb.WORLD_FRAME, physicsClientId=cid)
             pb.stepSimulation(physicsClientId=cid)
+            v_prev = v
+            states = pb.getJointStates(robot, self.movable, physicsClientId=cid)
         self.integral = np.array([ia, ib])
         return self.fault_kinds()
 
@@ -158,8 +185,8 @@ class BulletWorld:
             for i, (obj, shapes) in enumerate(zip(self.spec.objects, self.w.object_shapes, strict=True))
         ]
 
-    def set(self, s: dict[str, np.ndarray], arm_target: np.ndarray) -> None:
-        """Write a state (the arrays of `get`) and the servo targets."""
+    def set(self, s: dict[str, np.ndarray]) -> None:
+        """Write a state (the arrays of `get`); the servo targets come with every step."""
         cid, robot = self.cid, self.w.robot
         self._respawn()
         for j, q, v in zip(self.arm_joints, s["arm_qpos"], s["arm_qvel"], strict=True):
@@ -171,7 +198,6 @@ class BulletWorld:
                                                physicsClientId=cid)
             pb.resetBaseVelocity(body, s["obj_linvel"][k].tolist(), s["obj_angvel"][k].tolist(),
                                  physicsClientId=cid)
-        self.servo(arm_target)
         self.integral = np.array(s["pid_integral"], dtype=np.float64)
 
     # -- sensing --------------------------------------------------------------------------

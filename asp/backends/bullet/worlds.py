@@ -32,10 +32,10 @@ class LocalWorlds:
         states = [w.get() for w in self.worlds]
         return {k: np.stack([s[k] for s in states]) for k in states[0]}
 
-    def set(self, ids: np.ndarray, state: dict[str, np.ndarray], arm_target: np.ndarray) -> None:
+    def set(self, ids: np.ndarray, state: dict[str, np.ndarray]) -> None:
         """Write rows j of `state` into worlds ids[j]."""
         for j, e in enumerate(ids.tolist()):
-            self.worlds[e].set({k: v[j] for k, v in state.items()}, arm_target[j])
+            self.worlds[e].set({k: v[j] for k, v in state.items()})
 
     def tcp(self) -> tuple[np.ndarray, np.ndarray]:
         """TCP positions (n, 3) and quaternions (n, 4)."""
@@ -113,12 +113,12 @@ class ProcessWorlds:
         parts = self._all("get")
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
-    def set(self, ids: np.ndarray, state: dict[str, np.ndarray], arm_target: np.ndarray) -> None:
+    def set(self, ids: np.ndarray, state: dict[str, np.ndarray]) -> None:
         """Write rows j of `state` into worlds ids[j], each on the worker that owns it."""
         calls = []
         for c in self.chunks:
             rows = np.nonzero((ids >= c[0]) & (ids <= c[-1]))[0]
-            calls.append((ids[rows] - c[0], {k: v[rows] for k, v in state.items()}, arm_target[rows]))
+            calls.append((ids[rows] - c[0], {k: v[rows] for k, v in state.items()}))
         self._call("set", calls)
 
     def tcp(self) -> tuple[np.ndarray, np.ndarray]:
