@@ -81,6 +81,8 @@ class BulletWorld:
         self.arm_joints, self.finger_joints = list(ARM_JOINTS), list(FINGER_JOINTS)
         arm = spec.arm
         self.armature = np.diag(arm.armature)
+        self.arm_kp, self.arm_kd, self.arm_limit = (np.array(x) for x in (arm.servo_kp, arm.servo_kd, arm.force_limit))
+        self.free_implicit = np.diag(spec.timing.timestep * (self.arm_kd + ARM_DAMPING))
         self.arm_force = list(arm.force_limit)
         self.movable = [*ARM_JOINTS, *FINGER_JOINTS]
         for j in ARM_JOINTS:  # the damping is in servo_velocity, implicit as in MuJoCo
@@ -114,15 +116,21 @@ class BulletWorld:
         states = pb.getJointStates(robot, self.movable, physicsClientId=cid)
         mass = np.array(pb.calculateMassMatrix(robot, [s[0] for s in states], physicsClientId=cid))[:6, :6]
         inertia = mass + self.armature
+        free_step = dt * np.linalg.inv(inertia + self.free_implicit)  # servo_velocity's solve when nothing clips
+        kp, kd, limit = self.arm_kp, self.arm_kd, self.arm_limit
         load, v_prev = np.zeros(6), None
         for _ in range(self.spec.timing.substeps):
             q = np.array([s[0] for s in states[:6]])
             v = np.array([s[1] for s in states[:6]])
             if v_prev is not None:
                 load = mass @ ((v - v_prev) / dt) - np.array([s[3] for s in states[:6]])
+            raw = kp * (arm_target - q) - kd * v
+            if (np.abs(raw) < limit).all():
+                v_next = v + free_step @ (raw - ARM_DAMPING * v + load)
+            else:
+                v_next = servo_velocity(arm, q, v, arm_target, load, inertia, dt)
             pb.setJointMotorControlArray(
-                robot, self.arm_joints, pb.VELOCITY_CONTROL,
-                targetVelocities=servo_velocity(arm, q, v, arm_target, load, inertia, dt).tolist(),
+                robot, self.arm_joints, pb.VELOCITY_CONTROL, targetVelocities=v_next.tolist(),
                 forces=self.arm_force, velocityGains=[1.0] * 6, physicsClientId=cid,
             )
             (q0, v0, *_), (q1, v1, *_) = states[6:]
