@@ -15,7 +15,7 @@ import torch
 
 from asp.actions import bins_to_actions, random_bins
 from asp.backends import make_backend, resolve_device
-from asp.scene import blocks
+from asp.scene import SceneSpec, blocks, meshes
 
 
 @dataclass(frozen=True)
@@ -27,7 +27,9 @@ class BenchConfig:
     num_envs: str = "16"
     """comma-separated batch sizes, e.g. 1024,4096,16384"""
     num_objects: int = 2
-    """blocks in the scene"""
+    """objects in the scene"""
+    objects: str = "blocks"
+    """blocks, or meshes (pybullet_data's random objects as in `asp train --objects meshes`, seed 0)"""
     steps: int = 50
     """timed control steps per batch size (after warm-up)"""
     device: str = "auto"
@@ -142,10 +144,19 @@ def raw_warp_rate(sim: object, steps: int) -> float:
         return steps * substeps * sim.num_envs / (time.perf_counter() - t0)
 
 
+def bench_scene(cfg: BenchConfig, image_size: tuple[int, int] = (64, 64)) -> SceneSpec:
+    """The scene a benchmark times: --num-objects blocks or random meshes."""
+    if cfg.objects == "meshes":
+        return meshes(cfg.num_objects, image_size=image_size)
+    if cfg.objects != "blocks":
+        raise ValueError(f"--objects must be blocks or meshes, got {cfg.objects!r}")
+    return blocks(cfg.num_objects, image_size=image_size)
+
+
 def bench_steps(cfg: BenchConfig) -> list[dict[str, float | int | str]]:
     """One row per batch size (and thread count): control steps/s, physics steps/s, the engine-alone rate."""
     device = resolve_device(cfg.backend, cfg.device)
-    spec = blocks(cfg.num_objects)
+    spec = bench_scene(cfg)
     threads = [int(x) for x in cfg.threads.split(",") if x] if cfg.backend == "mujoco" else []
     rows = []
     for n in [int(x) for x in cfg.num_envs.split(",") if x]:
@@ -154,6 +165,8 @@ def bench_steps(cfg: BenchConfig) -> list[dict[str, float | int | str]]:
             sim = make_backend(cfg.backend, spec, num_envs=n, device=device, **kwargs)
             dt = time_steps(sim, cfg.steps, sim.device)
             row: dict[str, float | int | str] = {"backend": cfg.backend, "num_envs": n, "device": str(sim.device)}
+            if cfg.objects != "blocks":
+                row["objects"] = f"{cfg.num_objects} {cfg.objects}"
             if cfg.backend == "mujoco":
                 row["threads"] = sim.num_threads
             row.update({"ms_per_step": dt * 1e3, "control_steps_per_s": n / dt,
@@ -180,7 +193,7 @@ def bench_cameras(cfg: BenchConfig) -> list[dict[str, float | int | str]]:
     n = cfg.render_envs or max(int(x) for x in cfg.num_envs.split(",") if x)
     rows = []
     for size in [int(x) for x in cfg.image_sizes.split(",") if x]:
-        spec = blocks(cfg.num_objects, image_size=(size, size))
+        spec = bench_scene(cfg, image_size=(size, size))
         sim = make_backend(cfg.backend, spec, num_envs=n, device=device)
         actions = random_actions(n, cfg.render_steps + 1, sim.device)
         sim.step(actions[0])
@@ -259,7 +272,7 @@ def _train_config(cfg: BenchConfig, num_envs: int) -> object:
     from asp.learn.config import preset
 
     return dataclasses.replace(preset(cfg.preset), backend=cfg.backend, device=cfg.device, num_envs=num_envs,
-                               num_objects=cfg.num_objects, rollout_steps=cfg.steps, eval_every=0, progress=False)
+                               num_objects=cfg.num_objects, objects=cfg.objects, rollout_steps=cfg.steps, eval_every=0, progress=False)
 
 
 def _wrap_trainer(clock: PhaseClock, trainer: object) -> None:

@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import torch
 
-from asp.game.rotations import rotation_distance
+from asp.game.rotations import rotation_distance, tilt_distance
 from asp.scene import TableSpec
 
 
@@ -32,6 +32,8 @@ class GoalConfig:
     """an object below this fraction of the table height is off the table (robogym)"""
     zone_margin: float = 0.0
     """metres of slack around the placement area before a goal is out-of-zone"""
+    axial: tuple[bool, ...] = ()
+    """per object (empty: none): alike turned about its own z axis, so only its tilt is compared"""
 
     def __post_init__(self) -> None:
         if self.pos_threshold <= 0 or self.rot_threshold <= 0:
@@ -68,6 +70,9 @@ def objects_at_goal(
     """(N, K) bool: real objects within both thresholds of their goal pose (padding is False)."""
     dist = (obj_pos - goal_pos).norm(dim=-1)
     rot = rotation_distance(obj_quat, goal_quat, cfg.symmetric)
+    if any(cfg.axial):
+        axial = _cached_constant(tuple(float(a) for a in cfg.axial), torch.bool, obj_quat.device)
+        rot = torch.where(axial, tilt_distance(obj_quat, goal_quat), rot)
     return (dist < cfg.pos_threshold) & (rot < cfg.rot_threshold) & mask
 
 

@@ -1,4 +1,4 @@
-"""Goal samplers of the holdout tasks: push, flip, pick-and-place and stack goals for block scenes.
+"""Goal samplers of the holdout tasks: push, flip, pick-and-place and stack goals, and mesh layouts.
 
 Randomness comes from a numpy Generator (the game's), the maths from `asp.game.rotations`; a
 goal is (pos (n, K, 3), quat (n, K, 4)) float64 for the n envs that need one.
@@ -105,6 +105,28 @@ def flip_goals(spec: SceneSpec, rng: np.random.Generator, obj_pos: torch.Tensor,
     return pos, quat
 
 
+def layout_goals(spec: SceneSpec, rng: np.random.Generator, n: int, margin: float, yaw_range_deg: float,
+                 layout: tuple[tuple[float, float, float, float], ...]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The objects at their layout offsets (dx, dy, bottom height, yaw) from a random centre, all turned by
+    one random yaw within +-yaw_range_deg; the centre is drawn so that every object stays in the area."""
+    t = spec.table
+    rows = np.array(layout, dtype=float)
+    radii = np.array([o.radius for o in spec.objects])
+    reach = float(np.max(np.hypot(rows[:, 0], rows[:, 1]) + radii))
+    low = t.area_low[:2] + margin + reach
+    high = np.maximum(t.area_high[:2] - margin - reach, low)
+    pos, yaw = np.zeros((n, len(rows), 3)), np.zeros((n, len(rows)))
+    for i in range(n):
+        centre = rng.uniform(low, high)
+        turn = np.radians(rng.uniform(-yaw_range_deg, yaw_range_deg))
+        c, s = np.cos(turn), np.sin(turn)
+        pos[i, :, 0] = centre[0] + c * rows[:, 0] - s * rows[:, 1]
+        pos[i, :, 1] = centre[1] + s * rows[:, 0] + c * rows[:, 1]
+        pos[i, :, 2] = _rest_height(spec) + rows[:, 2]
+        yaw[i] = turn + np.radians(rows[:, 3])
+    return torch.from_numpy(pos), quat_from_yaw(torch.from_numpy(yaw))
+
+
 def sample_goals(holdout: Holdout, spec: SceneSpec, rng: np.random.Generator, obj_pos: torch.Tensor,
                  obj_quat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Goals (pos, quat) float64 on the CPU for the envs whose current object poses are given."""
@@ -115,4 +137,6 @@ def sample_goals(holdout: Holdout, spec: SceneSpec, rng: np.random.Generator, ob
         return pick_and_place_goals(spec, rng, n, g.margin, g.air_height, g.num_in_air)
     if g.kind == "stack":
         return stack_goals(spec, rng, n, g.margin)
+    if g.kind == "layout":
+        return layout_goals(spec, rng, n, g.margin, g.yaw_jitter_deg, g.layout)
     return flip_goals(spec, rng, obj_pos.cpu(), obj_quat.cpu(), g.angles_deg, g.yaw_jitter_deg)

@@ -5,6 +5,10 @@ are compared over the cube symmetries, goals per episode, whether a failure ends
 Bob's timeout, and the parameters of its goal sampler (`asp.game.holdout_goals`). A file may
 list aliases: "push" is "push-1", "flip" is "flip-1", "pick-and-place" is "pick-and-place-1",
 "stack" is "stack-2".
+
+Mesh holdouts (under holdouts/meshes/) name their objects (`asp.meshes` names) and may use the
+`layout` goal: the objects at fixed offsets from a random centre, turned together by a random yaw
+(table setting, rainbow rings on a peg, a row of dominoes).
 """
 
 from __future__ import annotations
@@ -16,11 +20,13 @@ from pathlib import Path
 from typing import Any
 
 from asp.game.goals import GoalConfig
-from asp.scene import SceneSpec, blocks
+from asp.scene import SceneSpec, blocks, meshes
 
-GOAL_KINDS = ("push", "flip", "pick-and-place", "stack")
+GOAL_KINDS = ("push", "flip", "pick-and-place", "stack", "layout")
 FLIP_ANGLES = (90, 180)
 MAX_BLOCKS = 8
+MAX_MESHES = 10
+CONVEX_MODES = ("auto", "coacd", "hull")
 
 
 @dataclass(frozen=True)
@@ -39,7 +45,10 @@ class GoalSampling:
     angles_deg: tuple[int, ...] = (90,)
     """flip: the turn (90 or 180 degrees about a horizontal axis) is drawn from these"""
     yaw_jitter_deg: float = 0.0
-    """flip: extra random turn about the vertical axis, up to this many degrees either way"""
+    """flip: extra random turn about the vertical axis, up to this many degrees either way; layout: the
+    whole arrangement's random turn"""
+    layout: tuple[tuple[float, float, float, float], ...] = ()
+    """layout: per object (dx, dy, bottom height above the table, yaw in degrees) from the centre"""
 
 
 @dataclass(frozen=True)
@@ -56,13 +65,23 @@ class Holdout:
     bob_steps_per_object: int
     goal: GoalSampling
     aliases: tuple[str, ...] = ()
+    objects: tuple[str, ...] = ()
+    """mesh objects by name (see asp.meshes); empty: blocks"""
+    convex: str = "auto"
+    """how mesh objects' collision is made: 'auto', 'coacd' or 'hull'"""
 
     def goal_config(self) -> GoalConfig:
-        """The success test of this task (paper thresholds, its rotation symmetry)."""
-        return GoalConfig(symmetric=self.symmetric)
+        """The success test of this task (paper thresholds, its rotation symmetry, axially alike meshes)."""
+        if not self.objects:
+            return GoalConfig(symmetric=self.symmetric)
+        from asp.meshes import AXIAL
+
+        return GoalConfig(symmetric=self.symmetric, axial=tuple(name in AXIAL for name in self.objects))
 
     def scene(self, **kwargs: Any) -> SceneSpec:
-        """A block scene this holdout runs in (kwargs go to `asp.scene.blocks`)."""
+        """The scene this holdout runs in (kwargs go to `asp.scene.blocks` or `asp.scene.meshes`)."""
+        if self.objects:
+            return meshes(self.num_objects, source=self.objects, convex=self.convex, **kwargs)
         return blocks(self.num_objects, lettered=self.lettered, **kwargs)
 
 
@@ -77,12 +96,13 @@ _FIELDS: dict[str, type | tuple[type, ...]] = {
     "bob_steps_per_object": int,
     "goal": dict,
 }
-_OPTIONAL = {"aliases": list}
+_OPTIONAL = {"aliases": list, "objects": list, "convex": str}
 _GOAL_FIELDS: dict[str, tuple[str, ...]] = {
     "push": ("margin",),
     "flip": ("angles_deg", "yaw_jitter_deg"),
     "pick-and-place": ("margin", "air_height", "num_in_air"),
     "stack": ("margin",),
+    "layout": ("margin", "yaw_jitter_deg", "layout"),
 }
 
 
@@ -90,9 +110,12 @@ def _holdout_dir() -> Path:
     return Path(str(resources.files("asp.game") / "holdouts"))
 
 
-def _read_all() -> dict[str, Holdout]:
+def _read_all(meshes: bool = True) -> dict[str, Holdout]:
     out: dict[str, Holdout] = {}
-    for path in sorted(_holdout_dir().glob("*.json")):
+    paths = sorted(_holdout_dir().glob("*.json"))
+    if meshes:
+        paths += sorted((_holdout_dir() / "meshes").glob("*.json"))
+    for path in paths:
         h = parse_holdout(_read_json(path), str(path))
         for key in (h.name, *h.aliases):
             if key in out:
@@ -101,9 +124,9 @@ def _read_all() -> dict[str, Holdout]:
     return out
 
 
-def holdout_names(include_aliases: bool = False) -> list[str]:
-    """Names of the packaged holdouts (sorted), optionally with their aliases."""
-    table = _read_all()
+def holdout_names(include_aliases: bool = False, meshes: bool = False) -> list[str]:
+    """Names of the packaged block holdouts (sorted), optionally with their aliases and the mesh holdouts."""
+    table = _read_all(meshes)
     return sorted(k for k, h in table.items() if include_aliases or k == h.name)
 
 
@@ -184,6 +207,17 @@ def _parse_goal(src: str, data: dict[str, Any], num_objects: int) -> GoalSamplin
         args["angles_deg"] = tuple(int(a) for a in v)
     if "yaw_jitter_deg" in data:
         args["yaw_jitter_deg"] = _number(src, "goal.yaw_jitter_deg", data["yaw_jitter_deg"], 0.0, 180.0)
+    if "layout" in data:
+        v = data["layout"]
+        ok = isinstance(v, list) and len(v) == num_objects and all(
+            isinstance(row, list) and len(row) == 4 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                            for x in row) for row in v)
+        if not ok:
+            raise ValueError(f"holdout {src}: field 'goal.layout' must list [dx, dy, height, yaw_deg] for each "
+                             f"of the {num_objects} objects, got {v!r}")
+        if any(row[2] < 0 for row in v):
+            raise ValueError(f"holdout {src}: field 'goal.layout' heights must be >= 0 (above the table), got {v!r}")
+        args["layout"] = tuple(tuple(float(x) for x in row) for row in v)
     return GoalSampling(**args)
 
 
@@ -198,8 +232,20 @@ def parse_holdout(data: dict[str, Any], src: str = "<dict>") -> Holdout:
             raise ValueError(f"holdout {src}: field {key!r} is missing")
         _check_type(src, key, data[key], t)
     n = data["num_objects"]
-    if not 1 <= n <= MAX_BLOCKS:
-        raise ValueError(f"holdout {src}: field 'num_objects' must lie in [1, {MAX_BLOCKS}], got {n}")
+    objects = data.get("objects", [])
+    _check_type(src, "objects", objects, list)
+    if not all(isinstance(o, str) and o for o in objects):
+        raise ValueError(f"holdout {src}: field 'objects' must be a list of mesh object names, got {objects!r}")
+    limit = MAX_MESHES if objects else MAX_BLOCKS
+    if not 1 <= n <= limit:
+        raise ValueError(f"holdout {src}: field 'num_objects' must lie in [1, {limit}], got {n}")
+    if objects and len(objects) != n:
+        raise ValueError(f"holdout {src}: field 'objects' names {len(objects)} objects, 'num_objects' is {n}")
+    convex = data.get("convex", "auto")
+    if convex not in CONVEX_MODES:
+        raise ValueError(f"holdout {src}: field 'convex' must be one of {CONVEX_MODES}, got {convex!r}")
+    if objects and data["lettered"]:
+        raise ValueError(f"holdout {src}: field 'lettered' must be false for mesh objects")
     for key in ("goals_per_episode", "bob_steps_per_object"):
         if data[key] < 1:
             raise ValueError(f"holdout {src}: field {key!r} must be >= 1, got {data[key]}")
@@ -212,6 +258,8 @@ def parse_holdout(data: dict[str, Any], src: str = "<dict>") -> Holdout:
         raise ValueError(f"holdout {src}: field 'num_objects' must be >= 2 for a stack, got {n}")
     if goal.kind == "flip" and not data["lettered"]:
         raise ValueError(f"holdout {src}: field 'lettered' must be true for a flip (faces must differ)")
+    if goal.kind == "layout" and not objects:
+        raise ValueError(f"holdout {src}: a layout goal needs mesh 'objects'")
     return Holdout(
         name=data["name"],
         description=data["description"],
@@ -223,4 +271,6 @@ def parse_holdout(data: dict[str, Any], src: str = "<dict>") -> Holdout:
         bob_steps_per_object=data["bob_steps_per_object"],
         goal=goal,
         aliases=tuple(aliases),
+        objects=tuple(objects),
+        convex=convex,
     )

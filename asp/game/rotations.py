@@ -12,7 +12,14 @@ import itertools
 
 import torch
 
-from asp.quaternions import matrix_to_quat, quat_canonical, quat_conj, quat_mul, quat_normalize
+from asp.quaternions import (
+    matrix_to_quat,
+    quat_canonical,
+    quat_conj,
+    quat_mul,
+    quat_normalize,
+    quat_to_matrix,
+)
 
 
 def _cube_rotation_matrices() -> torch.Tensor:
@@ -59,3 +66,11 @@ def relative_rotation(q_a: torch.Tensor, q_b: torch.Tensor, symmetric: bool = Fa
 def rotation_distance(q_a: torch.Tensor, q_b: torch.Tensor, symmetric: bool = False) -> torch.Tensor:
     """Smallest rotation angle (...) in [0, pi] from q_a to q_b; `symmetric`: over the 24 cube turns."""
     return quat_angle(relative_rotation(quat_normalize(q_a), quat_normalize(q_b), symmetric))
+
+
+def tilt_distance(q_a: torch.Tensor, q_b: torch.Tensor) -> torch.Tensor:
+    """Angle (...) in [0, pi] between the body z axes of q_a and q_b: the rotation distance of an object
+    that looks alike turned about its own z axis (a plate, a cup, a ring)."""
+    za = quat_to_matrix(quat_normalize(q_a))[..., :, 2]
+    zb = quat_to_matrix(quat_normalize(q_b))[..., :, 2]
+    return torch.atan2(torch.linalg.cross(za, zb).norm(dim=-1), (za * zb).sum(-1))

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
+from asp.scene import SceneSpec, blocks, meshes
 
 
 @dataclass
@@ -20,10 +21,14 @@ class TrainConfig:
     num_envs: int = 8
     """worlds played in parallel (each its own self-play episode)"""
     num_objects: int = 1
-    """blocks on the table during training"""
+    """objects on the table during training (blocks: 1..8, meshes: 1..10)"""
     lettered: bool = False
     """lettered blocks with goals compared in full rotation (what the flip holdout asks); plain blocks
     compare rotations up to the cube's 24 symmetries"""
+    objects: str = "blocks"
+    """blocks, or meshes (asp.scene.meshes: goals in full rotation, axially alike objects by tilt)"""
+    mesh_source: str = "random"
+    """meshes: random (pybullet_data's random objects, the ShapeNet stand-in, drawn by --seed), named or built"""
     seed: int = 0
     """seed of the worlds, the game, the networks and the action sampling"""
     total_env_steps: int = 200_000
@@ -94,11 +99,23 @@ PRESETS: dict[str, dict[str, object]] = {
     "blocks2": dict(num_envs=4096, num_objects=2, total_env_steps=500_000_000, rollout_steps=32, eval_every=25,
                     eval_episodes=100, eval_envs=100, eval_holdouts=("push-2", "stack-2"),
                     ppo=PPOConfig(lr=1e-3, num_minibatches=8)),
+    # The paper's main run, with pybullet_data's random meshes standing in for ShapeNet's.
+    "shapenet": dict(num_envs=4096, objects="meshes", mesh_source="random", num_objects=8,
+                     total_env_steps=1_000_000_000, rollout_steps=32, eval_every=25, eval_episodes=100, eval_envs=100,
+                     eval_holdouts=("pick-and-place-ycb", "table-setting", "domino"),
+                     ppo=PPOConfig(lr=1e-3, num_minibatches=8)),
 }
 
 
+def train_scene(cfg: TrainConfig) -> SceneSpec:
+    """The scene a run trains in: --num-objects blocks, or meshes of --mesh-source drawn by --seed."""
+    if cfg.objects == "meshes":
+        return meshes(cfg.num_objects, source=cfg.mesh_source, seed=cfg.seed)
+    return blocks(cfg.num_objects, lettered=cfg.lettered)
+
+
 def preset(name: str) -> TrainConfig:
-    """The TrainConfig of a named preset (smoke, blocks1, blocks2)."""
+    """The TrainConfig of a named preset (smoke, blocks1, blocks2, shapenet)."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
     return dataclasses.replace(TrainConfig(), preset=name, **PRESETS[name])
@@ -145,6 +162,6 @@ def parse_train_args(argv: list[str]) -> TrainConfig:
             break
     default = TrainConfig() if name == "custom" else preset(name)
     cfg = tyro.cli(TrainConfig, default=default, args=rest, prog="asp train",
-                   description="Train Alice and Bob by asymmetric self-play. --preset {smoke,blocks1,blocks2} "
+                   description=f"Train Alice and Bob by asymmetric self-play. --preset {{{','.join(PRESETS)}}} "
                                "sets the defaults below.")
     return cfg

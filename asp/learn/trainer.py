@@ -36,7 +36,7 @@ from asp.game import (
 from asp.game.observations import Obs
 from asp.learn.buffer import RoleBuffer
 from asp.learn.checkpoint import load_checkpoint, load_run_config, resume_config, save_checkpoint
-from asp.learn.config import TrainConfig
+from asp.learn.config import TrainConfig, train_scene
 from asp.learn.distributed import Context, probe, processes
 from asp.learn.evaluate import HoldoutEvaluator
 from asp.learn.logger import QuietLogger, RunLogger, truncate_metrics
@@ -45,7 +45,6 @@ from asp.learn.ppo import PPO
 from asp.learn.rundir import atomic_write_text, claim_run_dir_on_main
 from asp.learn.storage import DemoStorage
 from asp.learn.validation import validate_train_config
-from asp.scene import blocks
 
 OBS_KEYS = ("robot", "objects", "obj_mask")
 
@@ -72,11 +71,13 @@ class Trainer:
         self.device = self.ctx.device or torch.device(resolve_device(cfg.backend, cfg.device))
         seed = cfg.seed + self.ctx.rank
         torch.manual_seed(cfg.seed)
-        self.sim = make_backend(cfg.backend, blocks(cfg.num_objects, lettered=cfg.lettered), num_envs=cfg.num_envs, device=self.device,
-                                seed=seed)
+        spec = train_scene(cfg)
+        self.sim = make_backend(cfg.backend, spec, num_envs=cfg.num_envs, device=self.device, seed=seed)
+        axial = tuple(o.symmetry == "axial" for o in spec.objects) if cfg.objects == "meshes" else ()
         self.game_config = GameConfig(
             alice_steps=cfg.alice_steps, bob_steps_per_object=cfg.bob_steps_per_object,
-            goals_per_episode=cfg.goals_per_episode, goal=GoalConfig(symmetric=not cfg.lettered),
+            goals_per_episode=cfg.goals_per_episode,
+            goal=GoalConfig(symmetric=not cfg.lettered and cfg.objects == "blocks", axial=axial),
             reward=RewardConfig(variant=cfg.alice_reward))
         self.game = SelfPlayGame(self.sim, self.game_config, seed=seed, lookahead=cfg.rollout_steps)
         n, k = cfg.num_envs, cfg.num_objects

@@ -10,7 +10,7 @@ import torch
 from asp.actions import ACTION_DIM, NUM_BINS
 from asp.backends import BACKENDS, available_backends
 from asp.learn.config import PRESETS, EvalConfig, TrainConfig
-from asp.scene import BLOCK_COLOURS
+from asp.scene import BLOCK_COLOURS, MESH_SOURCES
 
 
 class _Problems(list[str]):
@@ -73,7 +73,12 @@ def train_config_problems(cfg: TrainConfig) -> list[str]:
     p = _Problems()
     _backend(p, cfg.backend, cfg.device)
     p.integer("--num-envs", cfg.num_envs, 1)
-    p.integer("--num-objects", cfg.num_objects, 1, len(BLOCK_COLOURS))
+    p.choice("--objects", cfg.objects, ("blocks", "meshes"))
+    p.integer("--num-objects", cfg.num_objects, 1, 10 if cfg.objects == "meshes" else len(BLOCK_COLOURS))
+    if cfg.objects == "meshes":
+        p.choice("--mesh-source", cfg.mesh_source, MESH_SOURCES)
+        if cfg.lettered:
+            p.append("--lettered is for blocks; mesh objects have no lettered faces")
     p.integer("--seed", cfg.seed, 0)
     p.integer("--total-env-steps", cfg.total_env_steps, 1)
     p.real("--time-limit", cfg.time_limit, 0.0, open_high=True)
