@@ -16,11 +16,11 @@ import torch
 from asp.backends import make_backend
 from asp.backends.base import Backend, SimState
 from asp.game.game import BOB, GameObs, StepInfo
+from asp.game.goal_tracker import Counters, GoalTracker
 from asp.game.goals import all_at_goal, objects_at_goal
 from asp.game.holdout_goals import sample_goals
 from asp.game.holdouts import Holdout, load_holdout
 from asp.game.observations import Obs
-from asp.game.rewards import bob_object_reward, bob_success_reward
 from asp.game.world import World
 
 PolicyFn = Callable[[Obs, torch.Tensor], torch.Tensor]
@@ -68,18 +68,20 @@ class HoldoutGame:
         self.turn_step = torch.zeros(n, dtype=torch.long, device=dev)
         self.goal_index = torch.zeros(n, dtype=torch.long, device=dev)
         self.successes = torch.zeros(n, dtype=torch.long, device=dev)
-        self.goal_pos = torch.zeros(n, k, 3, dtype=torch.float64, device=dev)
-        self.goal_quat = torch.zeros(n, k, 4, dtype=torch.float64, device=dev)
-        self.goal_quat[..., 0] = 1.0
-        self.prev_at_goal = torch.zeros(n, k, dtype=torch.bool, device=dev)
-        self.timeout = torch.zeros(n, dtype=torch.long, device=dev)
-        self.goal_return = torch.zeros(n, dtype=torch.float32, device=dev)
-        self.goal_image: torch.Tensor | None = None
-        if cameras:
-            h, w = sim.spec.image_size
-            self.goal_image = torch.zeros(n, h, w, 3, dtype=torch.uint8, device=dev)
-        self._counts = torch.zeros(len(_COUNTERS), dtype=torch.float64, device=dev)
+        self.goals = GoalTracker(n, k, self.goal_cfg, self.holdout.bob_steps_per_object, dev, torch.float64,
+                                 sim.spec.image_size if cameras else None)
+        self.counts = Counters(_COUNTERS, dev)
         self.reset()
+
+    @property
+    def goal_pos(self) -> torch.Tensor:
+        """(N, K, 3) float64 each world's current goal positions."""
+        return self.goals.pos
+
+    @property
+    def goal_quat(self) -> torch.Tensor:
+        """(N, K, 4) float64 each world's current goal orientations."""
+        return self.goals.quat
 
     def reset(self, env_ids: torch.Tensor | None = None) -> None:
         """Start new episodes (fresh s0 and a first goal) in env_ids (default: every env)."""
@@ -108,14 +110,12 @@ class HoldoutGame:
             todo = todo[done]
             if todo.numel() == 0:
                 break
-        self.goal_pos[ids] = pos.to(self.device)
-        self.goal_quat[ids] = quat.to(self.device)
+        self.goals.pos[ids] = pos.to(self.device)
+        self.goals.quat[ids] = quat.to(self.device)
         self.turn_step[ids] = 0
-        self.goal_return[ids] = 0.0
-        self.timeout[ids] = cur.obj_mask.sum(-1) * self.holdout.bob_steps_per_object
-        self.prev_at_goal[ids] = objects_at_goal(cur.obj_pos, cur.obj_quat, self.goal_pos[ids], self.goal_quat[ids],
-                                                 cur.obj_mask, self.goal_cfg)
-        if self.goal_image is not None:
+        picked = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device).index_fill_(0, ids, True)
+        self.goals.start_where(picked, state)
+        if self.goals.image is not None:
             self._render_goals(ids, state)
 
     def _render_goals(self, ids: torch.Tensor, state: SimState) -> None:
@@ -127,13 +127,13 @@ class HoldoutGame:
         self.sim.set_state(shown, ids)
         img = self.world.render_goal()
         self.sim.set_state(state.index(ids), ids)
-        assert self.goal_image is not None
-        self.goal_image[ids] = img[ids]
+        assert self.goals.image is not None
+        self.goals.image[ids] = img[ids]
 
     def observe(self) -> GameObs:
         """Bob's (and, for symmetry with the self-play game, Alice's) observations; role is always Bob."""
         alice, bob = self.world.observe(self.goal_pos, self.goal_quat, self.active, self.goal_cfg.symmetric,
-                                        self.goal_image)
+                                        self.goals.image)
         return GameObs(torch.full((self.num_envs,), BOB, dtype=torch.long, device=self.device), alice, bob)
 
     def step(self, action: torch.Tensor) -> StepInfo:
@@ -147,30 +147,22 @@ class HoldoutGame:
         self.sim.step(torch.where(self.active.unsqueeze(-1), action, torch.zeros_like(action)))
         self.turn_step += 1
         state = self.sim.get_state()
-        mask = state.obj_mask
         raw_faults = self.sim.faults().to(dev)
         faulted = raw_faults & self.active
         bob = self.active & ~faulted
-        at_goal = objects_at_goal(state.obj_pos, state.obj_quat, self.goal_pos, self.goal_quat, mask, self.goal_cfg)
-        success = all_at_goal(at_goal, mask) & bob
-        r = bob_object_reward(at_goal, self.prev_at_goal, mask) + bob_success_reward(success)
-        reward = torch.where(bob, r.float(), torch.zeros(n, device=dev))
-        self.prev_at_goal = torch.where(bob.unsqueeze(-1), at_goal, self.prev_at_goal)
-        self.goal_return += reward
-        failed = bob & ~success & (self.turn_step >= self.timeout)
+        reward, success = self.goals.score(state, bob)
+        failed = bob & ~success & (self.turn_step >= self.goals.timeout)
         goal_end = success | failed
         self.goal_index += goal_end.long()
         self.successes += success.long()
         last = self.goal_index >= self.holdout.goals_per_episode
         episode_end = faulted | (failed & self.holdout.terminate_on_failure) | (goal_end & last)
-        f = torch.float64
         ended = episode_end & ~faulted
         first = self.goal_index == 1
-        self._counts += torch.stack([
+        self.counts.add(
             goal_end.sum(), success.sum(), ended.sum(), self.successes[ended].sum(), faulted.sum(),
-            self.goal_return[goal_end].to(f).sum(), self.turn_step[success].sum(), (goal_end & first).sum(),
-            (success & first).sum(),
-        ]).to(f)
+            self.goals.ret[goal_end].to(torch.float64).sum(), self.turn_step[success].sum(), (goal_end & first).sum(),
+            (success & first).sum())
         next_goal = goal_end & ~episode_end
         if next_goal.any():
             self._new_goals(next_goal.nonzero().squeeze(-1))
@@ -198,8 +190,7 @@ class HoldoutGame:
 
     def metrics(self) -> dict[str, float]:
         """Counts and rates since the last call (then cleared): success_rate = successes / goals."""
-        c = dict(zip(_COUNTERS, self._counts.tolist(), strict=True))
-        self._counts.zero_()
+        c = self.counts.take()
         goals, eps = c["goals"], c["episodes"]
         first, later = c["first_goals"], c["goals"] - c["first_goals"]
         later_successes = c["successes"] - c["first_successes"]

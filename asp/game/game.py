@@ -18,15 +18,10 @@ from typing import NamedTuple
 import torch
 
 from asp.backends.base import Backend, SimState
-from asp.game.goals import GoalConfig, all_at_goal, objects_at_goal, validate_goal
+from asp.game.goal_tracker import Counters, GoalTracker
+from asp.game.goals import GoalConfig, validate_goal
 from asp.game.observations import Obs
-from asp.game.rewards import (
-    RewardConfig,
-    alice_goal_reward,
-    alice_timestep_reward,
-    bob_object_reward,
-    bob_success_reward,
-)
+from asp.game.rewards import RewardConfig, alice_goal_reward, alice_timestep_reward
 from asp.game.world import World, select_rows, where_rows
 
 ALICE = 0
@@ -114,8 +109,8 @@ class SelfPlayGame:
         self.num_envs = sim.num_envs
         self.device = self.world.device
         self.initial = self.world.sample_ahead(self.num_envs, lookahead)
-        self._counts = torch.zeros(len(_COUNTERS), dtype=torch.float64, device=self.device)
-        self._fault_counts: dict[str, torch.Tensor] = {}
+        self._fault_kinds = tuple(sorted(sim.fault_kinds()))
+        self.counts = Counters(_COUNTERS + tuple(f"faults_{k}" for k in self._fault_kinds), self.device)
         self.reset()
 
     # -- episodes -------------------------------------------------------------------------
@@ -136,25 +131,25 @@ class SelfPlayGame:
         self.goals_set = torch.zeros(n, dtype=torch.long, device=dev)
         self.bob_out = torch.zeros(n, dtype=torch.bool, device=dev)
         self.has_goal = torch.zeros(n, dtype=torch.bool, device=dev)
-        self.goal_pos = torch.zeros(n, k, 3, dtype=dt, device=dev)
-        self.goal_quat = torch.zeros(n, k, 4, dtype=dt, device=dev)
-        self.goal_quat[..., 0] = 1.0
+        self.goals = GoalTracker(n, k, self.config.goal, self.config.bob_steps_per_object, dev, dt,
+                                 self.sim.spec.image_size if self.config.cameras else None)
+        self.goals.timeout = self.goals.timeout_of(state)
         self.goal_out_of_zone = torch.zeros(n, dtype=torch.bool, device=dev)
         self.start_pos = state.obj_pos.clone()
         self.start_quat = state.obj_quat.clone()
-        self.prev_at_goal = torch.zeros(n, k, dtype=torch.bool, device=dev)
-        self.bob_timeout = self._timeout(state)
-        self.bob_return = torch.zeros(n, dtype=torch.float32, device=dev)
         self.fresh = torch.zeros(n, dtype=torch.bool, device=dev)
         """envs whose new episode's snapshots wait for the next get_state (taken right after their set_state)"""
         self._fresh_pending = False
-        self.goal_image: torch.Tensor | None = None
-        if self.config.cameras:
-            h, w = self.sim.spec.image_size
-            self.goal_image = torch.zeros(n, h, w, 3, dtype=torch.uint8, device=dev)
 
-    def _timeout(self, state: SimState) -> torch.Tensor:
-        return state.obj_mask.sum(-1) * self.config.bob_steps_per_object
+    @property
+    def goal_pos(self) -> torch.Tensor:
+        """(N, K, 3) each world's current goal positions (Alice's latest valid goal)."""
+        return self.goals.pos
+
+    @property
+    def goal_quat(self) -> torch.Tensor:
+        """(N, K, 4) each world's current goal orientations."""
+        return self.goals.quat
 
     def prefetch(self) -> None:
         """Sample initial states ahead now (one device read), so that the next `lookahead` steps need none."""
@@ -187,7 +182,7 @@ class SelfPlayGame:
         if self._fresh_pending:
             self._take_fresh(state)
         alice, bob = self.world.observe(self.goal_pos, self.goal_quat, self.has_goal,
-                                        self.config.goal.symmetric, self.goal_image, state)
+                                        self.config.goal.symmetric, self.goals.image, state)
         return GameObs(self.role.clone(), alice, bob)
 
     # -- stepping -------------------------------------------------------------------------
@@ -211,13 +206,8 @@ class SelfPlayGame:
         zeros_f = torch.zeros(n, dtype=torch.float32, device=dev)
 
         # Bob: +1/-1 per object entering/leaving its goal, +5 and turn over when all are in.
-        at_goal = objects_at_goal(state.obj_pos, state.obj_quat, self.goal_pos, self.goal_quat, mask, cfg.goal)
-        success = all_at_goal(at_goal, mask) & bob
-        bob_r = bob_object_reward(at_goal, self.prev_at_goal, mask) + bob_success_reward(success)
-        reward = torch.where(bob, bob_r.float(), zeros_f)
-        self.prev_at_goal = torch.where(bob.unsqueeze(-1), at_goal, self.prev_at_goal)
-        self.bob_return += reward
-        timeout = bob & ~success & (self.turn_step >= self.bob_timeout)
+        reward, success = self.goals.score(state, bob)
+        timeout = bob & ~success & (self.turn_step >= self.goals.timeout)
         bob_end = success | timeout
         self.bob_out |= timeout
 
@@ -232,7 +222,7 @@ class SelfPlayGame:
         self._store_goal(goal_set, state, check.out_of_zone)
 
         # Alice's reward for a goal: known at Bob's turn end, at a skip, or at an invalid goal.
-        self.bob_timeout = torch.where(skipped, self._timeout(state), self.bob_timeout)
+        self.goals.timeout = torch.where(skipped, self.goals.timeout_of(state), self.goals.timeout)
         alice_reward = self._alice_reward(bob_end, skipped, timeout)
         ready = bob_end | skipped | invalid
         alice_reward = torch.where(ready, alice_reward, zeros_f)
@@ -244,7 +234,6 @@ class SelfPlayGame:
         where_rows(self.alice_state, goal_set, state)
         where_rows(self.bob_state, bob_end, state)
         self._count(alice_end, goal_set, skipped, bob_end, success, episode_end, faulted, alice_reward, ready)
-        self._count_faults()
         self._change_turns(to_bob, to_alice, alice_again, episode_end)
 
         return StepInfo(
@@ -264,21 +253,20 @@ class SelfPlayGame:
 
     def _store_goal(self, goal_set: torch.Tensor, state: SimState, out_of_zone: torch.Tensor) -> None:
         """Keep the goals Alice just set (and their images) as the envs' current goals."""
-        self.goal_pos = torch.where(goal_set.view(-1, 1, 1), state.obj_pos, self.goal_pos)
-        self.goal_quat = torch.where(goal_set.view(-1, 1, 1), state.obj_quat, self.goal_quat)
+        self.goals.set_where(goal_set, state.obj_pos, state.obj_quat)
         self.goal_out_of_zone = torch.where(goal_set, out_of_zone, self.goal_out_of_zone)
         self.has_goal |= goal_set
         self.goals_set += goal_set.long()
-        if self.goal_image is not None and goal_set.any():  # the one device read, with cameras only
+        if self.goals.image is not None and goal_set.any():  # the one device read, with cameras only
             img = self.world.render_goal()
-            self.goal_image = torch.where(goal_set.view(-1, 1, 1, 1), img, self.goal_image)
+            self.goals.image = torch.where(goal_set.view(-1, 1, 1, 1), img, self.goals.image)
 
     def _alice_reward(self, bob_end: torch.Tensor, skipped: torch.Tensor, timeout: torch.Tensor) -> torch.Tensor:
         """(N,) Alice's reward for her current goal where it is decided (Bob's turn over or skipped)."""
         valid = bob_end | skipped
         failed = timeout | skipped
         if self.config.reward.variant == "timestep":
-            bob_steps = torch.where(failed, self.bob_timeout, self.turn_step)
+            bob_steps = torch.where(failed, self.goals.timeout, self.turn_step)
             r = alice_timestep_reward(valid, self.goal_out_of_zone, bob_steps, self.config.alice_steps,
                                       self.config.reward.time_scale)
         else:
@@ -303,11 +291,7 @@ class SelfPlayGame:
         starts = (to_alice | alice_again).view(-1, 1, 1)
         self.start_pos = torch.where(starts, self.alice_state.obj_pos, self.start_pos)
         self.start_quat = torch.where(starts, self.alice_state.obj_quat, self.start_quat)
-        b = self.bob_state
-        self.bob_timeout = torch.where(to_bob, self._timeout(b), self.bob_timeout)
-        at_start = objects_at_goal(b.obj_pos, b.obj_quat, self.goal_pos, self.goal_quat, b.obj_mask, self.config.goal)
-        self.prev_at_goal = torch.where(to_bob.unsqueeze(-1), at_start, self.prev_at_goal)
-        self.bob_return = torch.where(to_bob, 0.0, self.bob_return)
+        self.goals.start_where(to_bob, self.bob_state)
 
     # -- metrics --------------------------------------------------------------------------
 
@@ -317,19 +301,13 @@ class SelfPlayGame:
         ended = episode_end & ~faulted
         f = torch.float64
         zero = torch.zeros((), dtype=f, device=self.device)
-        self._counts += torch.stack([
+        kinds = self.sim.fault_kinds()  # each kind the backend reports lies within faults()
+        self.counts.add(
             alice_end.sum(), goal_set.sum(), (goal_set & self.goal_out_of_zone).sum(), bob_end.sum(),
             success.sum(), skipped.sum(), ended.sum(), (self.goals_set * ended).sum(), faulted.sum(),
             torch.where(ready, alice_reward.to(f), zero).sum(), ready.sum(),
-            torch.where(bob_end, self.bob_return.to(f), zero).sum(), (self.turn_step * bob_end).sum(),
-        ]).to(f)
-
-    def _count_faults(self) -> None:
-        """Each kind the backend reports (every kind lies within faults())."""
-        for kind, hit in self.sim.fault_kinds().items():
-            if kind not in self._fault_counts:
-                self._fault_counts[kind] = torch.zeros((), dtype=torch.float64, device=self.device)
-            self._fault_counts[kind] += hit.sum()
+            torch.where(bob_end, self.goals.ret.to(f), zero).sum(), (self.turn_step * bob_end).sum(),
+            *(kinds[k].sum() for k in self._fault_kinds))
 
     def metrics(self, reduce: Callable[[torch.Tensor], torch.Tensor] | None = None) -> dict[str, float]:
         """Rates since the last call (then cleared); a rate with nothing counted yet is 0.
@@ -342,14 +320,7 @@ class SelfPlayGame:
         can show several). With ``reduce`` (a sum over training processes) the counts, hence the rates,
         cover all of them.
         """
-        kinds = sorted(self._fault_counts)
-        both = torch.cat([self._counts, *(self._fault_counts[k].view(1) for k in kinds)])
-        counts = both if reduce is None else reduce(both.clone())
-        values = counts.tolist()
-        c = dict(zip(_COUNTERS, values[: len(_COUNTERS)], strict=True))
-        self._counts.zero_()
-        for k in kinds:
-            self._fault_counts[k].zero_()
+        c = self.counts.take(reduce)
 
         def rate(a: float, b: float) -> float:
             return a / b if b else 0.0
@@ -367,5 +338,5 @@ class SelfPlayGame:
             "skipped_goals": c["skipped"],
             "faults": c["faults"],
             "fault_rate": rate(c["faults"], c["faults"] + c["episodes"]),
-            **{f"faults_{k}": v for k, v in zip(kinds, values[len(_COUNTERS):], strict=True)},
+            **{f"faults_{k}": c[f"faults_{k}"] for k in self._fault_kinds},
         }

@@ -28,14 +28,17 @@ def wilson_interval(successes: float, trials: float, z: float = Z_99) -> tuple[f
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def bob_policy(agent: ActorCritic, num_envs: int, device: torch.device, deterministic: bool = True) -> PolicyFn:
-    """A PolicyFn for HoldoutGame: Bob's network with its own recurrent state, reset at episode starts."""
+def bob_policy(agent: ActorCritic, num_envs: int, device: torch.device, deterministic: bool = True,
+               seed: int = 0) -> PolicyFn:
+    """A PolicyFn for HoldoutGame: Bob's network with its own recurrent state, reset at episode starts, and
+    its own sampling generator (a sampled evaluation repeats exactly with the same seed)."""
     state = agent.initial_state(num_envs, device)
+    generator = torch.Generator(device=device).manual_seed(seed)
 
     def policy(obs: Obs, start: torch.Tensor) -> torch.Tensor:
         nonlocal state
         o = {k: obs[k] for k in ("robot", "objects", "obj_mask")}
-        bins, _, _, state = agent.act(o, state, start, deterministic=deterministic)
+        bins, _, _, state = agent.act(o, state, start, deterministic=deterministic, generator=generator)
         return bins_to_actions(bins)
 
     return policy
@@ -47,7 +50,8 @@ def evaluate_holdout(agent: ActorCritic, holdout: str, backend: str, num_envs: i
     """Bob's success rate on one holdout (successes / goals, the paper's) with its 99% Wilson interval."""
     sim = sim or make_holdout_backend(holdout, backend, num_envs=num_envs, device=device, seed=seed)
     agent.eval()
-    out = evaluate(sim, holdout, bob_policy(agent, sim.num_envs, device, deterministic), episodes, seed=seed)
+    out = evaluate(sim, holdout, bob_policy(agent, sim.num_envs, device, deterministic, seed), episodes,
+                   seed=seed)
     agent.train()
     return {**out, **intervals(out)}
 
