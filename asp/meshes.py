@@ -3,8 +3,8 @@
 Sources: pybullet_data's 1,000 procedurally generated objects (`random/NNN`, the stand-in for
 ShapeNet), its named objects (mug, duck, torus, ...), and objects built from convex primitives
 with trimesh (plate, cup, fork, spoon, ring, peg, domino). Every object ends up in its body
-frame: origin at the centre of mass, axes principal (kept as the mesh's own axes where those
-already are), so every engine reads the same pose and a diagonal inertia. Collision is a set of
+frame: origin at the centre of mass, axes principal for random objects and the mesh's own upright
+axes for the others, so every engine reads the same pose and a diagonal inertia. Collision is a set of
 convex parts (coacd, cached under ~/.cache/asp, or one convex hull); mass and inertia come from
 the solid's volume at a set density. No physics engine is imported here.
 """
@@ -192,29 +192,13 @@ def _decompose(mesh: trimesh.Trimesh) -> list[np.ndarray]:
     return verts
 
 
-def _principal_frame(tensor: np.ndarray, lie_flat: bool = False) -> np.ndarray:
-    """Rotation (columns: body axes) diagonalising an inertia tensor, as near the identity as the axes allow;
-    `lie_flat`: x the axis of least inertia, z of most (a random object then rests on its flattest side)."""
-    scale = np.abs(np.diag(tensor)).max()
-    off = tensor - np.diag(np.diag(tensor))
+def _principal_frame(tensor: np.ndarray) -> np.ndarray:
+    """Rotation (columns: body axes) diagonalising an inertia tensor: x the axis of least inertia, z of most
+    (a random object then rests on its flattest side)."""
     _, vecs = np.linalg.eigh(tensor)
-    if lie_flat:
-        if np.linalg.det(vecs) < 0:
-            vecs[:, 2] *= -1
-        return vecs
-    if np.abs(off).max() <= 1e-6 * scale:
-        return np.eye(3)
-    order = np.argsort(-np.abs(vecs), axis=1)[:, 0]
-    if len(set(order.tolist())) < 3:
-        order = np.array([0, 1, 2])
-        rot = vecs
-    else:
-        rot = np.zeros((3, 3))
-        for row, col in enumerate(order):
-            rot[:, row] = vecs[:, col] * np.sign(vecs[row, col])
-    if np.linalg.det(rot) < 0:
-        rot[:, 2] *= -1
-    return rot
+    if np.linalg.det(vecs) < 0:
+        vecs[:, 2] *= -1
+    return vecs
 
 
 def _mass_properties(parts: list[trimesh.Trimesh], density: float) -> tuple[float, np.ndarray, np.ndarray]:
@@ -273,7 +257,9 @@ def mesh_object(name: str, *, rgba: tuple[float, float, float, float] = PALETTE[
         raise ValueError(f"unknown mesh object {name!r}; known: {known}")
     parts = [_reduce(np.asarray(p.vertices)) for p in parts]
     mass, com, tensor = _mass_properties(parts, density)
-    rot = _principal_frame(tensor, lie_flat=name.startswith("random/"))
+    # Random objects turn to their principal axes; built and named ones keep their own upright axes (built
+    # ones are symmetric, so those are principal; for named ones the small products of inertia are dropped).
+    rot = _principal_frame(tensor) if name.startswith("random/") else np.eye(3)
     inertia = np.diag(rot.T @ tensor @ rot)
 
     def to_body(v: np.ndarray) -> np.ndarray:
