@@ -11,8 +11,6 @@ from typing import Any
 import torch
 
 from asp.learn.config import TrainConfig, preset
-from asp.learn.networks import NetworkConfig
-from asp.learn.ppo import PPOConfig
 from asp.learn.rundir import CHECKPOINT, atomic_open
 
 REQUIRED = ("config", "ppo", "past", "pool", "update_count", "env_steps")
@@ -70,23 +68,36 @@ def _training_state(path: Path, state: dict[str, Any]) -> dict[str, Any]:
     return state
 
 
-def _known(cls: type) -> set[str]:
-    return {f.name for f in dataclasses.fields(cls)}
+FLAT_GAME_KEYS = ("alice_steps", "bob_steps_per_object", "goals_per_episode")
+"""top-level keys of configs written before the game's rules were nested under "game" """
+
+
+def _build(cls: type, data: Any, name: str) -> Any:
+    """A (nested) config dataclass from its asdict() form: unknown keys dropped, lists back to tuples."""
+    if not isinstance(data, dict):
+        raise ValueError(f"config field {name!r} must be an object, got {data!r}")
+    out = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in data:
+            continue
+        value = data[f.name]
+        if isinstance(f.default_factory, type) and dataclasses.is_dataclass(f.default_factory):
+            value = _build(f.default_factory, value, f"{name}.{f.name}" if name else f.name)
+        out[f.name] = tuple(value) if isinstance(value, list) else value
+    return cls(**out)
 
 
 def config_from_dict(data: dict[str, Any]) -> TrainConfig:
-    """A TrainConfig from its asdict() form (as in config.json and checkpoints); unknown keys of other versions are dropped."""
+    """A TrainConfig from its asdict() form (as in config.json and checkpoints); unknown keys of other versions
+    are dropped, and an older run's flat game keys (alice_steps, ..., alice_reward) move under "game"."""
     if not isinstance(data, dict):
         raise ValueError(f"a training config must be a JSON object, got {type(data).__name__}")
-    data = {k: v for k, v in data.items() if k in _known(TrainConfig)}
-    for key, cls in (("ppo", PPOConfig), ("network", NetworkConfig)):
-        if key in data:
-            if not isinstance(data[key], dict):
-                raise ValueError(f"config field {key!r} must be an object, got {data[key]!r}")
-            data[key] = cls(**{k: v for k, v in data[key].items() if k in _known(cls)})
-    if "eval_holdouts" in data:
-        data["eval_holdouts"] = tuple(data["eval_holdouts"])
-    return TrainConfig(**data)
+    if "game" not in data:
+        game = {key: data[key] for key in FLAT_GAME_KEYS if key in data}
+        if "alice_reward" in data:
+            game["reward"] = {"variant": data["alice_reward"]}
+        data = {**data, "game": game}
+    return _build(TrainConfig, data, "")
 
 
 def load_run_config(run_dir: Path) -> TrainConfig:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+from asp.game.game import GameConfig
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
 from asp.scene import SceneSpec, blocks, meshes
@@ -39,18 +40,14 @@ class TrainConfig:
     """control steps per env between updates"""
     bptt: int = 32
     """truncated backpropagation-through-time length (chunks of one role's steps)"""
-    alice_steps: int = 100
-    """Alice's turn length T (paper: 100)"""
-    bob_steps_per_object: int = 200
-    """Bob's timeout per object (paper: 200)"""
-    goals_per_episode: int = 5
-    """goals per episode (paper: 5); 1 is the paper's "single goal" ablation"""
+    game: GameConfig = field(default_factory=GameConfig)
+    """the self-play game's rules (paper defaults: --game.alice-steps 100, --game.bob-steps-per-object 200,
+    --game.goals-per-episode 5, 1 being the "single goal" ablation; --game.reward.variant timestep is
+    Sukhbaatar et al.'s time-based Alice reward); goal.symmetric and goal.axial follow the scene"""
     abc: bool = True
     """train Bob with Alice behavioural cloning; False is the "no ABC" ablation"""
     demo_filter: bool = True
     """ABC only on goals Bob failed (paper); False is the "no demonstration filter" ablation"""
-    alice_reward: str = "game"
-    """Alice's reward: game (paper, +5 when Bob fails) or timestep (Sukhbaatar et al.'s time-based variant)"""
     opponent_share: float = 0.2
     """share of games against a past version of the opponent (paper: 20%)"""
     pool_size: int = 8
@@ -89,8 +86,8 @@ class TrainConfig:
 
 
 PRESETS: dict[str, dict[str, object]] = {
-    "smoke": dict(num_envs=4, total_env_steps=6_000, rollout_steps=64, alice_steps=20, bob_steps_per_object=40,
-                  goals_per_episode=2, eval_every=4, eval_episodes=4, checkpoint_every=4, pool_every=3,
+    "smoke": dict(num_envs=4, total_env_steps=6_000, rollout_steps=64,
+                  game=GameConfig(alice_steps=20, bob_steps_per_object=40, goals_per_episode=2), eval_every=4, eval_episodes=4, checkpoint_every=4, pool_every=3,
                   network=NetworkConfig(embed_size=64, hidden_size=64, lstm_size=64)),
     # GPU presets: short rollouts and more minibatches give several Adam steps a second (docs/results.md).
     "blocks1": dict(num_envs=4096, num_objects=1, total_env_steps=200_000_000, rollout_steps=32, eval_every=25,
@@ -112,6 +109,14 @@ def train_scene(cfg: TrainConfig) -> SceneSpec:
     if cfg.objects == "meshes":
         return meshes(cfg.num_objects, source=cfg.mesh_source, seed=cfg.seed)
     return blocks(cfg.num_objects, lettered=cfg.lettered)
+
+
+def train_game(cfg: TrainConfig, spec: SceneSpec) -> GameConfig:
+    """The run's game rules, with the goal comparison its scene asks for: plain blocks' faces alike, lettered
+    blocks and meshes in full rotation, axially alike meshes by their tilt."""
+    axial = tuple(o.symmetry == "axial" for o in spec.objects) if cfg.objects == "meshes" else ()
+    goal = dataclasses.replace(cfg.game.goal, symmetric=not cfg.lettered and cfg.objects == "blocks", axial=axial)
+    return dataclasses.replace(cfg.game, goal=goal)
 
 
 def preset(name: str) -> TrainConfig:

@@ -27,16 +27,13 @@ from asp.game import (
     BOB_OBJECT_DIM,
     OBJECT_DIM,
     ROBOT_DIM,
-    GameConfig,
-    GoalConfig,
-    RewardConfig,
     SelfPlayGame,
     add_goal_features,
 )
 from asp.game.observations import Obs
 from asp.learn.buffer import RoleBuffer
 from asp.learn.checkpoint import load_checkpoint, load_run_config, resume_config, save_checkpoint
-from asp.learn.config import TrainConfig, train_scene
+from asp.learn.config import TrainConfig, train_game, train_scene
 from asp.learn.distributed import Context, probe, processes
 from asp.learn.evaluate import HoldoutEvaluator
 from asp.learn.logger import QuietLogger, RunLogger, truncate_metrics
@@ -47,6 +44,13 @@ from asp.learn.storage import DemoStorage
 from asp.learn.validation import validate_train_config
 
 OBS_KEYS = ("robot", "objects", "obj_mask")
+
+
+def build_game(cfg: TrainConfig, device: torch.device, seed: int) -> SelfPlayGame:
+    """The run's self-play game over cfg's backend and scene (what a Trainer gets when it is given none)."""
+    spec = train_scene(cfg)
+    sim = make_backend(cfg.backend, spec, num_envs=cfg.num_envs, device=device, seed=seed)
+    return SelfPlayGame(sim, train_game(cfg, spec), seed=seed, lookahead=cfg.rollout_steps)
 
 
 def _rows(obs: Obs, ids: Tensor) -> Obs:
@@ -65,21 +69,19 @@ class Trainer:
     networks cfg.seed on every rank.
     """
 
-    def __init__(self, cfg: TrainConfig, ctx: Context | None = None) -> None:
+    def __init__(self, cfg: TrainConfig, ctx: Context | None = None, game: SelfPlayGame | None = None) -> None:
+        """`game`: the self-play game over its built backend (default: `build_game(cfg)`'s); its worlds must be
+        cfg's num_envs worlds on this process's device."""
         self.cfg = cfg
         self.ctx = ctx or Context()
         self.device = self.ctx.device or torch.device(resolve_device(cfg.backend, cfg.device))
         seed = cfg.seed + self.ctx.rank
         torch.manual_seed(cfg.seed)
-        spec = train_scene(cfg)
-        self.sim = make_backend(cfg.backend, spec, num_envs=cfg.num_envs, device=self.device, seed=seed)
-        axial = tuple(o.symmetry == "axial" for o in spec.objects) if cfg.objects == "meshes" else ()
-        self.game_config = GameConfig(
-            alice_steps=cfg.alice_steps, bob_steps_per_object=cfg.bob_steps_per_object,
-            goals_per_episode=cfg.goals_per_episode,
-            goal=GoalConfig(symmetric=not cfg.lettered and cfg.objects == "blocks", axial=axial),
-            reward=RewardConfig(variant=cfg.alice_reward))
-        self.game = SelfPlayGame(self.sim, self.game_config, seed=seed, lookahead=cfg.rollout_steps)
+        self.game = game or build_game(cfg, self.device, seed)
+        if self.game.num_envs != cfg.num_envs or self.game.sim.spec.num_objects != cfg.num_objects:
+            raise ValueError(f"the game has {self.game.num_envs} worlds of {self.game.sim.spec.num_objects} objects; "
+                             f"the config asks for {cfg.num_envs} of {cfg.num_objects}")
+        self.sim, self.game_config = self.game.sim, self.game.config
         n, k = cfg.num_envs, cfg.num_objects
         self.agents = {ALICE: ActorCritic(ROBOT_DIM, OBJECT_DIM, cfg.network).to(self.device),
                        BOB: ActorCritic(ROBOT_DIM, BOB_OBJECT_DIM, cfg.network).to(self.device)}
@@ -91,8 +93,9 @@ class Trainer:
         self.pool: list[dict[int, dict[str, Tensor]]] = []
         self.rng = np.random.default_rng(seed)
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
-        bob_timeout = cfg.bob_steps_per_object * k
-        capacity = cfg.rollout_steps + max(bob_timeout, 2 * cfg.alice_steps) + 2 * cfg.bptt
+        rules = self.game_config
+        bob_timeout = rules.bob_steps_per_object * k
+        capacity = cfg.rollout_steps + max(bob_timeout, 2 * rules.alice_steps) + 2 * cfg.bptt
         lstm = (cfg.network.lstm_size, cfg.network.lstm_size)
         self.buffers = {ALICE: RoleBuffer(capacity, n, ROBOT_DIM, k, OBJECT_DIM, cfg.bptt, lstm, self.device),
                         BOB: RoleBuffer(capacity, n, ROBOT_DIM, k, BOB_OBJECT_DIM, cfg.bptt, lstm, self.device)}
@@ -194,7 +197,7 @@ class Trainer:
             if role == BOB:
                 buf.finalize_where(ended)
             else:
-                self.alice_turn_start = torch.where(ended, (alice.pos - cfg.alice_steps).clamp(min=0),
+                self.alice_turn_start = torch.where(ended, (alice.pos - self.game_config.alice_steps).clamp(min=0),
                                                     self.alice_turn_start)
         goal = info.goal_set.view(-1, 1, 1)
         self.goal_pos = torch.where(goal, info.goal_pos.to(self.goal_pos.dtype), self.goal_pos)
@@ -205,7 +208,7 @@ class Trainer:
         demo = info.bob_failed if cfg.demo_filter else (resolved & (self.pending_goal | info.goal_set))
         self.pending_goal = (self.pending_goal | info.goal_set) & ~info.alice_reward_ready
         if cfg.abc:
-            self._note_demos(demo & self.current[ALICE] & (alice.pos >= cfg.alice_steps))
+            self._note_demos(demo & self.current[ALICE] & (alice.pos >= self.game_config.alice_steps))
         over = info.episode_end  # a faulted world's episode ends too
         for role, buf in ((ALICE, alice), (BOB, bob)):
             mine = over & self.current[role]
@@ -234,7 +237,7 @@ class Trainer:
 
     def _add_demos(self, ids: Tensor, start: Tensor, goal_pos: Tensor, goal_quat: Tensor) -> None:
         """Alice's trajectories of these envs' latest goals, relabelled with the goal as Bob would see it."""
-        obs, actions = self.buffers[ALICE].segment(ids, start, self.cfg.alice_steps)
+        obs, actions = self.buffers[ALICE].segment(ids, start, self.game_config.alice_steps)
         objects = add_goal_features(obs["objects"], None, None, goal_pos, goal_quat,
                                     mask=obs["obj_mask"], symmetric=self.game_config.goal.symmetric)
         self._demos.append(({"robot": obs["robot"], "objects": objects, "obj_mask": obs["obj_mask"]}, actions))

@@ -9,6 +9,7 @@ import torch
 
 from asp.actions import ACTION_DIM, NUM_BINS
 from asp.backends import BACKENDS, available_backends
+from asp.game.goals import GoalConfig
 from asp.learn.config import PRESETS, EvalConfig, TrainConfig
 from asp.scene import BLOCK_COLOURS, MESH_SOURCES
 
@@ -83,11 +84,13 @@ def train_config_problems(cfg: TrainConfig) -> list[str]:
     p.integer("--total-env-steps", cfg.total_env_steps, 1)
     p.real("--time-limit", cfg.time_limit, 0.0, open_high=True)
     for option, value in (("--rollout-steps", cfg.rollout_steps), ("--bptt", cfg.bptt),
-                          ("--alice-steps", cfg.alice_steps), ("--bob-steps-per-object", cfg.bob_steps_per_object),
-                          ("--goals-per-episode", cfg.goals_per_episode), ("--pool-size", cfg.pool_size),
-                          ("--checkpoint-every", cfg.checkpoint_every)):
+                          ("--pool-size", cfg.pool_size), ("--checkpoint-every", cfg.checkpoint_every)):
         p.integer(option, value, 1)
-    p.choice("--alice-reward", cfg.alice_reward, ("game", "timestep"))
+    goal = cfg.game.goal
+    if goal.symmetric != GoalConfig.symmetric or goal.axial != GoalConfig.axial:
+        p.append("--game.goal.symmetric and --game.goal.axial follow the scene (--lettered, --objects): leave them unset")
+    if cfg.game.cameras:
+        p.append("--game.cameras: the networks take state only; images are not used yet")
     p.real("--opponent-share", cfg.opponent_share, 0.0, 1.0, open_high=True)
     p.integer("--pool-every", cfg.pool_every, 0)
     p.integer("--eval-every", cfg.eval_every, 0)

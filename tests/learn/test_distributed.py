@@ -21,7 +21,7 @@ UPDATES = 5
 STEPS_PER_UPDATE = 2 * 2 * 12
 """ranks x worlds per rank x rollout steps"""
 TINY = ["--backend", "mujoco", "--preset", "smoke", "--num-envs", "2", "--rollout-steps", "12", "--bptt", "4",
-        "--alice-steps", "4", "--bob-steps-per-object", "3", "--goals-per-episode", "2", "--eval-every", "0",
+        "--game.alice-steps", "4", "--game.bob-steps-per-object", "3", "--game.goals-per-episode", "2", "--eval-every", "0",
         "--opponent-share", "0", "--pool-every", "1", "--checkpoint-every", "1", "--network.embed-size", "16",
         "--network.hidden-size", "16", "--network.mlp-layers", "1", "--network.lstm-size", "8",
         "--total-env-steps", str(UPDATES * STEPS_PER_UPDATE)]

@@ -12,6 +12,7 @@ import dataclasses
 
 import pytest
 
+from asp.game import GameConfig
 from asp.learn.config import TrainConfig
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
@@ -36,8 +37,8 @@ def test_a_ppo_lifts_bob_on_the_near_block_push_from_random_to_at_least_0_4() ->
 def test_c_alice_learns_to_set_valid_goals_in_the_real_self_play_trainer() -> None:
     """Alice's valid-goal rate over windows of 20 updates: near random at first, well above it at the end."""
     cfg = dataclasses.replace(
-        TrainConfig(), num_envs=64, rollout_steps=16, bptt=16, alice_steps=50, bob_steps_per_object=5,
-        goals_per_episode=1, eval_every=0, progress=False, opponent_share=0.0, pool_every=0, abc=False,
+        TrainConfig(), num_envs=64, rollout_steps=16, bptt=16,
+        game=GameConfig(alice_steps=50, bob_steps_per_object=5, goals_per_episode=1), eval_every=0, progress=False, opponent_share=0.0, pool_every=0, abc=False,
         network=NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1, lstm_size=64),
         ppo=PPOConfig(lr=1e-3, num_minibatches=4))
     trainer = Trainer(cfg)

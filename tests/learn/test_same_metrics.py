@@ -16,15 +16,16 @@ import pytest
 import torch
 
 from asp.game.game import ALICE, BOB, SelfPlayGame
+from asp.game.rewards import RewardConfig
 from asp.learn.checkpoint import load_checkpoint
 from asp.learn.trainer import train
 from tests.game.helpers import OUT_OF_ZONE_XY, SPOTS, copy_goal, place
-from tests.learn.test_trainer import tiny_config
+from tests.learn.test_trainer import tiny_config, tiny_game
 
 FIXTURE = Path(__file__).parent / "data" / "same_metrics.json"
 RUNS = {
     "opponents": dict(num_envs=4, opponent_share=0.5, checkpoint_every=2, total_env_steps=4 * 12 * 6),
-    "two_blocks_timestep": dict(num_envs=3, num_objects=2, lettered=True, alice_reward="timestep",
+    "two_blocks_timestep": dict(num_envs=3, num_objects=2, lettered=True, game=tiny_game(reward=RewardConfig("timestep")),
                                 checkpoint_every=10, total_env_steps=3 * 12 * 4),
 }
 VOLATILE = ("time", "_per_s")

@@ -11,21 +11,27 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import torch
 
 from asp.actions import bins_to_actions
-from asp.game import ALICE, OBJECT_DIM
+from asp.game import ALICE, OBJECT_DIM, GameConfig
 from asp.learn.checkpoint import load_checkpoint, save_checkpoint
 from asp.learn.config import TrainConfig, preset
 from asp.learn.networks import NetworkConfig
-from asp.learn.trainer import Trainer
+from asp.learn.trainer import Trainer, build_game
 from tests.game.helpers import SPOTS, place
+
+
+def tiny_game(**kw: object) -> GameConfig:
+    """Tiny turns: Alice 4 steps, Bob 3 an object, 2 goals an episode."""
+    return GameConfig(**{"alice_steps": 4, "bob_steps_per_object": 3, "goals_per_episode": 2, **kw})
 
 
 def tiny_config(**kw: object) -> TrainConfig:
     """Two worlds, tiny turns and networks: a few seconds per update on two cores."""
-    base = dict(num_envs=2, rollout_steps=12, bptt=4, alice_steps=4, bob_steps_per_object=3, goals_per_episode=2,
-                eval_every=0, progress=False, opponent_share=0.0, pool_every=1,
+    base = dict(num_envs=2, rollout_steps=12, bptt=4, game=tiny_game(), eval_every=0, progress=False,
+                opponent_share=0.0, pool_every=1,
                 network=NetworkConfig(embed_size=16, hidden_size=16, mlp_layers=1, lstm_size=8))
     base.update(kw)
     return dataclasses.replace(TrainConfig(), **base)
@@ -39,7 +45,7 @@ def teleporting_alice(trainer: Trainer) -> list[tuple[int, torch.Tensor]]:
     def wrapped(action: torch.Tensor):
         alice = (game.role == ALICE).nonzero().flatten().tolist()
         taken.extend((e, action[e].clone()) for e in alice)
-        last = ((game.role == ALICE) & (game.turn_step == trainer.cfg.alice_steps - 1)).nonzero().flatten()
+        last = ((game.role == ALICE) & (game.turn_step == trainer.cfg.game.alice_steps - 1)).nonzero().flatten()
         place(trainer.sim, last.tolist(), 0, SPOTS[0])
         return step(action)
 
@@ -54,7 +60,7 @@ def test_abc_demos_are_alices_turns_relabelled_with_her_goals() -> None:
         trainer.collect_step()
     assert trainer.demos, "Bob (random, 3 steps) failed goals, so there must be demonstrations"
     obs, actions = trainer.demos[0]
-    length = trainer.cfg.alice_steps
+    length = trainer.cfg.game.alice_steps
     assert actions.shape[0] == length and obs["objects"].shape[-1] > OBJECT_DIM
     goal = obs["objects"][..., OBJECT_DIM : OBJECT_DIM + 3]
     spot = torch.tensor(SPOTS[0], dtype=goal.dtype)
@@ -87,7 +93,7 @@ def test_checkpoint_resume_gives_identical_next_update(tmp_path: Path) -> None:
 
 def _train_command(run_dir: Path, *extra: str) -> list[str]:
     return [sys.executable, "-m", "asp", "train", "--preset", "smoke", "--num-envs", "2", "--rollout-steps", "16",
-            "--alice-steps", "4", "--bob-steps-per-object", "4", "--total-env-steps", "192", "--eval-every", "0",
+            "--game.alice-steps", "4", "--game.bob-steps-per-object", "4", "--total-env-steps", "192", "--eval-every", "0",
             "--checkpoint-every", "1", "--no-progress", "--run-dir", str(run_dir), *extra]
 
 
@@ -113,6 +119,16 @@ def test_a_run_killed_with_sigkill_resumes_from_its_last_checkpoint(tmp_path: Pa
     assert updates == sorted(set(updates)), "a resumed run must not repeat the killed run's rows"
 
 
+def test_the_trainer_runs_the_game_it_is_given() -> None:
+    cfg = tiny_config(num_envs=3)
+    game = build_game(cfg, torch.device("cpu"), seed=0)
+    trainer = Trainer(cfg, game=game)
+    assert trainer.game is game and trainer.sim is game.sim
+    trainer.collect_step()
+    with pytest.raises(ValueError, match="the config asks for 2"):
+        Trainer(tiny_config(), game=game)
+
+
 def test_lettered_training_compares_full_rotations() -> None:
     plain, lettered = Trainer(tiny_config()), Trainer(tiny_config(lettered=True))
     assert plain.game_config.goal.symmetric and not lettered.game_config.goal.symmetric
@@ -124,9 +140,10 @@ def test_presets_and_bad_options() -> None:
     from asp.learn.validation import validate_train_config
 
     assert preset("smoke").num_envs < preset("blocks1").num_envs
-    cfg = parse_train_args(["--preset", "smoke", "--num-envs", "3", "--no-abc"])
+    cfg = parse_train_args(["--preset", "smoke", "--num-envs", "3", "--no-abc", "--game.alice-steps", "7"])
     assert cfg.num_envs == 3 and not cfg.abc and cfg.preset == "smoke"
-    for bad in (["--preset", "nope"], ["--alice-reward", "sometimes"]):
+    assert cfg.game == dataclasses.replace(preset("smoke").game, alice_steps=7)
+    for bad in (["--preset", "nope"], ["--game.reward.variant", "sometimes"], ["--game.alice-steps", "0"]):
         try:
             validate_train_config(parse_train_args(bad))
         except (ValueError, SystemExit):

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from asp.game import GameConfig, GoalConfig
 from asp.learn.config import PRESETS, EvalConfig, TrainConfig, preset
 from asp.learn.evaluate import run_eval
 from asp.learn.networks import NetworkConfig
@@ -29,10 +30,8 @@ BAD_TRAIN = [
     (dict(time_limit=float("nan")), "--time-limit"),
     (dict(rollout_steps=0), "--rollout-steps"),
     (dict(bptt=0), "--bptt"),
-    (dict(alice_steps=0), "--alice-steps"),
-    (dict(bob_steps_per_object=0), "--bob-steps-per-object"),
-    (dict(goals_per_episode=0), "--goals-per-episode"),
-    (dict(alice_reward="time"), "--alice-reward must be one of game, timestep"),
+    (dict(game=GameConfig(goal=GoalConfig(symmetric=True))), "--game.goal.symmetric and --game.goal.axial follow"),
+    (dict(game=GameConfig(cameras=("front",))), "--game.cameras"),
     (dict(opponent_share=1.0), "--opponent-share"),
     (dict(pool_size=0), "--pool-size"),
     (dict(pool_every=-1), "--pool-every"),
