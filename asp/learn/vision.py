@@ -1,0 +1,142 @@
+"""The hybrid policy's vision module: the IMPALA CNN (Espeholt et al. 2018) and a fusion of cameras.
+
+The paper (appendix B.2) uses "the same model architecture as in IMPALA" for its vision module,
+shared between the policy and the value network. The encoder takes uint8 images (..., H, W, 3)
+as they come from the backends' ``render`` (and sit in the rollout storage), and converts them
+inside: the float copy exists only in the forward pass, so storage and transfers stay uint8.
+The NHWC images are read as NCHW views in channels-last memory, so no transpose copy is made
+when the convolutions run channels-last.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+
+@dataclass(frozen=True)
+class VisionConfig:
+    """Sizes of the IMPALA encoder (the paper's defaults: channels 16, 32, 32 and a 256-unit output)."""
+
+    channels: tuple[int, ...] = (16, 32, 32)
+    """output channels of each residual stage (each stage halves the image)"""
+    blocks_per_stage: int = 2
+    """residual blocks in each stage (IMPALA: 2)"""
+    embed_size: int = 256
+    """width of the per-camera embedding after the final linear layer"""
+    channels_last: bool = True
+    """run the convolutions in channels-last memory (NHWC images are already laid out that way)"""
+
+
+class _Residual(nn.Module):
+    """IMPALA's residual block: x + conv(relu(conv(relu(x))))."""
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.conv0 = nn.Conv2d(channels, channels, 3, padding=1)
+        self.conv1 = nn.Conv2d(channels, channels, 3, padding=1)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """The block's output, the input's shape."""
+        return x + self.conv1(torch.relu(self.conv0(torch.relu(x))))
+
+
+class _Stage(nn.Module):
+    """Conv 3x3, max-pool 3x3 stride 2, then residual blocks: one IMPALA stage."""
+
+    def __init__(self, in_channels: int, out_channels: int, num_blocks: int) -> None:
+        super().__init__()
+        self.conv = nn.Conv2d(in_channels, out_channels, 3, padding=1)
+        self.pool = nn.MaxPool2d(3, stride=2, padding=1)
+        self.blocks = nn.Sequential(*(_Residual(out_channels) for _ in range(num_blocks)))
+
+    def forward(self, x: Tensor) -> Tensor:
+        """(N, C_in, H, W) -> (N, C_out, ceil(H/2), ceil(W/2))."""
+        return self.blocks(self.pool(self.conv(x)))
+
+
+def _out_size(size: int, num_stages: int) -> int:
+    for _ in range(num_stages):
+        size = (size + 1) // 2
+    return size
+
+
+class ImpalaEncoder(nn.Module):
+    """IMPALA CNN over uint8 images (..., H, W, 3): residual stages, ReLU, flatten, linear, ReLU -> (..., embed)."""
+
+    def __init__(self, image_size: tuple[int, int], config: VisionConfig | None = None) -> None:
+        """Build the encoder for images of `image_size` (H, W); the flatten width follows from it."""
+        super().__init__()
+        config = config or VisionConfig()
+        if not config.channels or min(config.channels) < 1:
+            raise ValueError(f"VisionConfig.channels must be positive integers, got {config.channels}")
+        height, width = int(image_size[0]), int(image_size[1])
+        if height < 1 or width < 1:
+            raise ValueError(f"image_size must be positive (H, W), got {image_size}")
+        self.image_size = (height, width)
+        self.config = config
+        stages: list[nn.Module] = []
+        in_channels = 3
+        for out_channels in config.channels:
+            stages.append(_Stage(in_channels, out_channels, config.blocks_per_stage))
+            in_channels = out_channels
+        self.stages = nn.Sequential(*stages)
+        flat = in_channels * _out_size(height, len(stages)) * _out_size(width, len(stages))
+        self.fc = nn.Linear(flat, config.embed_size)
+        if config.channels_last:
+            self.stages.to(memory_format=torch.channels_last)
+
+    @property
+    def embed_size(self) -> int:
+        """Width of one image's embedding."""
+        return self.config.embed_size
+
+    def forward(self, images: Tensor) -> Tensor:
+        """Embed uint8 images (..., H, W, 3) into float (..., embed); scaling to [0, 1] happens here."""
+        if images.dtype != torch.uint8:
+            raise ValueError(f"images must be uint8 (..., H, W, 3), got {images.dtype}")
+        if tuple(images.shape[-3:]) != (*self.image_size, 3):
+            raise ValueError(f"images must end in {(*self.image_size, 3)}, got shape {tuple(images.shape)}")
+        lead = images.shape[:-3]
+        x = images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2)
+        dtype = self.fc.weight.dtype
+        x = x.to(dtype) * (1.0 / 255.0)
+        x = x.contiguous(memory_format=torch.channels_last if self.config.channels_last
+                         else torch.contiguous_format)
+        x = torch.relu(self.stages(x)).flatten(1)
+        return torch.relu(self.fc(x)).reshape(*lead, self.embed_size)
+
+
+class CameraFusion(nn.Module):
+    """One IMPALA encoder over several cameras, their embeddings concatenated in a fixed camera order.
+
+    The cameras go through the encoder in one batched call (one set of kernels, not one per
+    camera); the concatenation keeps which embedding came from which camera.
+    """
+
+    def __init__(self, cameras: tuple[str, ...], image_size: tuple[int, int],
+                 config: VisionConfig | None = None) -> None:
+        """Fuse `cameras` (observation keys, e.g. front, wrist, goal) of images `image_size` (H, W)."""
+        super().__init__()
+        if isinstance(cameras, str) or not cameras:
+            raise ValueError(f"cameras must be a non-empty tuple of names, got {cameras!r}")
+        if len(set(cameras)) != len(cameras):
+            raise ValueError(f"cameras must be distinct, got {cameras!r}")
+        self.cameras = tuple(cameras)
+        self.encoder = ImpalaEncoder(image_size, config)
+
+    @property
+    def out_size(self) -> int:
+        """Width of the fused embedding: cameras times the encoder's embedding."""
+        return len(self.cameras) * self.encoder.embed_size
+
+    def forward(self, obs: dict[str, Tensor]) -> Tensor:
+        """Fused float (..., out_size) from the uint8 images obs[camera] (..., H, W, 3)."""
+        missing = [c for c in self.cameras if c not in obs]
+        if missing:
+            raise ValueError(f"observation lacks camera images {missing}; has {sorted(obs)}")
+        stacked = torch.stack([obs[c] for c in self.cameras], 0)
+        emb = self.encoder(stacked)
+        return torch.cat(emb.unbind(0), -1)

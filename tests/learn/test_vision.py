@@ -1,0 +1,68 @@
+"""The IMPALA encoder and camera fusion: shapes, input checks, memory layouts and camera order."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from asp.learn.vision import CameraFusion, ImpalaEncoder, VisionConfig
+
+SMALL = VisionConfig(channels=(4, 8), blocks_per_stage=1, embed_size=6)
+
+
+def _images(*lead: int, size: tuple[int, int] = (12, 10), seed: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return torch.randint(0, 256, (*lead, *size, 3), generator=g, dtype=torch.uint8)
+
+
+def test_encoder_keeps_leading_dims_and_is_nonnegative() -> None:
+    enc = ImpalaEncoder((12, 10), SMALL)
+    out = enc(_images(3, 2))
+    assert out.shape == (3, 2, 6) and out.dtype == torch.float32
+    assert (out >= 0).all()
+    assert torch.allclose(out[1, 0], enc(_images(3, 2)[1:2, 0])[0], atol=1e-6)
+
+
+def test_channels_last_and_contiguous_layouts_compute_the_same() -> None:
+    torch.manual_seed(0)
+    fast = ImpalaEncoder((12, 10), SMALL)
+    plain = ImpalaEncoder((12, 10), VisionConfig(channels=(4, 8), blocks_per_stage=1, embed_size=6,
+                                                 channels_last=False))
+    plain.load_state_dict(fast.state_dict())
+    x = _images(5)
+    assert torch.allclose(fast(x), plain(x), atol=1e-5)
+
+
+def test_encoder_rejects_float_and_wrong_sized_images() -> None:
+    enc = ImpalaEncoder((12, 10), SMALL)
+    with pytest.raises(ValueError, match="uint8"):
+        enc(_images(2).float())
+    with pytest.raises(ValueError, match="end in"):
+        enc(_images(2, size=(10, 12)))
+    with pytest.raises(ValueError, match="positive"):
+        ImpalaEncoder((0, 10), SMALL)
+
+
+def test_encoder_output_follows_the_image_and_trains() -> None:
+    enc = ImpalaEncoder((12, 10), SMALL)
+    a, b = _images(4, seed=1), _images(4, seed=2)
+    assert not torch.allclose(enc(a), enc(b))
+    enc(a).sum().backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in enc.parameters())
+    assert enc.fc.weight.grad.abs().sum() > 0
+
+
+def test_fusion_concatenates_cameras_in_its_order_through_one_encoder() -> None:
+    fusion = CameraFusion(("front", "wrist", "goal"), (12, 10), SMALL)
+    obs = {"front": _images(2, 3, seed=1), "wrist": _images(2, 3, seed=2), "goal": _images(2, 3, seed=3),
+           "robot": torch.zeros(2, 3, 5)}
+    out = fusion(obs)
+    assert fusion.out_size == 18 and out.shape == (2, 3, 18)
+    for i, cam in enumerate(fusion.cameras):
+        assert torch.allclose(out[..., 6 * i : 6 * (i + 1)], fusion.encoder(obs[cam]), atol=1e-6)
+    with pytest.raises(ValueError, match="lacks camera images"):
+        fusion({"front": obs["front"]})
+    with pytest.raises(ValueError, match="distinct"):
+        CameraFusion(("front", "front"), (12, 10), SMALL)
+    with pytest.raises(ValueError, match="tuple"):
+        CameraFusion("front", (12, 10), SMALL)
