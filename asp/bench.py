@@ -10,11 +10,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import mujoco
 import torch
 
 from asp.actions import bins_to_actions, random_bins
-from asp.backends import make_backend, resolve_device
+from asp.backends import Backend, make_backend, resolve_device
 from asp.scene import SceneSpec, blocks, meshes
 
 
@@ -34,6 +33,8 @@ class BenchConfig:
     """timed control steps per batch size (after warm-up)"""
     device: str = "auto"
     """torch device: auto = cuda for warp when a GPU is present, else cpu"""
+    torch_threads: int = 1
+    """torch intra-op threads on a CPU device (0: torch's default); the engines step on threads of their own"""
     raw: bool = True
     """also time the engine alone on the same model (warp: mujoco_warp.step in a CUDA graph; mujoco: mj_step)"""
     cameras: str = ""
@@ -84,7 +85,7 @@ def random_actions(num_envs: int, steps: int, device: torch.device, seed: int = 
     return bins_to_actions(random_bins((steps, num_envs), torch.Generator().manual_seed(seed))).to(device)
 
 
-def time_steps(sim: object, steps: int, device: torch.device) -> float:
+def time_steps(sim: Backend, steps: int, device: torch.device) -> float:
     """Seconds per control step of `sim.step` with random actions, after two warm-up steps."""
     actions = random_actions(sim.num_envs, steps + 2, device)
     sim.step(actions[0])
@@ -97,51 +98,9 @@ def time_steps(sim: object, steps: int, device: torch.device) -> float:
     return (time.perf_counter() - t0) / steps
 
 
-def raw_mujoco_rate(sim: object, steps: int) -> float:
-    """Physics steps/s of bare mj_step on one core, no asp code around it, from every world's current state.
-
-    Every world, not world 0 alone: the cost of a step depends on the state (contacts, moving arm).
-    """
-    n = steps * sim.spec.timing.substeps
-    copies = []
-    for src in sim.datas:
-        d = mujoco.MjData(sim.model)
-        d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = src.qpos, src.qvel, src.act, src.ctrl
-        mujoco.mj_forward(sim.model, d)
-        copies.append(d)
-    t0 = time.perf_counter()
-    for d in copies:
-        for _ in range(n):
-            mujoco.mj_step(sim.model, d)
-    return n * len(copies) / (time.perf_counter() - t0)
-
-
-def raw_warp_rate(sim: object, steps: int) -> float:
-    """Physics steps/s of mujoco_warp.step alone, from the same model and world states as `sim`, in one graph."""
-    import mujoco_warp as mjw
-    import warp as wp
-
-    substeps = sim.spec.timing.substeps
-    with wp.ScopedDevice(sim.wp_device):
-        d = mjw.put_data(sim.mjm, mujoco.MjData(sim.mjm), nworld=sim.num_envs, nconmax=sim.nconmax, njmax=sim.njmax)
-        for name in ("qpos", "qvel", "ctrl"):
-            wp.copy(getattr(d, name), getattr(sim.d, name))
-        mjw.forward(sim.m, d)
-        mjw.step(sim.m, d)
-        graph = None
-        if sim.wp_device != "cpu":
-            with wp.ScopedCapture() as cap:
-                for _ in range(substeps):
-                    mjw.step(sim.m, d)
-            graph = cap.graph
-        launch = (lambda: wp.capture_launch(graph)) if graph else (lambda: [mjw.step(sim.m, d) for _ in range(substeps)])
-        launch()
-        wp.synchronize()
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            launch()
-        wp.synchronize()
-        return steps * substeps * sim.num_envs / (time.perf_counter() - t0)
+RAW_COLUMN = {"mujoco": "raw_mj_step_per_s_x_threads"}
+"""the column of a backend's engine_rate where it is not raw_physics_steps_per_s (mujoco's: one core's rate
+times the backend's threads)"""
 
 
 def bench_scene(cfg: BenchConfig, image_size: tuple[int, int] = (64, 64)) -> SceneSpec:
@@ -171,16 +130,12 @@ def bench_steps(cfg: BenchConfig) -> list[dict[str, float | int | str]]:
                 row["threads"] = sim.num_threads
             row.update({"ms_per_step": dt * 1e3, "control_steps_per_s": n / dt,
                         "physics_steps_per_s": n * spec.timing.substeps / dt})
-            if cfg.raw and cfg.backend == "warp":
-                raw = raw_warp_rate(sim, cfg.steps)
-                row["raw_physics_steps_per_s"] = raw
-                row["ratio_to_raw"] = row["physics_steps_per_s"] / raw
-            elif cfg.raw and cfg.backend == "mujoco":
-                raw = raw_mujoco_rate(sim, cfg.steps) * sim.num_threads
-                row["raw_mj_step_per_s_x_threads"] = raw
+            raw = sim.engine_rate(cfg.steps) if cfg.raw else None
+            if raw is not None:
+                row[RAW_COLUMN.get(cfg.backend, "raw_physics_steps_per_s")] = raw
                 row["ratio_to_raw"] = row["physics_steps_per_s"] / raw
             rows.append(row)
-            del sim
+            sim.close()
     return rows
 
 
@@ -208,7 +163,7 @@ def bench_cameras(cfg: BenchConfig) -> list[dict[str, float | int | str]]:
         rows.append({"backend": cfg.backend, "num_envs": n, "resolution": f"{size}x{size}",
                      "cameras": ",".join(cams), "env_frames_per_s": n / dt,
                      "images_per_s": n * len(cams) / dt})
-        del sim
+        sim.close()
     return rows
 
 
@@ -383,6 +338,8 @@ def format_rows(rows: list[dict[str, float | int | str]]) -> str:
 
 def run(cfg: BenchConfig) -> str:
     """Run the benchmark and return its markdown report (machine, commit, date, tables)."""
+    if cfg.torch_threads and resolve_device(cfg.backend, cfg.device) == "cpu":
+        torch.set_num_threads(cfg.torch_threads)
     header = f"{time.strftime('%Y-%m-%d')} · {machine()} · commit {commit()} · torch {torch.__version__}"
     if cfg.selfplay:
         rates, phases = bench_selfplay(cfg)

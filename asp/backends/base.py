@@ -157,6 +157,14 @@ class Backend(Protocol):
         """Per kind, bool (N,): why each world in faults() faulted (their union is faults())."""
         ...
 
+    def close(self) -> None:
+        """Free the engine's threads, processes and clients; the backend is not used after."""
+        ...
+
+    def engine_rate(self, steps: int) -> float | None:
+        """Physics steps/s of the bare engine on the same model and world states (None: no such path)."""
+        ...
+
 
 def host_checks(device: torch.device) -> bool:
     """Whether value checks (finite actions) may read tensors on `device` and raise: free on the CPU, a sync on CUDA."""
@@ -382,6 +390,11 @@ def check_cameras(cameras: tuple[str, ...], known: tuple[str, ...]) -> None:
             raise ValueError(f"unknown camera {c!r}; this scene has {known}")
 
 
+def host_arrays(obj: SimState | ControlTargets, names: Iterable[str]) -> dict[str, np.ndarray]:
+    """The named fields of a state or targets as float64 numpy arrays: what a CPU engine writes."""
+    return {f: getattr(obj, f).double().cpu().numpy() for f in names}
+
+
 def targets_where(mask: torch.Tensor, new: ControlTargets, old: ControlTargets) -> ControlTargets:
     """The rows of `new` where mask (N,) bool, of `old` elsewhere (both full batches), in old's dtypes."""
     out = {}
@@ -437,9 +450,12 @@ class BackendBase:
     """What every engine shares: setup, the controller's targets, the boundary checks, the order of a call, faults.
 
     Each call checks all its input and computes what it will store before it changes anything,
-    so a call that raises leaves the backend exactly as it was. An engine implements `_advance`
-    (the physics of one control step), `_write` (engine fields of some worlds), get_state and the
-    sensing methods, and records its worlds' faults in `fault_log` (made by `_fault_log`).
+    so a call that raises leaves the backend exactly as it was. An engine implements `_build` (its
+    worlds, from the keyword options of the constructor), `_advance` (the physics of one control
+    step), `_write` (engine fields of some worlds), `_read` (engine fields of every world),
+    `contacts`, `tcp_pose`, `_render` and `_corrupt_world`, and records its worlds' faults in
+    `fault_log`; `close` and `engine_rate` where it holds something or has a bare-engine path.
+    docs/backends.md shows a minimal engine.
 
     Checks of shape, dtype, device and env ids always raise ValueError. Checks of values raise
     only where reading them costs nothing (`host_checks`: tensors on the CPU); on a CUDA device
@@ -448,28 +464,40 @@ class BackendBase:
 
     ENGINE_FAULTS: tuple[str, ...] = ()
     """fault kinds this engine reports beyond FAULT_KINDS"""
+    DEFAULT_DEVICE = "cpu"
+    """the torch device when the caller names none"""
+    STATE_DTYPE = torch.float64
+    """the float dtype of get_state's tensors (the engine's own precision)"""
+    FAULTS_ON_DEVICE = False
+    """fault flags as torch tensors on the device (a GPU engine: no host read), else numpy (a CPU engine)"""
 
-    def __init__(self, spec: SceneSpec, num_envs: int, device: str | torch.device, seed: int) -> None:
+    def __init__(self, spec: SceneSpec, num_envs: int = 1, device: str | torch.device | None = None, seed: int = 0,
+                 **options: Any) -> None:
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.spec = spec
         self.num_envs = int(num_envs)
-        self.device = torch.device(device)
-        if self.device.type == "cpu":
-            # The engines step on their own threads or processes; torch's intra-op pool only fights them
-            # (measured: a 6x6 batched solve went from 0.03 ms to 7 ms with 2 intra-op threads).
-            torch.set_num_threads(1)
+        self.device = torch.device(self.DEFAULT_DEVICE if device is None else device)
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(f"{type(self).__name__} on {str(device)!r} needs a GPU; use device='cpu'")
         self.host_checks = host_checks(self.device)
         """value checks raise (True) or become faults without a host read (False, on CUDA)"""
         self.controller = TCPController(spec, self.device)
         self.rng = np.random.default_rng(seed)
         self.targets = self.controller.home(self.num_envs)
         self.obj_mask = torch.ones(self.num_envs, spec.num_objects, dtype=torch.bool, device=self.device)
+        self.fault_log = self._fault_log(self.device if self.FAULTS_ON_DEVICE else None)
+        self._build(**options)
+        self.reset()
 
     def _fault_log(self, device: torch.device | None = None) -> FaultLog:
         """The log of this backend's fault kinds: numpy flags (device None) or torch flags on `device`."""
         kinds = (*FAULT_KINDS, *self.ENGINE_FAULTS, *(() if self.host_checks else ("bad_action",)))
         return FaultLog(kinds, self.num_envs, device)
+
+    def _tensor(self, x: np.ndarray) -> torch.Tensor:
+        """A CPU engine's numpy array as a tensor on the device."""
+        return torch.from_numpy(np.ascontiguousarray(x)).to(self.device)
 
     def step(self, action: torch.Tensor) -> None:
         """One control step: new IK targets, then the engine's substeps; the targets are kept once they ran.
@@ -553,7 +581,27 @@ class BackendBase:
         }
 
     def get_state(self) -> SimState:
-        """A snapshot of every env (the engine's)."""
+        """A snapshot of every env: the engine's fields (`_read`) and the controller's, in STATE_DTYPE."""
+        return SimState(**self._read(), **self.controller_state(self.STATE_DTYPE))
+
+    def render(self, cameras: tuple[str, ...]) -> dict[str, torch.Tensor]:
+        """uint8 (N, H, W, 3) per camera; 'goal' is the front camera with the robot hidden."""
+        check_cameras(cameras, self.spec.camera_names)
+        return self._render(tuple(cameras))
+
+    def close(self) -> None:
+        """Free what the engine holds (threads, processes, clients); nothing by default."""
+
+    def engine_rate(self, steps: int) -> float | None:
+        """Physics steps/s of the bare engine on this model from the worlds' current states, no asp code around it
+        (`steps` control steps' worth); None where the engine has no such path. `asp bench` sets it beside ours."""
+        return None
+
+    # -- what an engine implements ---------------------------------------------------------
+
+    def _build(self, **options: Any) -> None:
+        """Build the engine's worlds (spec, num_envs, device, controller and fault_log are set); the options are
+        the engine's own constructor keywords. reset() runs after."""
         raise NotImplementedError
 
     def _advance(self, targets: ControlTargets) -> None:
@@ -564,5 +612,23 @@ class BackendBase:
         """Write the engine fields of a checked state into worlds ids (set_state clears their faults)."""
         raise NotImplementedError
 
-    def close(self) -> None:
-        """Free what the engine holds (nothing by default)."""
+    def _read(self) -> dict[str, torch.Tensor]:
+        """ENGINE_FIELDS of every world as copies on the device (object angular velocity in the world frame)."""
+        raise NotImplementedError
+
+    def contacts(self) -> Contacts:
+        """Object contacts of every env."""
+        raise NotImplementedError
+
+    def tcp_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """TCP position (N, 3) and quaternion (N, 4, wxyz) of every world."""
+        raise NotImplementedError
+
+    def _render(self, cameras: tuple[str, ...]) -> dict[str, torch.Tensor]:
+        """uint8 (N, H, W, 3) per camera of a checked request."""
+        raise NotImplementedError
+
+    def _corrupt_world(self, env: int) -> None:
+        """Break world env behind the protocol's back, as an engine blow-up would: the contract tests' fault case
+        (the next step must report it in faults())."""
+        raise NotImplementedError

@@ -10,7 +10,7 @@ import torch
 
 import asp
 from asp.backends import base
-from asp.backends.base import FAULT_KINDS, SimState, state_shapes
+from asp.backends.base import FAULT_KINDS, Backend, SimState, state_shapes
 from asp.robot import scripted
 from asp.robot.kinematics import rotation_error, tcp_rotation
 from tests.conftest import build
@@ -60,6 +60,14 @@ def test_shapes_at_n1_and_n2(backend_name: str) -> None:
         c = s.contacts()
         assert c.obj_gripper.shape == (n, 2, 2) and c.obj_gripper.dtype == torch.bool
         assert c.obj_table.shape == (n, 2) and c.obj_table.all(), "blocks rest on the table"
+
+
+def test_follows_the_protocol_reports_its_engine_rate_and_closes(sim) -> None:
+    assert isinstance(sim, Backend)
+    rate = sim.engine_rate(2)
+    assert rate is None or rate > 0, "physics steps/s of the bare engine, where it has such a path"
+    sim.close()
+    sim.close()  # twice is harmless
 
 
 def test_bad_input_raises_value_error(sim) -> None:
@@ -256,17 +264,8 @@ def test_faults_report_a_world_that_leaves_only(sim) -> None:
 
 
 def break_engine(sim, env: int) -> None:
-    """Corrupt one world behind the protocol's back, as an engine blow-up would."""
-    engine = type(sim).__name__
-    if engine == "MujocoBackend":
-        sim.datas[env].qvel[0] = float("nan")  # MuJoCo resets this world to its default pose, with a warning
-    elif engine == "WarpBackend":
-        sim.qvel[env, 0] = float("nan")
-    else:
-        import pybullet as pb
-
-        w = sim.worlds.worlds[env]
-        pb.resetBaseVelocity(w.objects[0], [0.0, 0.0, 1e4], [0.0, 0.0, 0.0], physicsClientId=w.cid)
+    """Corrupt one world behind the protocol's back, as an engine blow-up would (each engine says how)."""
+    sim._corrupt_world(env)
 
 
 def test_a_world_the_engine_resets_or_cannot_simulate_is_a_fault(sim, monkeypatch, tmp_path) -> None:

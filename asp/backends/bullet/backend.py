@@ -8,7 +8,6 @@ every substep. Cameras use the TinyRenderer.
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
 from asp.backends.base import (
@@ -17,11 +16,10 @@ from asp.backends.base import (
     BackendBase,
     Contacts,
     SimState,
-    check_cameras,
+    host_arrays,
 )
 from asp.backends.bullet.worlds import LocalWorlds, ProcessWorlds
 from asp.robot.controller import ControlTargets
-from asp.scene import SceneSpec
 
 MB_PER_WORLD = 30
 """Resident memory one world takes: measured 28.3-29.0 MB (1 to 8 blocks, 64 or 128 px images, after steps
@@ -57,67 +55,54 @@ class BulletBackend(BackendBase):
     pipe round trips ate what the second core gave (see worlds.py).
     """
 
-    def __init__(
-        self,
-        spec: SceneSpec,
-        num_envs: int = 1,
-        device: str | torch.device = "cpu",
-        seed: int = 0,
-        workers: int = 1,
-        solver_iterations: int = 50,
-    ):
-        super().__init__(spec, num_envs, device, seed)
-        num_envs = self.num_envs
-        check_memory(num_envs)
-        self.workers = max(1, min(workers, num_envs))
+    def _build(self, workers: int = 1, solver_iterations: int = 50) -> None:
+        """One DIRECT client a world, in this process or (`workers` > 1) spread over worker processes."""
+        check_memory(self.num_envs)
+        self.workers = max(1, min(workers, self.num_envs))
         if self.workers > 1:
-            self.worlds: LocalWorlds | ProcessWorlds = ProcessWorlds(spec, num_envs, self.workers, solver_iterations)
+            self.worlds: LocalWorlds | ProcessWorlds = ProcessWorlds(self.spec, self.num_envs, self.workers,
+                                                                      solver_iterations)
         else:
-            self.worlds = LocalWorlds(spec, num_envs, solver_iterations)
-        self.fault_log = self._fault_log()
-        self.reset()
-
-    def _t(self, x: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(np.ascontiguousarray(x)).to(self.device)
+            self.worlds = LocalWorlds(self.spec, self.num_envs, solver_iterations)
 
     # -- stepping -------------------------------------------------------------------------
 
     def _advance(self, targets: ControlTargets) -> None:
         """`substeps` physics steps with the gripper PID in every world."""
-        arm_target = targets.arm_target.double().cpu().numpy()
-        grip = targets.gripper_target.double().cpu().numpy()
-        kinds = self.worlds.step(arm_target, grip)
+        t = host_arrays(targets, ("arm_target", "gripper_target"))
+        kinds = self.worlds.step(t["arm_target"], t["gripper_target"])
         self.fault_log.add({k: kinds[:, i] for i, k in enumerate(STATE_FAULTS)})
 
     # -- state ----------------------------------------------------------------------------
 
-    def get_state(self) -> SimState:
-        """A float64 snapshot of every world."""
+    def _read(self) -> dict[str, torch.Tensor]:
+        """Every world's float64 engine fields."""
         s = self.worlds.get()
-        return SimState(**{k: self._t(s[k]) for k in ENGINE_FIELDS}, **self.controller_state(torch.float64))
+        return {k: self._tensor(s[k]) for k in ENGINE_FIELDS}
 
     def _write(self, state: SimState, ids: torch.Tensor) -> None:
         """Write the checked rows into worlds ids (fresh object bodies, joints, PID integrals)."""
-        arrays = {k: getattr(state, k).double().cpu().numpy() for k in ENGINE_FIELDS}
-        ids_np = ids.cpu().numpy()
-        self.worlds.set(ids_np, arrays)
+        self.worlds.set(ids.cpu().numpy(), host_arrays(state, ENGINE_FIELDS))
 
     # -- sensing --------------------------------------------------------------------------
 
     def contacts(self) -> Contacts:
         """Object-finger and object-table contacts from each world's contact manifolds."""
         grip, table = self.worlds.contacts()
-        return Contacts(self._t(grip), self._t(table))
+        return Contacts(self._tensor(grip), self._tensor(table))
 
     def tcp_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
         """TCP position (N, 3) and quaternion (N, 4, wxyz) of every world."""
         pos, quat = self.worlds.tcp()
-        return self._t(pos), self._t(quat)
+        return self._tensor(pos), self._tensor(quat)
 
-    def render(self, cameras: tuple[str, ...]) -> dict[str, torch.Tensor]:
-        """uint8 (N, H, W, 3) per camera; 'goal' is the front camera with the robot hidden."""
-        check_cameras(cameras, self.spec.camera_names)
-        return {name: self._t(img) for name, img in self.worlds.render(tuple(cameras)).items()}
+    def _render(self, cameras: tuple[str, ...]) -> dict[str, torch.Tensor]:
+        """Each world's TinyRenderer images; 'goal' with the robot's visuals hidden."""
+        return {name: self._tensor(img) for name, img in self.worlds.render(cameras).items()}
+
+    def _corrupt_world(self, env: int) -> None:
+        """Object 0 of world env launched at 10 km/s: it leaves the world within the next step."""
+        self.worlds.corrupt(env)
 
     def close(self) -> None:
         """Disconnect every physics client (and stop the workers)."""

@@ -60,8 +60,8 @@ class Link:
 
 
 @dataclass(frozen=True)
-class World:
-    """Body ids of one built world."""
+class SceneBodies:
+    """The body and shape ids of the scene built in one physics client."""
 
     client: int
     robot: int
@@ -270,7 +270,7 @@ def spawn_object(cid: int, obj: ObjectSpec, shapes: tuple[int, int], z: float) -
     return body
 
 
-def build_world(cid: int, spec: SceneSpec, solver_iterations: int = 50) -> World:
+def build_scene(cid: int, spec: SceneSpec, solver_iterations: int = 50) -> SceneBodies:
     """Fill an empty physics client with the scene (a black backdrop stands in for mujoco's empty sky).
 
     Gravity is off: see world.py for how weights are applied.
@@ -302,4 +302,4 @@ def build_world(cid: int, spec: SceneSpec, solver_iterations: int = 50) -> World
     for j, link in enumerate(robot_links(spec)):
         hidden.append((robot, j, link.parts[0].rgba))
     shapes = tuple(object_shapes(cid, obj) for obj in spec.objects)
-    return World(cid, robot, shapes, table, tuple(hidden))
+    return SceneBodies(cid, robot, shapes, table, tuple(hidden))

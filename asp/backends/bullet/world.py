@@ -27,7 +27,7 @@ from asp.backends.bullet.model import (
     FINGER_JOINTS,
     FINGER_SIDE,
     PALM,
-    build_world,
+    build_scene,
     quat_matrix,
     spawn_object,
 )
@@ -74,7 +74,7 @@ class BulletWorld:
         self.spec = spec
         self.cid = pb.connect(pb.DIRECT)
         self._disconnect = weakref.finalize(self, pb.disconnect, physicsClientId=self.cid)
-        self.w = build_world(self.cid, spec, solver_iterations)
+        self.bodies = build_scene(self.cid, spec, solver_iterations)
         self.objects: list[int] = []
         self._respawn()
         self.weights = [[0.0, 0.0, -o.mass * GRAVITY] for o in spec.objects]
@@ -86,7 +86,7 @@ class BulletWorld:
         self.arm_force = list(arm.force_limit)
         self.movable = [*ARM_JOINTS, *FINGER_JOINTS]
         for j in ARM_JOINTS:  # the damping is in servo_velocity, implicit as in MuJoCo
-            pb.changeDynamics(self.w.robot, j, jointDamping=0.0, physicsClientId=self.cid)
+            pb.changeDynamics(self.bodies.robot, j, jointDamping=0.0, physicsClientId=self.cid)
         self.integral = np.zeros(2)
         self.hidden = False
         h, w = spec.image_size
@@ -99,6 +99,10 @@ class BulletWorld:
         """Disconnect the physics client (also done when the world is garbage collected)."""
         self._disconnect()
 
+    def corrupt(self) -> None:
+        """Launch object 0 at 10 km/s, as an engine blow-up would (the contract tests' fault case)."""
+        pb.resetBaseVelocity(self.objects[0], [0.0, 0.0, 1e4], [0.0, 0.0, 0.0], physicsClientId=self.cid)
+
     # -- stepping -------------------------------------------------------------------------
 
     def step(self, arm_target: np.ndarray, grip: float) -> np.ndarray:
@@ -108,7 +112,7 @@ class BulletWorld:
         The load on the arm joints is what bullet's dynamics showed over the last substep, inertia times
         acceleration less the motor torques (none in the first substep: a step depends on the SimState alone).
         """
-        cid, robot, g, arm = self.cid, self.w.robot, self.spec.gripper, self.spec.arm
+        cid, robot, g, arm = self.cid, self.bodies.robot, self.spec.gripper, self.spec.arm
         dt = self.spec.timing.timestep
         # The PID on Python floats, as in the mujoco backend: numpy on 2-element arrays cost three times more.
         target = float(grip)
@@ -156,7 +160,7 @@ class BulletWorld:
 
     def get(self) -> dict[str, np.ndarray]:
         """Joint, object and PID state as float64 arrays (quaternions w, x, y, z; world-frame velocities)."""
-        cid, robot = self.cid, self.w.robot
+        cid, robot = self.cid, self.bodies.robot
         arm = pb.getJointStates(robot, self.arm_joints, physicsClientId=cid)
         fing = pb.getJointStates(robot, self.finger_joints, physicsClientId=cid)
         pos, quat, lin, ang = [], [], [], []
@@ -190,12 +194,12 @@ class BulletWorld:
         t = self.spec.table
         self.objects = [
             spawn_object(self.cid, obj, shapes, t.height + obj.half_size[2] + 0.01 + 0.1 * i)
-            for i, (obj, shapes) in enumerate(zip(self.spec.objects, self.w.object_shapes, strict=True))
+            for i, (obj, shapes) in enumerate(zip(self.spec.objects, self.bodies.object_shapes, strict=True))
         ]
 
     def set(self, s: dict[str, np.ndarray]) -> None:
         """Write a state (the arrays of `get`); the servo targets come with every step."""
-        cid, robot = self.cid, self.w.robot
+        cid, robot = self.cid, self.bodies.robot
         self._respawn()
         for j, q, v in zip(self.arm_joints, s["arm_qpos"], s["arm_qvel"], strict=True):
             pb.resetJointState(robot, j, float(q), float(v), physicsClientId=cid)
@@ -212,12 +216,12 @@ class BulletWorld:
 
     def palm_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World position and rotation matrix of the palm (the flange) frame."""
-        ls = pb.getLinkState(self.w.robot, PALM, computeForwardKinematics=1, physicsClientId=self.cid)
+        ls = pb.getLinkState(self.bodies.robot, PALM, computeForwardKinematics=1, physicsClientId=self.cid)
         return np.array(ls[4]), quat_matrix(ls[5])
 
     def tcp(self) -> tuple[np.ndarray, np.ndarray]:
         """TCP position and quaternion (w, x, y, z): midway between the pads, palm orientation."""
-        ls = pb.getLinkState(self.w.robot, PALM, computeForwardKinematics=1, physicsClientId=self.cid)
+        ls = pb.getLinkState(self.bodies.robot, PALM, computeForwardKinematics=1, physicsClientId=self.cid)
         rot = quat_matrix(ls[5])
         pos = np.array(ls[4]) + rot[:, 2] * self.spec.gripper.tcp_offset
         q = np.array(wxyz(ls[5]))
@@ -232,9 +236,9 @@ class BulletWorld:
                 if c[8] > CONTACT_DISTANCE:
                     continue
                 other, link = c[2], c[4]
-                if other == self.w.robot and link in FINGER_SIDE:
+                if other == self.bodies.robot and link in FINGER_SIDE:
                     grip[i, FINGER_SIDE[link]] = True
-                elif other == self.w.table:
+                elif other == self.bodies.table:
                     table[i] = True
         return grip, table
 
@@ -242,7 +246,7 @@ class BulletWorld:
         """Make the robot and pedestal invisible (alpha 0) or visible again."""
         if hide == self.hidden:
             return
-        for body, link, rgba in self.w.hidden:
+        for body, link, rgba in self.bodies.hidden:
             colour = [*rgba[:3], 0.0] if hide else list(rgba)
             pb.changeVisualShape(body, link, rgbaColor=colour, physicsClientId=self.cid)
         self.hidden = hide

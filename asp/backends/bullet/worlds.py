@@ -51,6 +51,11 @@ class LocalWorlds:
         """uint8 (n, H, W, 3) per camera name."""
         return {name: np.stack([w.render(name) for w in self.worlds]) for name in names}
 
+    def corrupt(self, env: int | None) -> None:
+        """Launch object 0 of world env (None: none) out of the world (the contract tests' engine fault)."""
+        if env is not None:
+            self.worlds[env].corrupt()
+
     def close(self) -> None:
         """Disconnect every client."""
         for w in self.worlds:
@@ -135,6 +140,10 @@ class ProcessWorlds:
         """uint8 (n, H, W, 3) per camera name."""
         parts = self._call("render", [(names,)] * len(self.conns))
         return {name: np.concatenate([p[name] for p in parts]) for name in names}
+
+    def corrupt(self, env: int) -> None:
+        """Launch object 0 of world env out of the world, on the worker that owns it."""
+        self._call("corrupt", [(env - c[0],) if c[0] <= env <= c[-1] else (None,) for c in self.chunks])
 
     def close(self) -> None:
         """Stop the workers (also done when this object is garbage collected)."""

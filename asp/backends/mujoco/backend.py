@@ -8,6 +8,7 @@ chunks of worlds then uses every core.
 from __future__ import annotations
 
 import os
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import mujoco
@@ -22,12 +23,11 @@ from asp.backends.base import (
     BackendBase,
     Contacts,
     SimState,
-    check_cameras,
+    host_arrays,
     state_fault_kinds,
 )
-from asp.backends.mujoco.model import ROBOT_GROUP, build_model, model_index
+from asp.backends.mujoco.model import ROBOT_GROUP, build_model, engine_fields, model_index, state_columns
 from asp.robot.controller import ControlTargets
-from asp.scene import SceneSpec
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -57,42 +57,33 @@ def take_warnings(d: mujoco.MjData) -> bool:
 class MujocoBackend(BackendBase):
     """N worlds of one SceneSpec in CPU MuJoCo; the numerical oracle for the other backends."""
 
-    def __init__(
-        self,
-        spec: SceneSpec,
-        num_envs: int = 1,
-        device: str | torch.device = "cpu",
-        seed: int = 0,
-        num_threads: int | None = None,
-    ):
-        super().__init__(spec, num_envs, device, seed)
-        num_envs = self.num_envs
+    def _build(self, num_threads: int | None = None) -> None:
+        """The MjModel, one MjData per world and a pool of `num_threads` (default: every core) stepping them."""
+        spec, num_envs = self.spec, self.num_envs
         self.model = build_model(spec)
         self.idx = model_index(self.model, spec.num_objects)
+        self.cols = state_columns(self.idx)
         self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
-        self.fault_log = self._fault_log()
         # A world's control step holds the GIL only to enter mj_step, so every core helps from 2 worlds.
         threads = num_threads or min(os.cpu_count() or 1, num_envs)
         self.num_threads = max(1, min(threads, num_envs))
         self._pool = ThreadPoolExecutor(self.num_threads) if self.num_threads > 1 else None
         self._chunks = np.array_split(np.arange(num_envs), self.num_threads)
         self._renderer: mujoco.Renderer | None = None
-        self._obj_pos_cols = self.idx.obj_qpos[:, None] + np.arange(3)
-        self._obj_quat_cols = self.idx.obj_qpos[:, None] + np.arange(3, 7)
+        self._obj_pos_cols, self._obj_quat_cols = self.cols.obj_q[:, :3], self.cols.obj_q[:, 3:]
         # Which object owns each geom, and which finger (0 left, 1 right): -1 for none.
         self._geom_owner = np.full(self.model.ngeom, -1)
         self._geom_owner[self.idx.obj_geom] = np.arange(spec.num_objects)
         self._geom_side = np.full(self.model.ngeom, -1)
         self._geom_side[self.idx.finger_geoms[0]] = 0
         self._geom_side[self.idx.finger_geoms[1]] = 1
-        self.reset()
 
     # -- stepping -------------------------------------------------------------------------
 
     def _advance(self, targets: ControlTargets) -> None:
         """`substeps` physics steps of every world, the gripper law inside them, chunks of worlds on threads."""
-        arm_target = targets.arm_target.double().cpu().numpy()
-        grip = targets.gripper_target.double().cpu().numpy()
+        t = host_arrays(targets, ("arm_target", "gripper_target"))
+        arm_target, grip = t["arm_target"], t["gripper_target"]
         ix = self.idx
         for e, d in enumerate(self.datas):
             d.ctrl[ix.arm_ctrl] = arm_target[e]
@@ -130,34 +121,20 @@ class MujocoBackend(BackendBase):
 
     def _engine_fields(self) -> dict[str, np.ndarray]:
         """ENGINE_FIELDS of every world as MuJoCo holds them (object angular velocity in the body frame)."""
-        ix = self.idx
         qpos = np.stack([d.qpos for d in self.datas])
         qvel = np.stack([d.qvel for d in self.datas])
-        obj_q = qpos[:, ix.obj_qpos[:, None] + np.arange(7)]
-        obj_v = qvel[:, ix.obj_qvel[:, None] + np.arange(6)]
-        return {
-            "arm_qpos": qpos[:, ix.arm_qpos],
-            "arm_qvel": qvel[:, ix.arm_qvel],
-            "finger_qpos": qpos[:, ix.finger_qpos],
-            "finger_qvel": qvel[:, ix.finger_qvel],
-            "obj_pos": obj_q[..., :3],
-            "obj_quat": obj_q[..., 3:7],
-            "obj_linvel": obj_v[..., :3],
-            "obj_angvel": obj_v[..., 3:6],
-            "pid_integral": np.stack([d.act for d in self.datas])[:, ix.finger_act],
-        }
+        return engine_fields(qpos, qvel, np.stack([d.act for d in self.datas])[:, self.idx.finger_act], self.cols)
 
-    def get_state(self) -> SimState:
-        """A float64 snapshot of every world; restoring it and replaying the same actions is deterministic."""
+    def _read(self) -> dict[str, torch.Tensor]:
+        """Every world's float64 engine fields; restoring them and replaying the same actions is deterministic."""
         s = self._engine_fields()
         s["obj_angvel"] = quat_rotate(s["obj_quat"], s["obj_angvel"])  # MuJoCo's free-joint angular velocity is local
-        engine = {k: torch.from_numpy(np.ascontiguousarray(v)).to(self.device) for k, v in s.items()}
-        return SimState(**engine, **self.controller_state(torch.float64))
+        return {k: self._tensor(v) for k, v in s.items()}
 
     def _write(self, state: SimState, ids: torch.Tensor) -> None:
         """Write the checked rows into the MjData of worlds ids, then recompute derived quantities."""
         ix = self.idx
-        s = {f: getattr(state, f).double().cpu().numpy() for f in (*ENGINE_FIELDS, "arm_target", "gripper_target")}
+        s = host_arrays(state, (*ENGINE_FIELDS, "arm_target", "gripper_target"))
         quat = s["obj_quat"] / np.linalg.norm(s["obj_quat"], axis=-1, keepdims=True)
         local_w = quat_rotate(quat_conj(quat), s["obj_angvel"])
         for j, e in enumerate(ids.tolist()):
@@ -199,8 +176,7 @@ class MujocoBackend(BackendBase):
                 grip[e, obj[f], fs[f]] = True
                 tb = hit & (b == ix.table_geom)
                 table[e, obj[tb]] = True
-        dev = self.device
-        return Contacts(torch.from_numpy(grip).to(dev), torch.from_numpy(table).to(dev))
+        return Contacts(self._tensor(grip), self._tensor(table))
 
     def tcp_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
         """TCP position (N, 3) and quaternion (N, 4, wxyz) of every world."""
@@ -209,11 +185,10 @@ class MujocoBackend(BackendBase):
         quat = np.zeros((self.num_envs, 4))
         for e, d in enumerate(self.datas):
             mujoco.mju_mat2Quat(quat[e], d.site_xmat[sid])
-        return torch.from_numpy(pos).to(self.device), torch.from_numpy(quat).to(self.device)
+        return self._tensor(pos), self._tensor(quat)
 
-    def render(self, cameras: tuple[str, ...]) -> dict[str, torch.Tensor]:
-        """uint8 (N, H, W, 3) per camera; 'goal' is the front camera with the robot hidden."""
-        check_cameras(cameras, self.spec.camera_names)
+    def _render(self, cameras: tuple[str, ...]) -> dict[str, torch.Tensor]:
+        """One mujoco.Renderer over every world in turn; 'goal' hides the robot's geom group."""
         h, w = self.spec.image_size
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, height=h, width=w)
@@ -229,8 +204,28 @@ class MujocoBackend(BackendBase):
                 else:
                     self._renderer.update_scene(d, camera=name, scene_option=opt)
                 imgs[e] = self._renderer.render()
-            out[cam] = torch.from_numpy(imgs).to(self.device)
+            out[cam] = self._tensor(imgs)
         return out
+
+    def _corrupt_world(self, env: int) -> None:
+        """A NaN joint velocity: MuJoCo resets this world to its default pose at the next step, with a warning."""
+        self.datas[env].qvel[0] = float("nan")
+
+    def engine_rate(self, steps: int) -> float:
+        """Bare mj_step on one core from a copy of every world's current state, times num_threads: the rate of
+        MuJoCo alone on these cores (every world, not world 0 alone: a step's cost depends on the state)."""
+        n = steps * self.spec.timing.substeps
+        copies = []
+        for src in self.datas:
+            d = mujoco.MjData(self.model)
+            d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = src.qpos, src.qvel, src.act, src.ctrl
+            mujoco.mj_forward(self.model, d)
+            copies.append(d)
+        t0 = time.perf_counter()
+        for d in copies:
+            for _ in range(n):
+                mujoco.mj_step(self.model, d)
+        return n * len(copies) / (time.perf_counter() - t0) * self.num_threads
 
     def close(self) -> None:
         """Free the thread pool and renderer."""

@@ -5,7 +5,9 @@ Built with MjSpec (no XML templates) so that the warp backend compiles the very 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -287,6 +289,43 @@ def model_index(m: mujoco.MjModel, num_objects: int) -> ModelIndex:
         tcp_site=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tcp"),
         palm_body=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "palm"),
     )
+
+
+@dataclass(frozen=True)
+class StateColumns:
+    """Where SimState's engine fields sit in a batch of qpos and qvel rows: index arrays (numpy, or torch on the
+    device), shared by the mujoco and warp backends, which hold the same model."""
+
+    arm_q: Any
+    arm_v: Any
+    finger_q: Any
+    finger_v: Any
+    obj_q: Any  # (K, 7): position, then quaternion (w, x, y, z)
+    obj_v: Any  # (K, 6): linear, then angular velocity (body frame)
+
+
+def state_columns(ix: ModelIndex, as_index: Callable[[np.ndarray], Any] = np.asarray) -> StateColumns:
+    """The columns of `ix`, each made an index array by `as_index`."""
+    return StateColumns(*(as_index(a) for a in (
+        ix.arm_qpos, ix.arm_qvel, ix.finger_qpos, ix.finger_qvel,
+        ix.obj_qpos[:, None] + np.arange(7), ix.obj_qvel[:, None] + np.arange(6))))
+
+
+def engine_fields(qpos: Any, qvel: Any, pid_integral: Any, cols: StateColumns) -> dict[str, Any]:
+    """ENGINE_FIELDS from batched qpos and qvel (numpy or torch) as MuJoCo holds them: object angular velocity
+    in the body frame."""
+    obj_q, obj_v = qpos[:, cols.obj_q], qvel[:, cols.obj_v]
+    return {
+        "arm_qpos": qpos[:, cols.arm_q],
+        "arm_qvel": qvel[:, cols.arm_v],
+        "finger_qpos": qpos[:, cols.finger_q],
+        "finger_qvel": qvel[:, cols.finger_v],
+        "obj_pos": obj_q[..., :3],
+        "obj_quat": obj_q[..., 3:7],
+        "obj_linvel": obj_v[..., :3],
+        "obj_angvel": obj_v[..., 3:6],
+        "pid_integral": pid_integral,
+    }
 
 
 def build_model(spec: SceneSpec, native_pid: bool = True) -> mujoco.MjModel:

@@ -9,6 +9,7 @@ set_state_where, get_state, faults, fault_kinds, contacts and tcp_pose never rea
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -22,13 +23,11 @@ from asp.backends.base import (
     BackendBase,
     Contacts,
     SimState,
-    check_cameras,
     state_fault_kinds,
 )
-from asp.backends.mujoco.model import ROBOT_GROUP, build_model, model_index
+from asp.backends.mujoco.model import ROBOT_GROUP, build_model, engine_fields, model_index, state_columns
 from asp.quaternions import matrix_to_quat, quat_conj, quat_rotate
 from asp.robot.controller import ControlTargets
-from asp.scene import SceneSpec
 
 _OVERFLOW = mjw.OverflowType
 CONTACT_OVERFLOW = int(_OVERFLOW.BROADPHASE | _OVERFLOW.NARROWPHASE | _OVERFLOW.CCD | _OVERFLOW.HFIELD
@@ -68,21 +67,14 @@ class WarpBackend(BackendBase):
     """N worlds of one SceneSpec stepped together by MuJoCo Warp on a GPU (or warp's CPU device)."""
 
     ENGINE_FAULTS = ("contact_overflow", "constraint_overflow")
+    DEFAULT_DEVICE = "cuda"
+    STATE_DTYPE = torch.float32
+    FAULTS_ON_DEVICE = True
 
-    def __init__(
-        self,
-        spec: SceneSpec,
-        num_envs: int = 1,
-        device: str | torch.device = "cuda",
-        seed: int = 0,
-        nconmax: int | None = None,
-        njmax: int | None = None,
-        use_graph: bool | None = None,
-    ):
-        if torch.device(device).type == "cuda" and not torch.cuda.is_available():
-            raise ValueError("the warp backend on 'cuda' needs a GPU; use device='cpu' for warp's CPU device")
-        super().__init__(spec, num_envs, device, seed)
-        num_envs = self.num_envs
+    def _build(self, nconmax: int | None = None, njmax: int | None = None, use_graph: bool | None = None) -> None:
+        """The model and N worlds on warp's device; `nconmax` contacts and `njmax` constraint rows a world
+        (default: room for every object pair), the substeps as one CUDA graph (`use_graph`, default on a GPU)."""
+        spec, num_envs = self.spec, self.num_envs
         self.wp_device = "cpu" if self.device.type == "cpu" else f"cuda:{self.device.index or 0}"
         self.mjm = build_model(spec, native_pid=False)  # MuJoCo Warp has no pid actuator: the kernel below
         self.idx = model_index(self.mjm, spec.num_objects)
@@ -92,7 +84,7 @@ class WarpBackend(BackendBase):
         self.njmax = njmax or int(6 * self.nconmax + 64)
         with wp.ScopedDevice(self.wp_device):
             self.m = mjw.put_model(self.mjm)
-            # A fresh MjData (no contacts yet): reset() below sets every world and runs forward.
+            # A fresh MjData (no contacts yet): reset(), after _build, sets every world and runs forward.
             mjd = mujoco.MjData(self.mjm)
             self.d = mjw.put_data(self.mjm, mjd, nworld=num_envs, nconmax=self.nconmax, njmax=self.njmax)
             self._pid_integral = wp.zeros((num_envs, 2), dtype=float)
@@ -104,14 +96,12 @@ class WarpBackend(BackendBase):
         self.pid_integral, self.grip_target = t(self._pid_integral), t(self._grip_target)
         self.site_xpos, self.site_xmat = t(self.d.site_xpos), t(self.d.site_xmat)
         self.overflow = t(self.d.overflow)
-        self.fault_log = self._fault_log(self.device)
         self.solver_limited = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
         """worlds whose constraint solver stopped at its iteration limit since their last write (not faults)"""
         self._lookups()
         self.use_graph = self.device.type == "cuda" if use_graph is None else use_graph
         self._graph = None
         self._render_ctx: dict[str, object] = {}
-        self.reset()
 
     def _lookups(self) -> None:
         dev, ix, k = self.device, self.idx, self.spec.num_objects
@@ -122,10 +112,8 @@ class WarpBackend(BackendBase):
         self._side[torch.as_tensor(ix.finger_geoms[0], device=dev)] = 0
         self._side[torch.as_tensor(ix.finger_geoms[1], device=dev)] = 1
         lt = lambda a: torch.as_tensor(a, dtype=torch.long, device=dev)  # noqa: E731
-        self._arm_q, self._arm_v, self._arm_c = lt(ix.arm_qpos), lt(ix.arm_qvel), lt(ix.arm_ctrl)
-        self._fq, self._fv = lt(ix.finger_qpos), lt(ix.finger_qvel)
-        self._oq = lt(ix.obj_qpos[:, None] + np.arange(7))
-        self._ov = lt(ix.obj_qvel[:, None] + np.arange(6))
+        self.cols = state_columns(ix, lt)
+        self._arm_c = lt(ix.arm_ctrl)
 
     @contextmanager
     def _on_warp_stream(self) -> Iterator[None]:
@@ -189,25 +177,14 @@ class WarpBackend(BackendBase):
 
     def _engine_fields(self) -> dict[str, torch.Tensor]:
         """The engine's SimState fields as warp holds them (object angular velocity in the body frame)."""
-        obj_q, obj_v = self.qpos[:, self._oq], self.qvel[:, self._ov]
-        return {
-            "arm_qpos": self.qpos[:, self._arm_q],
-            "arm_qvel": self.qvel[:, self._arm_v],
-            "finger_qpos": self.qpos[:, self._fq],
-            "finger_qvel": self.qvel[:, self._fv],
-            "obj_pos": obj_q[..., :3],
-            "obj_quat": obj_q[..., 3:7],
-            "obj_linvel": obj_v[..., :3],
-            "obj_angvel": obj_v[..., 3:6],
-            "pid_integral": self.pid_integral,
-        }
+        return engine_fields(self.qpos, self.qvel, self.pid_integral, self.cols)
 
-    def get_state(self) -> SimState:
-        """A float32 snapshot of every world, taken on the device."""
+    def _read(self) -> dict[str, torch.Tensor]:
+        """Every world's float32 engine fields, copied on the device."""
         s = self._engine_fields()
         s["obj_angvel"] = quat_rotate(s["obj_quat"], s["obj_angvel"])
         s["pid_integral"] = s["pid_integral"].clone()  # contiguous() would hand back the live buffer
-        return SimState(**{k: v.contiguous() for k, v in s.items()}, **self.controller_state(torch.float32))
+        return {k: v.contiguous() for k, v in s.items()}
 
     def _write(self, state: SimState, ids: torch.Tensor) -> None:
         """Write the checked rows into worlds ids on the device (set_state's sub-batch, spread to a full batch)."""
@@ -234,12 +211,13 @@ class WarpBackend(BackendBase):
         quat = quat / quat.norm(dim=-1, keepdim=True)  # NaN only in rows not written
         local_w = quat_rotate(quat_conj(quat), s.obj_angvel.to(f32))
         qpos, qvel, ctrl = self.qpos.clone(), self.qvel.clone(), self.ctrl.clone()
-        qpos[:, self._arm_q] = s.arm_qpos.to(f32)
-        qvel[:, self._arm_v] = s.arm_qvel.to(f32)
-        qpos[:, self._fq] = s.finger_qpos.to(f32)
-        qvel[:, self._fv] = s.finger_qvel.to(f32)
-        qpos[:, self._oq] = torch.cat([s.obj_pos.to(f32), quat], -1)
-        qvel[:, self._ov] = torch.cat([s.obj_linvel.to(f32), local_w], -1)
+        c = self.cols
+        qpos[:, c.arm_q] = s.arm_qpos.to(f32)
+        qvel[:, c.arm_v] = s.arm_qvel.to(f32)
+        qpos[:, c.finger_q] = s.finger_qpos.to(f32)
+        qvel[:, c.finger_v] = s.finger_qvel.to(f32)
+        qpos[:, c.obj_q] = torch.cat([s.obj_pos.to(f32), quat], -1)
+        qvel[:, c.obj_v] = torch.cat([s.obj_linvel.to(f32), local_w], -1)
         ctrl[:, self._arm_c] = s.arm_target.to(f32)
         rows = ok.unsqueeze(-1)
         self.qpos.copy_(torch.where(rows, qpos, self.qpos))
@@ -290,9 +268,8 @@ class WarpBackend(BackendBase):
                 )
         return self._render_ctx[key]
 
-    def render(self, cameras: tuple[str, ...]) -> dict[str, torch.Tensor]:
-        """uint8 (N, H, W, 3) per camera from MuJoCo Warp's batched ray tracer."""
-        check_cameras(cameras, self.spec.camera_names)
+    def _render(self, cameras: tuple[str, ...]) -> dict[str, torch.Tensor]:
+        """MuJoCo Warp's batched ray tracer, one context for the views and one with the robot hidden for 'goal'."""
         h, w = self.spec.image_size
         out: dict[str, torch.Tensor] = {}
         names = [c.name for c in self.spec.cameras]
@@ -311,3 +288,39 @@ class WarpBackend(BackendBase):
                     img = wp.to_torch(rgb)
                     out[cam] = (img.clamp(0, 1) * 255).round().to(torch.uint8)
         return {c: out[c] for c in cameras}
+
+    def _corrupt_world(self, env: int) -> None:
+        """A NaN joint velocity in world env, on the device."""
+        self.qvel[env, 0] = float("nan")
+
+    def engine_rate(self, steps: int) -> float:
+        """mujoco_warp.step alone (no gripper kernel, no asp code), from a copy of the same world states, as one
+        graph of the substeps on a GPU."""
+        substeps = self.spec.timing.substeps
+        m = self.m
+        with wp.ScopedDevice(self.wp_device):
+            d = mjw.put_data(self.mjm, mujoco.MjData(self.mjm), nworld=self.num_envs, nconmax=self.nconmax,
+                             njmax=self.njmax)
+            for name in ("qpos", "qvel", "ctrl"):
+                wp.copy(getattr(d, name), getattr(self.d, name))
+            mjw.forward(m, d)
+            mjw.step(m, d)
+            graph = None
+            if self.wp_device != "cpu":
+                with wp.ScopedCapture() as cap:
+                    for _ in range(substeps):
+                        mjw.step(m, d)
+                graph = cap.graph
+            launch = (lambda: wp.capture_launch(graph)) if graph else (lambda: [mjw.step(m, d) for _ in range(substeps)])
+            launch()
+            wp.synchronize()
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                launch()
+            wp.synchronize()
+            return steps * substeps * self.num_envs / (time.perf_counter() - t0)
+
+    def close(self) -> None:
+        """Drop the captured graph and the render contexts (the device arrays go with the backend)."""
+        self._graph = None
+        self._render_ctx.clear()
