@@ -15,6 +15,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from asp.actions import ACTION_DIM
 from asp.game.observations import Obs
 from asp.learn.networks import AgentState
 from asp.learn.storage import RolloutStorage, obs_buffers
@@ -32,7 +33,7 @@ class RoleBuffer:
         self.device = device
         c, n, dev = self.cap, num_envs, device
         self.obs: Obs = obs_buffers(c, n, robot_dim, num_objects, object_dim, dev)
-        self.actions = torch.zeros(c, n, 6, dtype=torch.long, device=dev)
+        self.actions = torch.zeros(c, n, ACTION_DIM, dtype=torch.long, device=dev)
         self.logp = torch.zeros(c, n, device=dev)
         self.values = torch.zeros(c, n, device=dev)
         self.rewards = torch.zeros(c, n, device=dev)
@@ -47,14 +48,10 @@ class RoleBuffer:
         self.final = torch.zeros(n, dtype=torch.long, device=dev)
         self._cols = torch.arange(n, device=dev)
 
-    def add(self, ids: Tensor, obs: Obs, actions: Tensor, logp: Tensor, values: Tensor, starts: Tensor,
-            state_before: AgentState) -> None:
-        """Append one step for envs `ids` (rows of obs etc. are those envs' rows)."""
-        self.add_where(ids, torch.ones_like(ids, dtype=torch.bool), obs, actions, logp, values, starts, state_before)
-
     def add_where(self, ids: Tensor, mask: Tensor, obs: Obs, actions: Tensor, logp: Tensor, values: Tensor,
                   starts: Tensor, state_before: AgentState) -> None:
-        """Append one step for the envs ids[mask]; rows where mask is False are left as they were (fixed shapes)."""
+        """Append one step for the envs ids[mask] (rows of obs etc. are ids' rows); rows where mask is False are
+        left as they were (fixed shapes, no device read)."""
         p = self.pos[ids].clamp(max=self.cap - 1)
         ci, at_chunk = p // self.bptt, (((p % self.bptt) == 0) & mask).unsqueeze(-1)
         for buf, row in zip(self.chunk_state, state_before, strict=True):
@@ -72,34 +69,18 @@ class RoleBuffer:
             put(buf, row)
         self.pos[ids] += mask.long()
 
-    def _mask(self, ids: Tensor) -> Tensor:
-        return torch.zeros(self.num_envs, dtype=torch.bool, device=self.device).index_fill_(0, ids, True)
-
-    def add_reward(self, ids: Tensor, rewards: Tensor) -> None:
-        """Add rewards (len(ids),) onto each env's latest step (Alice's goal reward, Bob's step reward)."""
-        full = torch.zeros(self.num_envs, dtype=self.rewards.dtype, device=self.device)
-        self.add_reward_where(self._mask(ids), full.index_copy_(0, ids, rewards.to(full.dtype)))
-
     def add_reward_where(self, mask: Tensor, rewards: Tensor) -> None:
         """Add rewards (N,) onto the latest step of each env where mask (N,) bool (envs with a step)."""
         last, ok = (self.pos - 1).clamp(min=0), mask & (self.pos > 0)
         self.rewards[last, self._cols] += torch.where(ok, rewards.to(self.rewards.dtype), 0.0)
 
-    def end_turn(self, ids: Tensor) -> None:
-        """Mark each env's latest step as the end of its turn (no bootstrapping past it)."""
-        self.end_turn_where(self._mask(ids))
-
     def end_turn_where(self, mask: Tensor) -> None:
-        """end_turn for the envs where mask (N,) bool."""
+        """Mark the latest step of each env where mask (N,) bool as the end of its turn (no bootstrapping past it)."""
         last = (self.pos - 1).clamp(min=0)
         self.dones[last, self._cols] |= mask & (self.pos > 0)
 
-    def finalize(self, ids: Tensor) -> None:
-        """Every step written so far for these envs has its final reward: trainable."""
-        self.finalize_where(self._mask(ids))
-
     def finalize_where(self, mask: Tensor) -> None:
-        """finalize for the envs where mask (N,) bool."""
+        """Every step written so far for the envs where mask (N,) bool has its final reward: trainable."""
         self.final = torch.where(mask, self.pos, self.final)
 
     def segment(self, ids: Tensor, start: Tensor, length: int) -> tuple[Obs, Tensor]:
@@ -131,29 +112,26 @@ class RoleBuffer:
             return y.reshape(length, nc * self.num_envs, *x.shape[2:])
 
         keep = chunked(mask).any(0).nonzero().squeeze(-1)
-        robot_dim, k, obj_dim = self.dims
-        st = RolloutStorage(length, keep.numel(), robot_dim, k, obj_dim, device=self.device)
-        st.obs = {key: chunked(v)[:, keep] for key, v in self.obs.items()}
-        for name, x in (("actions", self.actions), ("logp", self.logp), ("values", self.values),
-                        ("rewards", self.rewards), ("dones", self.dones), ("starts", self.starts),
-                        ("mask", mask), ("advantages", adv), ("returns", ret)):
-            setattr(st, name, chunked(x)[:, keep])
-        st.initial_state = AgentState(*(s.reshape(nc * self.num_envs, -1)[keep] for s in self.chunk_state))
-        st.step = length
-        st.has_returns = True
-        st.contiguous = True
-        return st
+        return RolloutStorage(
+            obs={key: chunked(v)[:, keep] for key, v in self.obs.items()},
+            **{name: chunked(x)[:, keep] for name, x in (
+                ("actions", self.actions), ("logp", self.logp), ("values", self.values), ("rewards", self.rewards),
+                ("dones", self.dones), ("starts", self.starts), ("mask", mask), ("advantages", adv),
+                ("returns", ret))},
+            initial_state=AgentState(*(s.reshape(nc * self.num_envs, -1)[keep] for s in self.chunk_state)))
 
     def empty_storage(self, columns: int) -> RolloutStorage:
         """Storage of `columns` sequences with no valid step: a process with nothing to train still takes
         the other processes' optimizer steps (zero loss, zero gradient), as DDP needs."""
         robot_dim, k, obj_dim = self.dims
-        st = RolloutStorage(self.bptt, columns, robot_dim, k, obj_dim, device=self.device)
-        st.start(AgentState(*(torch.zeros(columns, s.shape[-1], device=self.device) for s in self.chunk_state)))
-        st.step = self.bptt
-        st.has_returns = True
-        st.contiguous = True
-        return st
+        t, dev = self.bptt, self.device
+        zeros = torch.zeros(t, columns, device=dev)
+        no = torch.zeros(t, columns, dtype=torch.bool, device=dev)
+        return RolloutStorage(
+            obs_buffers(t, columns, robot_dim, k, obj_dim, dev), torch.zeros(t, columns, ACTION_DIM, dtype=torch.long,
+                                                                            device=dev),
+            zeros, zeros, zeros, no, no, no, zeros, zeros,
+            AgentState(*(torch.zeros(columns, s.shape[-1], device=dev) for s in self.chunk_state)))
 
     def advance(self) -> Tensor:
         """After an update: mark the used steps and drop whole chunks before each env's final step.

@@ -1,7 +1,7 @@
 """Recurrent PPO for one role, plus Bob's ABC loss on Alice's relabelled demonstrations.
 
 The algorithm only: the runner (rollouts, logging, checkpoints) lives elsewhere and calls
-``compute_returns`` then ``update`` once per rollout.
+``update`` once per rollout, with a RoleBuffer's storage.
 """
 
 from __future__ import annotations
@@ -77,10 +77,6 @@ class PPO:
         self.model = agent if model is None else model
         self.reduce = reduce
 
-    def compute_returns(self, storage: RolloutStorage, last_value: Tensor) -> None:
-        """Fill the storage's advantages and returns with this config's gamma and lambda."""
-        storage.compute_returns(last_value, self.config.gamma, self.config.gae_lambda)
-
     @torch.no_grad()
     def behaviour_logp(self, demos: DemoStorage) -> Tensor:
         """Record and return the current policy's log-likelihood (L, M) of the demo actions."""
@@ -111,7 +107,7 @@ class PPO:
             for i, mb in enumerate(storage.minibatches(batches, self.generator)):
                 db = demo_batches[i % len(demo_batches)] if demo_batches else None
                 logp, entropy, value, demo_logp = self.model(
-                    mb.obs, mb.initial_state, mb.starts, mb.actions, mb.lstm_mask,
+                    mb.obs, mb.initial_state, mb.starts, mb.actions, None,
                     None if db is None else (db.obs, db.starts, db.actions, db.mask))
                 adv = mb.advantages
                 if cfg.normalize_advantages:

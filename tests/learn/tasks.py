@@ -135,7 +135,7 @@ def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: in
     ppo = PPO(agent, PPOConfig(**{"lr": 1e-3, "num_minibatches": 4, **ppo_options}, seed=seed))
     lstm = (agent.config.lstm_size, agent.config.lstm_size)
     buf = RoleBuffer(rollout + TIMEOUT + 16, n, ROBOT_DIM, 1, BOB_OBJECT_DIM, 16, lstm, torch.device("cpu"))
-    ids = torch.arange(n)
+    ids, everyone = torch.arange(n), torch.ones(n, dtype=torch.bool)
     task.reset(torch.ones(n, dtype=torch.bool))
     state, fresh = agent.initial_state(n), torch.ones(n, dtype=torch.bool)
     gen = torch.Generator().manual_seed(seed)
@@ -146,12 +146,12 @@ def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: in
             obs = task.observe()
             with torch.no_grad():
                 a, logp, v, new = agent.act(obs, state, fresh, generator=gen)
-            buf.add(ids, obs, a, logp, v, fresh, state)
+            buf.add_where(ids, everyone, obs, a, logp, v, fresh, state)
             state = new
             reward, done, success = task.step(bins_to_actions(a))
-            buf.add_reward(ids, reward)
-            buf.end_turn(ids[done])
-            buf.finalize(ids[done])
+            buf.add_reward_where(everyone, reward)
+            buf.end_turn_where(done)
+            buf.finalize_where(done)
             wins, turns = wins + int(success.sum()), turns + int(done.sum())
             task.reset(done)
             fresh = done

@@ -55,7 +55,7 @@ def run(updates: int, abc_demos: bool = False, seed: int = 0, rewards: bool = Tr
     ppo = PPO(agent, PPOConfig(num_minibatches=4, lr=1e-3, seed=seed, abc_clipped=clipped))
     env = Reach(seed)
     buf = RoleBuffer(64 + TIMEOUT + 16, N, 3, 1, 6, 16, (32, 32), torch.device("cpu"))
-    ids = torch.arange(N)
+    ids, everyone = torch.arange(N), torch.ones(N, dtype=torch.bool)
     state, fresh = agent.initial_state(N), torch.ones(N, dtype=torch.bool)
     gen = torch.Generator().manual_seed(seed)
     history, metrics = [], []
@@ -64,12 +64,12 @@ def run(updates: int, abc_demos: bool = False, seed: int = 0, rewards: bool = Tr
         for _ in range(64):
             obs = env.obs()
             a, logp, v, new = agent.act(obs, state, fresh, generator=gen)
-            buf.add(ids, obs, a, logp, v, fresh, state)
+            buf.add_where(ids, everyone, obs, a, logp, v, fresh, state)
             state = new
             reward, done, success = env.step(bins_to_actions(a))
-            buf.add_reward(ids, reward if rewards else torch.zeros_like(reward))
-            buf.end_turn(ids[done])
-            buf.finalize(ids[done])
+            buf.add_reward_where(everyone, reward if rewards else torch.zeros_like(reward))
+            buf.end_turn_where(done)
+            buf.finalize_where(done)
             wins += int(success.sum())
             episodes += int(done.sum())
             env.reset(done)

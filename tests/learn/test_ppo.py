@@ -6,9 +6,10 @@ import copy
 
 import torch
 
+from asp.learn.buffer import RoleBuffer
 from asp.learn.networks import ActorCritic, NetworkConfig
 from asp.learn.ppo import PPO, PPOConfig
-from asp.learn.storage import DemoStorage, RolloutStorage
+from asp.learn.storage import DemoStorage
 
 
 def _target(obs: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -16,19 +17,27 @@ def _target(obs: dict[str, torch.Tensor]) -> torch.Tensor:
     return torch.where(obs["robot"][:, :1] > 0, 10, 0).expand(-1, 6)
 
 
-def _collect(agent, storage, make_obs, state, pending, seed, holes=False, episodic=True):
-    """Fill storage; reward is the fraction of heads on the target bin."""
+def _buffer(agent: ActorCritic, n: int, steps: int) -> RoleBuffer:
+    return RoleBuffer(steps, n, 5, 3, 4, steps, (agent.config.lstm_size,) * 2, torch.device("cpu"))
+
+
+def _collect(agent, buf, make_obs, state, pending, seed, steps, holes=False, episodic=True):
+    """`steps` steps of every env into the role buffer, the envs acting where a draw says so (holes: the
+    other role's turn); reward is the fraction of heads on the target bin. Then every step is final."""
     g = torch.Generator().manual_seed(seed)
-    n = storage.num_envs
-    storage.start(state)
-    for t in range(storage.num_steps):
+    n = buf.num_envs
+    ids = torch.arange(n)
+    for t in range(steps):
         obs = make_obs((n,), seed=seed * 1000 + t)
         mask = torch.rand(n, generator=g) < 0.6 if holes else torch.ones(n, dtype=torch.bool)
-        action, logp, value, state = agent.act(obs, state, pending, mask, generator=g)
-        reward = (action == _target(obs)).float().mean(-1)
+        action, logp, value, new = agent.act(obs, state, pending, mask, generator=g)
+        buf.add_where(ids, mask, obs, action, logp, value, pending, state)
+        state = new
         done = torch.ones(n, dtype=torch.bool) if episodic else torch.rand(n, generator=g) < 0.2
-        storage.add(obs, action, logp, value, reward, done, pending, mask)
+        buf.add_reward_where(mask, (action == _target(obs)).float().mean(-1))
+        buf.end_turn_where(mask & done)
         pending = torch.where(mask, done, pending)
+    buf.finalize_where(torch.ones(n, dtype=torch.bool))
     return state, pending
 
 
@@ -37,13 +46,11 @@ def _setup(make_obs, tiny: NetworkConfig, cfg: PPOConfig, n: int = 16, t_len: in
     torch.manual_seed(seed)
     agent = ActorCritic(5, 4, tiny)
     ppo = PPO(agent, cfg)
-    storage = RolloutStorage(t_len, n, 5, 3, 4)
+    buf = _buffer(agent, n, t_len)
     pending = torch.zeros(n, dtype=torch.bool)
     pending[::3] = True
-    _collect(agent, storage, make_obs, agent.initial_state(n), pending, seed,
-             holes=holes, episodic=False)
-    ppo.compute_returns(storage, torch.randn(n, generator=torch.Generator().manual_seed(seed)))
-    return agent, ppo, storage
+    _collect(agent, buf, make_obs, agent.initial_state(n), pending, seed, t_len, holes=holes, episodic=False)
+    return agent, ppo, buf.storage(cfg.gamma, cfg.gae_lambda)
 
 
 def test_first_minibatch_replays_rollout_exactly(make_obs, tiny: NetworkConfig) -> None:
@@ -74,14 +81,15 @@ def test_ppo_learns_contextual_bandit(make_obs) -> None:
     agent = ActorCritic(5, 4, NetworkConfig(embed_size=32, hidden_size=32, mlp_layers=1,
                                             lstm_size=32))
     ppo = PPO(agent, PPOConfig(lr=3e-3, num_minibatches=2, ent_coef=0.0))
-    storage = RolloutStorage(4, n, 5, 3, 4)
+    buf = _buffer(agent, n, 4)
     state, pending = agent.initial_state(n), torch.ones(n, dtype=torch.bool)
     mean_rewards = []
     for it in range(30):
-        state, pending = _collect(agent, storage, make_obs, state, pending, seed=it)
+        state, pending = _collect(agent, buf, make_obs, state, pending, it, 4)
+        storage = buf.storage(0.99, 0.95)
         mean_rewards.append(storage.rewards.mean().item())
-        ppo.compute_returns(storage, torch.zeros(n))
         ppo.update(storage)
+        buf.advance()
     first, last = sum(mean_rewards[:3]) / 3, sum(mean_rewards[-3:]) / 3
     assert first < 0.2
     assert last > 0.6, mean_rewards

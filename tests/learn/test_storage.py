@@ -1,10 +1,11 @@
-"""RolloutStorage and DemoStorage: layout, holes, crediting, minibatches over envs."""
+"""RoleBuffer -> RolloutStorage (each env's own steps packed, masked GAE, late rewards) and DemoStorage; minibatches."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
+from asp.learn.buffer import RoleBuffer
 from asp.learn.losses import gae
 from asp.learn.networks import AgentState
 from asp.learn.storage import DemoStorage, RolloutStorage
@@ -15,22 +16,24 @@ def _state(n: int, h: int = 3) -> AgentState:
     return AgentState(base.clone(), base + 100, base + 200, base + 300)
 
 
-def _filled(make_obs, t_len: int = 6, n: int = 8, seed: int = 0) -> RolloutStorage:
+def _filled(make_obs, t_len: int = 6, n: int = 8, seed: int = 0) -> tuple[RoleBuffer, RolloutStorage]:
+    """t_len steps of n envs into a role buffer (each env acting on a random 70% of them), all final."""
     g = torch.Generator().manual_seed(seed)
-    st = RolloutStorage(t_len, n, robot_dim=5, num_objects=3, object_dim=4)
-    st.start(_state(n))
+    buf = RoleBuffer(t_len, n, 5, 3, 4, t_len, (3, 3), torch.device("cpu"))
+    ids = torch.arange(n)
     for t in range(t_len):
-        obs = make_obs((n,), seed=seed * 100 + t)
-        st.add(obs, torch.randint(0, 11, (n, 6), generator=g), torch.randn(n, generator=g),
-               torch.randn(n, generator=g), torch.randn(n, generator=g),
-               torch.rand(n, generator=g) < 0.2, torch.rand(n, generator=g) < 0.2,
-               torch.rand(n, generator=g) < 0.7)
-    return st
+        acting = torch.rand(n, generator=g) < 0.7
+        buf.add_where(ids, acting, make_obs((n,), seed=seed * 100 + t), torch.randint(0, 11, (n, 6), generator=g),
+                      torch.randn(n, generator=g), torch.randn(n, generator=g), torch.rand(n, generator=g) < 0.2,
+                      _state(n))
+        buf.add_reward_where(acting, torch.randn(n, generator=g))
+        buf.end_turn_where(acting & (torch.rand(n, generator=g) < 0.2))
+    buf.finalize_where(torch.ones(n, dtype=torch.bool))
+    return buf, buf.storage(0.9, 0.7)
 
 
 def test_minibatches_cover_every_env_once_with_whole_sequences(make_obs) -> None:
-    st = _filled(make_obs)
-    st.compute_returns(torch.zeros(8))
+    _, st = _filled(make_obs)
     g = torch.Generator().manual_seed(0)
     for _ in range(3):
         seen = []
@@ -48,56 +51,37 @@ def test_minibatches_cover_every_env_once_with_whole_sequences(make_obs) -> None
 
 
 def test_uneven_split_still_covers_all(make_obs) -> None:
-    st = _filled(make_obs, n=7)
-    st.compute_returns(torch.zeros(7))
+    _, st = _filled(make_obs, n=7)
     ids = [mb.env_ids.tolist() for mb in st.minibatches(3)]
     assert len(ids) == 3 and sorted(i for chunk in ids for i in chunk) == list(range(7))
     with pytest.raises(ValueError):
         list(st.minibatches(8))
 
 
-def test_compute_returns_uses_masked_gae(make_obs) -> None:
-    st = _filled(make_obs)
-    last = torch.randn(8)
-    st.compute_returns(last, gamma=0.9, lam=0.7)
-    adv, ret = gae(st.rewards, st.values, st.dones, last, 0.9, 0.7, st.mask)
+def test_each_env_s_own_steps_are_packed_with_masked_gae(make_obs) -> None:
+    buf, st = _filled(make_obs)
+    written = buf.pos
+    for env in range(8):
+        k = int(written[env])
+        assert st.mask[:k, env].all() and not st.mask[k:, env].any()
+    adv, ret = gae(buf.rewards, buf.values, buf.dones, torch.zeros(8), 0.9, 0.7, st.mask)
     torch.testing.assert_close(st.advantages, adv)
     torch.testing.assert_close(st.returns, ret)
 
 
-def test_requires_full_storage_and_returns(make_obs) -> None:
-    st = RolloutStorage(3, 2, 5, 3, 4)
-    with pytest.raises(ValueError):
-        st.add(make_obs((2,)), torch.zeros(2, 6, dtype=torch.long), torch.zeros(2),
-               torch.zeros(2), torch.zeros(2), torch.zeros(2, dtype=torch.bool),
-               torch.zeros(2, dtype=torch.bool))
-    st.start(_state(2))
-    with pytest.raises(ValueError):
-        st.compute_returns(torch.zeros(2))
-    with pytest.raises(ValueError):
-        next(st.minibatches(1))
-    with pytest.raises(ValueError, match="robot"):
-        st.add(make_obs((2,), robot_dim=4), torch.zeros(2, 6, dtype=torch.long), torch.zeros(2),
-               torch.zeros(2), torch.zeros(2), torch.zeros(2, dtype=torch.bool),
-               torch.zeros(2, dtype=torch.bool))
-
-
-def test_credit_last_valid_and_last_valid_values(make_obs) -> None:
-    st = RolloutStorage(3, 3, 5, 3, 4)
-    st.start(_state(3))
-    masks = [[True, False, False], [True, True, False], [False, False, False]]
-    for t, m in enumerate(masks):
-        st.add(make_obs((3,), seed=t), torch.zeros(3, 6, dtype=torch.long), torch.zeros(3),
-               torch.tensor([10.0 * t + 1, 10.0 * t + 2, 10.0 * t + 3]), torch.ones(3),
-               torch.zeros(3, dtype=torch.bool), torch.zeros(3, dtype=torch.bool),
-               torch.tensor(m))
-    credited = st.credit_last_valid(torch.tensor([5.0, 7.0, 9.0]),
-                                    torch.tensor([True, False, True]))
-    assert credited.tolist() == [True, True, False]
-    assert st.rewards[1, 0].item() == 6.0 and st.rewards[1, 1].item() == 8.0
-    assert st.rewards[:, 2].tolist() == [1.0, 1.0, 1.0]
-    assert st.dones[1, 0].item() and not st.dones[1, 1].item() and not st.dones[:, 2].any()
-    torch.testing.assert_close(st.last_valid_values(), torch.tensor([11.0, 12.0, 0.0]))
+def test_nothing_final_gives_no_storage_and_late_rewards_land_on_the_latest_step(make_obs) -> None:
+    """Only final steps train; a reward that comes while the role is not acting goes onto its last step."""
+    buf = RoleBuffer(4, 3, 5, 3, 4, 4, (3, 3), torch.device("cpu"))
+    ids = torch.arange(3)
+    for t, acting in enumerate(([True, True, False], [True, False, False])):
+        buf.add_where(ids, torch.tensor(acting), make_obs((3,), seed=t), torch.zeros(3, 6, dtype=torch.long),
+                      torch.zeros(3), torch.zeros(3), torch.zeros(3, dtype=torch.bool), _state(3))
+    assert buf.storage(0.9, 0.7) is None
+    buf.add_reward_where(torch.tensor([True, True, True]), torch.tensor([5.0, 7.0, 9.0]))
+    assert buf.rewards[:2, :2].tolist() == [[0.0, 7.0], [5.0, 0.0]] and not buf.rewards[:, 2].any()
+    buf.finalize_where(torch.tensor([True, False, True]))
+    st = buf.storage(0.9, 0.7)
+    assert st.num_envs == 1 and st.mask[:, 0].tolist() == [True, True, False, False]  # env 2 has no step
 
 
 def test_demo_storage_pads_steps_and_objects() -> None:
@@ -124,6 +108,5 @@ def test_demo_storage_pads_steps_and_objects() -> None:
 
 def test_split_gives_exactly_the_minibatches_asked_for(make_obs) -> None:
     """Processes under DDP must take equal optimizer steps: 5 envs into 4 is 4 minibatches (torch.chunk gave 3)."""
-    st = _filled(make_obs, n=5)
-    st.compute_returns(torch.zeros(5))
+    _, st = _filled(make_obs, n=5)
     assert [len(mb.env_ids) for mb in st.minibatches(4)] == [2, 1, 1, 1]
