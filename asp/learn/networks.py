@@ -6,7 +6,14 @@ sequence form used for truncated BPTT):
 - ``"robot"``: float32 (B, Dr), the robot's own features;
 - ``"objects"``: float32 (B, K, Do), one row per object (Bob's rows carry his goal features
   too, Alice's do not: the networks only take the dims);
-- ``"obj_mask"``: bool (B, K), True for a real object, False for padding.
+- ``"obj_mask"``: bool (B, K), True for a real object, False for padding;
+- with cameras (the hybrid policy, ``asp train --vision``): uint8 (B, H, W, 3) images under the
+  camera names, front and wrist for Alice, and Bob's goal image too.
+
+The hybrid policy's vision module (an IMPALA CNN, ``asp.learn.vision``) belongs to the
+ActorCritic: one forward per step serves both the policy and the value network (the paper shares
+it between them and nothing else), and its embedding joins the pooled objects and the robot
+features in each network's MLP before the LSTM.
 
 Memory convention: ``done[t]`` True means an episode ended just before step t (CleanRL's
 ``next_done``), so the LSTM state of that row is zeroed before step t is taken. ``mask[t]``
@@ -17,7 +24,7 @@ held, which is the same state a later step would reset to anyway.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import torch
@@ -26,6 +33,7 @@ from torch import Tensor, nn
 from asp.actions import ACTION_DIM, NUM_BINS
 from asp.game.observations import Obs
 from asp.learn.normalizer import Reduce, RunningNorm
+from asp.learn.vision import CameraFusion, VisionConfig
 
 LSTMState = tuple[Tensor, Tensor]
 """An LSTM state ``(h, c)``, each (B, H) (batch first, no layer axis)."""
@@ -87,6 +95,8 @@ class NetworkConfig:
     """bins per action dimension (the paper's 11)"""
     action_dims: int = ACTION_DIM
     """action dimensions (TCP x, y, z, wrist yaw, pitch, gripper)"""
+    vision: VisionConfig = field(default_factory=VisionConfig)
+    """the hybrid policy's IMPALA CNN (built only with cameras, asp train --vision)"""
 
 
 def _layer(in_dim: int, out_dim: int, gain: float = 2.0**0.5) -> nn.Linear:
@@ -205,7 +215,7 @@ def _lstm_step(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
 class _RecurrentNet(nn.Module):
     """Normalizers -> object encoder -> MLP -> LSTM; the heads are added by subclasses."""
 
-    def __init__(self, robot_dim: int, object_dim: int, config: NetworkConfig) -> None:
+    def __init__(self, robot_dim: int, object_dim: int, config: NetworkConfig, vision_dim: int = 0) -> None:
         super().__init__()
         self.robot_dim = robot_dim
         self.object_dim = object_dim
@@ -214,7 +224,8 @@ class _RecurrentNet(nn.Module):
         self.object_norm = RunningNorm(object_dim)
         self.encoder = ObjectEncoder(robot_dim, object_dim, config.embed_size,
                                      config.encoder_layers)
-        self.mlp = _mlp(config.embed_size + robot_dim, config.hidden_size, config.mlp_layers)
+        self.vision_dim = vision_dim
+        self.mlp = _mlp(config.embed_size + robot_dim + vision_dim, config.hidden_size, config.mlp_layers)
         self.lstm = nn.LSTM(config.hidden_size, config.lstm_size)
         for name, param in self.lstm.named_parameters():
             if name.startswith("weight"):
@@ -238,12 +249,15 @@ class _RecurrentNet(nn.Module):
         self.object_norm.update(objects, obj_rows, reduce)
 
     def _memory(self, obs_seq: Obs, state: LSTMState, done_seq: Tensor,
-                mask_seq: Tensor | None) -> tuple[Tensor, LSTMState]:
+                mask_seq: Tensor | None, vision: Tensor | None) -> tuple[Tensor, LSTMState]:
         _check_obs(obs_seq, 2)
         robot = self.robot_norm(obs_seq["robot"])
         objects = self.object_norm(obs_seq["objects"])
         pooled = self.encoder(robot, objects, obs_seq["obj_mask"])
-        x = self.mlp(torch.cat([pooled, robot], -1))
+        if (vision is None) != (self.vision_dim == 0):
+            raise ValueError(f"this network takes a vision embedding of {self.vision_dim} features, got "
+                             f"{None if vision is None else tuple(vision.shape)}")
+        x = self.mlp(torch.cat([pooled, robot] if vision is None else [pooled, robot, vision], -1))
         if done_seq.shape != x.shape[:2]:
             raise ValueError(f"done shape {tuple(done_seq.shape)} != (T, B) {tuple(x.shape[:2])}")
         return run_lstm(self.lstm, x, state, done_seq.to(torch.bool),
@@ -254,28 +268,32 @@ def _unsqueeze_obs(obs: Obs) -> Obs:
     return {key: value.unsqueeze(0) for key, value in obs.items()}
 
 
+def _lead(x: Tensor | None) -> Tensor | None:
+    return None if x is None else x.unsqueeze(0)
+
+
 class PolicyNet(_RecurrentNet):
     """Recurrent policy network: logits of ``action_dims`` categorical heads of ``num_bins``."""
 
     def __init__(self, robot_dim: int, object_dim: int,
-                 config: NetworkConfig | None = None) -> None:
-        """Build the policy for the given feature dims."""
+                 config: NetworkConfig | None = None, vision_dim: int = 0) -> None:
+        """Build the policy for the given feature dims (and a vision embedding of `vision_dim`, if any)."""
         config = config or NetworkConfig()
-        super().__init__(robot_dim, object_dim, config)
+        super().__init__(robot_dim, object_dim, config, vision_dim)
         self.head = _layer(config.lstm_size, config.action_dims * config.num_bins, gain=0.01)
 
     def forward_sequence(self, obs_seq: Obs, state: LSTMState, done_seq: Tensor,
-                         mask_seq: Tensor | None = None) -> tuple[Tensor, LSTMState]:
-        """Logits (T, B, D, bins) over a sequence, and the LSTM state after its last step."""
-        out, state = self._memory(obs_seq, state, done_seq, mask_seq)
+                         mask_seq: Tensor | None = None, vision: Tensor | None = None) -> tuple[Tensor, LSTMState]:
+        """Logits (T, B, D, bins) over a sequence (`vision`: its image embedding (T, B, F)), and the last LSTM state."""
+        out, state = self._memory(obs_seq, state, done_seq, mask_seq, vision)
         logits = self.head(out).unflatten(-1, (self.config.action_dims, self.config.num_bins))
         return logits, state
 
     def forward(self, obs: Obs, state: LSTMState, done: Tensor,
-                mask: Tensor | None = None) -> tuple[Tensor, LSTMState]:
-        """Logits (B, D, bins) for one step, and the new LSTM state."""
+                mask: Tensor | None = None, vision: Tensor | None = None) -> tuple[Tensor, LSTMState]:
+        """Logits (B, D, bins) for one step (`vision`: its image embedding (B, F)), and the new LSTM state."""
         logits, state = self.forward_sequence(_unsqueeze_obs(obs), state, done.unsqueeze(0),
-                                              None if mask is None else mask.unsqueeze(0))
+                                              None if mask is None else mask.unsqueeze(0), _lead(vision))
         return logits[0], state
 
 
@@ -283,23 +301,23 @@ class ValueNet(_RecurrentNet):
     """Recurrent value network with its own parameters (the paper keeps them separate)."""
 
     def __init__(self, robot_dim: int, object_dim: int,
-                 config: NetworkConfig | None = None) -> None:
-        """Build the value network for the given feature dims."""
+                 config: NetworkConfig | None = None, vision_dim: int = 0) -> None:
+        """Build the value network for the given feature dims (and a vision embedding of `vision_dim`, if any)."""
         config = config or NetworkConfig()
-        super().__init__(robot_dim, object_dim, config)
+        super().__init__(robot_dim, object_dim, config, vision_dim)
         self.head = _layer(config.lstm_size, 1, gain=1.0)
 
     def forward_sequence(self, obs_seq: Obs, state: LSTMState, done_seq: Tensor,
-                         mask_seq: Tensor | None = None) -> tuple[Tensor, LSTMState]:
-        """Values (T, B) over a sequence, and the LSTM state after its last step."""
-        out, state = self._memory(obs_seq, state, done_seq, mask_seq)
+                         mask_seq: Tensor | None = None, vision: Tensor | None = None) -> tuple[Tensor, LSTMState]:
+        """Values (T, B) over a sequence (`vision`: its image embedding (T, B, F)), and the last LSTM state."""
+        out, state = self._memory(obs_seq, state, done_seq, mask_seq, vision)
         return self.head(out).squeeze(-1), state
 
     def forward(self, obs: Obs, state: LSTMState, done: Tensor,
-                mask: Tensor | None = None) -> tuple[Tensor, LSTMState]:
-        """Value (B,) for one step, and the new LSTM state."""
+                mask: Tensor | None = None, vision: Tensor | None = None) -> tuple[Tensor, LSTMState]:
+        """Value (B,) for one step (`vision`: its image embedding (B, F)), and the new LSTM state."""
         value, state = self.forward_sequence(_unsqueeze_obs(obs), state, done.unsqueeze(0),
-                                             None if mask is None else mask.unsqueeze(0))
+                                             None if mask is None else mask.unsqueeze(0), _lead(vision))
         return value[0], state
 
 
@@ -321,17 +339,27 @@ class AgentState(NamedTuple):
 
 
 class ActorCritic(nn.Module):
-    """One role's agent (Alice or Bob): an independent PolicyNet and ValueNet."""
+    """One role's agent (Alice or Bob): an independent PolicyNet and ValueNet, and with cameras the
+    vision module they share (the hybrid policy)."""
 
-    def __init__(self, robot_dim: int, object_dim: int,
-                 config: NetworkConfig | None = None) -> None:
-        """Build policy and value networks for the given observation dims."""
+    def __init__(self, robot_dim: int, object_dim: int, config: NetworkConfig | None = None,
+                 cameras: tuple[str, ...] = (), image_size: tuple[int, int] = (64, 64)) -> None:
+        """Build policy and value networks for the given observation dims; `cameras` (observation keys of
+        uint8 images of `image_size` (H, W)) add the shared IMPALA CNN, none gives the state policy."""
         super().__init__()
         self.config = config or NetworkConfig()
         self.robot_dim = robot_dim
         self.object_dim = object_dim
-        self.policy = PolicyNet(robot_dim, object_dim, self.config)
-        self.value = ValueNet(robot_dim, object_dim, self.config)
+        self.cameras = tuple(cameras)
+        self.image_size = (int(image_size[0]), int(image_size[1]))
+        vision_dim = len(self.cameras) * self.config.vision.embed_size
+        self.policy = PolicyNet(robot_dim, object_dim, self.config, vision_dim)
+        self.value = ValueNet(robot_dim, object_dim, self.config, vision_dim)
+        self.vision = CameraFusion(self.cameras, self.image_size, self.config.vision) if self.cameras else None
+
+    def embed_images(self, obs: Obs) -> Tensor | None:
+        """The shared vision embedding (..., F) of obs's camera images (any leading dims); None for a state policy."""
+        return None if self.vision is None else self.vision(obs)
 
     def initial_state(self, batch: int, device: torch.device | str | None = None) -> AgentState:
         """Zero recurrent state for ``batch`` envs."""
@@ -346,17 +374,22 @@ class ActorCritic(nn.Module):
 
         `noise` (B, D, bins) gives the sampler's uniform draws (MultiCategorical.sample).
         """
-        logits, (pi_h, pi_c) = self.policy(obs, (state.pi_h, state.pi_c), done, mask)
-        value, (vf_h, vf_c) = self.value(obs, (state.vf_h, state.vf_c), done, mask)
+        vision = self.embed_images(obs)
+        logits, (pi_h, pi_c) = self.policy(obs, (state.pi_h, state.pi_c), done, mask, vision)
+        value, (vf_h, vf_c) = self.value(obs, (state.vf_h, state.vf_c), done, mask, vision)
         dist = MultiCategorical(logits)
         action = dist.mode() if deterministic else dist.sample(generator, noise)
         return action, dist.log_prob(action), value, AgentState(pi_h, pi_c, vf_h, vf_c)
 
     def policy_sequence(self, obs_seq: Obs, state0: AgentState, dones_seq: Tensor,
-                        actions: Tensor, mask: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        """Log-probability and entropy (T, B) of ``actions`` (T, B, D) along a sequence."""
+                        actions: Tensor, mask: Tensor | None = None, vision: Tensor | None = None
+                        ) -> tuple[Tensor, Tensor]:
+        """Log-probability and entropy (T, B) of ``actions`` (T, B, D) along a sequence (`vision`: the
+        sequence's image embedding when the caller has it, else computed here)."""
+        if vision is None:
+            vision = self.embed_images(obs_seq)
         logits, _ = self.policy.forward_sequence(obs_seq, (state0.pi_h, state0.pi_c),
-                                                 dones_seq, mask)
+                                                 dones_seq, mask, vision)
         dist = MultiCategorical(logits)
         return dist.log_prob(actions), dist.entropy()
 
@@ -364,9 +397,10 @@ class ActorCritic(nn.Module):
                           actions: Tensor, mask: Tensor | None = None
                           ) -> tuple[Tensor, Tensor, Tensor]:
         """Replay a stored sequence with gradients: logp, entropy and value, each (T, B)."""
-        logp, entropy = self.policy_sequence(obs_seq, state0, dones_seq, actions, mask)
+        vision = self.embed_images(obs_seq)
+        logp, entropy = self.policy_sequence(obs_seq, state0, dones_seq, actions, mask, vision)
         value, _ = self.value.forward_sequence(obs_seq, (state0.vf_h, state0.vf_c), dones_seq,
-                                               mask)
+                                               mask, vision)
         return logp, entropy, value
 
     def forward(self, obs_seq: Obs, state0: AgentState, dones_seq: Tensor, actions: Tensor,
