@@ -73,16 +73,6 @@ class HoldoutGame:
         self.counts = Counters(_COUNTERS, dev)
         self.reset()
 
-    @property
-    def goal_pos(self) -> torch.Tensor:
-        """(N, K, 3) float64 each world's current goal positions."""
-        return self.goals.pos
-
-    @property
-    def goal_quat(self) -> torch.Tensor:
-        """(N, K, 4) float64 each world's current goal orientations."""
-        return self.goals.quat
-
     def reset(self, env_ids: torch.Tensor | None = None) -> None:
         """Start new episodes (fresh s0 and a first goal) in env_ids (default: every env)."""
         ids = torch.arange(self.num_envs, device=self.device) if env_ids is None else env_ids.to(self.device)
@@ -99,8 +89,8 @@ class HoldoutGame:
         state = self.sim.get_state()
         cur = state.index(ids)
         todo = torch.arange(ids.numel())
-        pos = torch.zeros(ids.numel(), *self.goal_pos.shape[1:], dtype=torch.float64)
-        quat = torch.zeros(ids.numel(), *self.goal_quat.shape[1:], dtype=torch.float64)
+        pos = torch.zeros(ids.numel(), *self.goals.pos.shape[1:], dtype=torch.float64)
+        quat = torch.zeros(ids.numel(), *self.goals.quat.shape[1:], dtype=torch.float64)
         for _ in range(MAX_GOAL_DRAWS):
             p, q = sample_goals(self.holdout, self.sim.spec, self.world.rng, cur.obj_pos[todo].cpu(),
                                 cur.obj_quat[todo].cpu())
@@ -121,8 +111,8 @@ class HoldoutGame:
     def _render_goals(self, ids: torch.Tensor, state: SimState) -> None:
         """Goal images: show each world its goal poses (robot hidden), render, put the world back."""
         now = state.index(ids)
-        shown = replace(now, obj_pos=self.goal_pos[ids].to(now.obj_pos.dtype),
-                        obj_quat=self.goal_quat[ids].to(now.obj_quat.dtype),
+        shown = replace(now, obj_pos=self.goals.pos[ids].to(now.obj_pos.dtype),
+                        obj_quat=self.goals.quat[ids].to(now.obj_quat.dtype),
                         obj_linvel=torch.zeros_like(now.obj_linvel), obj_angvel=torch.zeros_like(now.obj_angvel))
         self.sim.set_state(shown, ids)
         img = self.world.render_goal()
@@ -132,7 +122,7 @@ class HoldoutGame:
 
     def observe(self) -> GameObs:
         """Bob's (and, for symmetry with the self-play game, Alice's) observations; role is always Bob."""
-        alice, bob = self.world.observe(self.goal_pos, self.goal_quat, self.active, self.goal_cfg.symmetric,
+        alice, bob = self.world.observe(self.goals.pos, self.goals.quat, self.active, self.goal_cfg.symmetric,
                                         self.goals.image)
         return GameObs(torch.full((self.num_envs,), BOB, dtype=torch.long, device=self.device), alice, bob)
 
@@ -181,8 +171,8 @@ class HoldoutGame:
             alice_reward=torch.zeros(n, device=dev),
             alice_reward_ready=no,
             goal_set=next_goal | (episode_end & self.active),
-            goal_pos=self.goal_pos.clone(),
-            goal_quat=self.goal_quat.clone(),
+            goal_pos=self.goals.pos.clone(),
+            goal_quat=self.goals.quat.clone(),
             bob_failed=failed,
             bob_success=success,
             faulted=faulted,

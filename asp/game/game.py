@@ -141,16 +141,6 @@ class SelfPlayGame:
         """envs whose new episode's snapshots wait for the next get_state (taken right after their set_state)"""
         self._fresh_pending = False
 
-    @property
-    def goal_pos(self) -> torch.Tensor:
-        """(N, K, 3) each world's current goal positions (Alice's latest valid goal)."""
-        return self.goals.pos
-
-    @property
-    def goal_quat(self) -> torch.Tensor:
-        """(N, K, 4) each world's current goal orientations."""
-        return self.goals.quat
-
     def prefetch(self) -> None:
         """Sample initial states ahead now (one device read), so that the next `lookahead` steps need none."""
         self.initial.fill()
@@ -181,7 +171,7 @@ class SelfPlayGame:
         state = self.sim.get_state()
         if self._fresh_pending:
             self._take_fresh(state)
-        alice, bob = self.world.observe(self.goal_pos, self.goal_quat, self.has_goal,
+        alice, bob = self.world.observe(self.goals.pos, self.goals.quat, self.has_goal,
                                         self.config.goal.symmetric, self.goals.image, state)
         return GameObs(self.role.clone(), alice, bob)
 
@@ -244,8 +234,8 @@ class SelfPlayGame:
             alice_reward=alice_reward,
             alice_reward_ready=ready,
             goal_set=goal_set,
-            goal_pos=self.goal_pos.clone(),
-            goal_quat=self.goal_quat.clone(),
+            goal_pos=self.goals.pos.clone(),
+            goal_quat=self.goals.quat.clone(),
             bob_failed=timeout | skipped,
             bob_success=success,
             faulted=faulted,

@@ -75,7 +75,7 @@ def copy_goal(game: SelfPlayGame, env_ids: list[int]) -> None:
     state = game.sim.get_state()
     ids = torch.tensor(env_ids)
     zero = torch.zeros_like(state.obj_linvel)
-    new = dataclasses.replace(state, obj_pos=game.goal_pos.clone(), obj_quat=game.goal_quat.clone(),
+    new = dataclasses.replace(state, obj_pos=game.goals.pos.clone(), obj_quat=game.goals.quat.clone(),
                               obj_linvel=zero, obj_angvel=zero)
     game.sim.set_state(new.index(ids), ids)
 

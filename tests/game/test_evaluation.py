@@ -36,8 +36,8 @@ def test_holdout_game_presents_unsolved_goals_to_bob() -> None:
     obs = game.observe()
     assert obs.role.tolist() == [1, 1]
     goal = obs.bob["objects"][..., OBJECT_DIM:OBJECT_DIM + 3]
-    assert torch.allclose(goal.double(), game.goal_pos, atol=1e-6)
-    dist = (sim.get_state().obj_pos - game.goal_pos).norm(dim=-1)
+    assert torch.allclose(goal.double(), game.goals.pos, atol=1e-6)
+    dist = (sim.get_state().obj_pos - game.goals.pos).norm(dim=-1)
     assert (dist.max(-1).values > 0.04).all(), "never a goal that is already achieved"
 
 
@@ -57,13 +57,13 @@ def test_goals_follow_one_another_until_the_episode_is_done() -> None:
     game = HoldoutGame(sim, quick("stack-2", 50))
     rewards = []
     for g in range(5):
-        old = game.goal_pos.clone()
-        teleport_to_goals(sim, game.goal_pos, game.goal_quat, torch.tensor([0, 1]))
+        old = game.goals.pos.clone()
+        teleport_to_goals(sim, game.goals.pos, game.goals.quat, torch.tensor([0, 1]))
         info = game.step(torch.zeros(2, 6))
         assert info.bob_success.all(), g
         assert info.episode_end.all() == (g == 4)
         if g < 4:
-            assert info.goal_set.all() and not torch.allclose(game.goal_pos, old)
+            assert info.goal_set.all() and not torch.allclose(game.goals.pos, old)
         rewards.append(info.reward)
     assert all(r.tolist() == [7.0, 7.0] for r in rewards), "two objects enter their goals, +5"
     m = game.metrics()
@@ -86,7 +86,7 @@ def test_a_scripted_solver_reaches_success_on_push_1() -> None:
     sim = make_holdout_backend("push-1", num_envs=1)
     game = HoldoutGame(sim, "push-1", seed=1)
     solver = PickPlaceSolver(sim.spec, 1)
-    solver.plan(0, sim.get_state(), 0, game.goal_pos[0, 0], game.goal_quat[0, 0])
+    solver.plan(0, sim.get_state(), 0, game.goals.pos[0, 0], game.goals.quat[0, 0])
     for _ in range(150):
         info = game.step(solver.act(sim.get_state()))
         if info.turn_end[0]:

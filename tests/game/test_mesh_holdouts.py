@@ -71,7 +71,7 @@ def test_a_scripted_solver_lifts_the_duck_to_its_goal_through_the_holdout_game()
     sim = make_holdout_backend("pick-and-place-ycb", num_envs=1)
     game = HoldoutGame(sim, "pick-and-place-ycb", seed=1)
     solver = PickPlaceSolver(sim.spec, 1)
-    _carry_plan(sim.spec, solver, sim.get_state(), game.goal_pos[0, 0], game.goal_quat[0, 0])
+    _carry_plan(sim.spec, solver, sim.get_state(), game.goals.pos[0, 0], game.goals.quat[0, 0])
     for _ in range(200):
         info = game.step(solver.act(sim.get_state()))
         if info.turn_end[0]:
