@@ -15,6 +15,8 @@ BACKENDS: dict[str, tuple[str, str, str]] = {
     "warp": ("asp.backends.warp.backend", "WarpBackend", "mujoco_warp"),
     "bullet": ("asp.backends.bullet.backend", "BulletBackend", "pybullet"),
 }
+"""name -> (module, BackendBase subclass, the package it needs): a new engine is a folder and a line here
+(docs/backends.md); the contract tests run on every entry"""
 
 __all__ = ["BACKENDS", "Backend", "Contacts", "SimState", "available_backends", "make_backend", "resolve_device"]
 
