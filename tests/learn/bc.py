@@ -96,22 +96,22 @@ def merge(a: DemoStorage, b: DemoStorage) -> DemoStorage:
     return DemoStorage({k: side(a.obs[k], b.obs[k]) for k in OBS_KEYS}, side(a.actions, b.actions), mask)
 
 
-def behaviour_clone(agent: ActorCritic, demos: DemoStorage, steps: int, lr: float = 5e-3, batch: int = 64,
-                    restart: int = 10, seed: int = 0) -> list[float]:
+def behaviour_clone(agent: ActorCritic, demos: DemoStorage, steps: int, lr: float = 1e-2, batch: int = 64,
+                    beta2: float = 0.9, seed: int = 0) -> list[float]:
     """Fit Bob's policy to the demos by maximum likelihood over whole sequences (`batch` demos a step);
     the mean log-likelihood per step.
 
     The LSTM runs over every step (one fused call: a finished episode's tail cannot reach its
-    earlier steps) and only live steps count in the loss. Adam starts afresh every `restart`
-    steps: one Adam run stalls on this fit (measured: demo logp -5.2 after 600 steps, against
-    -1.7 with restarts every 50).
+    earlier steps) and only live steps count in the loss. Adam's second moment forgets fast
+    (beta2 0.9): with the usual 0.999 it remembers the first steps' large gradients and the fit
+    stalls (measured on this gate, 500 steps at lr 5e-3: demo logp -5.05 with 0.999, -3.79 with 0.9;
+    600 steps at lr 1e-2 with 0.9: -2.69, argmax 0.835, sampled 0.898).
     """
     agent.update_normalizers(demos.obs, demos.mask)
     gen = torch.Generator().manual_seed(seed)
+    opt = torch.optim.Adam(agent.policy.parameters(), lr=lr, betas=(0.9, beta2))
     history = []
-    for step in range(steps):
-        if step % restart == 0:
-            opt = torch.optim.Adam(agent.policy.parameters(), lr=lr)
+    for _ in range(steps):
         idx = torch.randperm(demos.num_demos, generator=gen)[:batch]
         obs = {k: v[:, idx] for k, v in demos.obs.items()}
         mask = demos.mask[:, idx]
