@@ -12,10 +12,19 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 
+def _one_torch_thread() -> None:
+    """The command owns its process: the policies' small CPU matmuls run fastest on one torch thread (training on
+    2 cores ran 3-12x slower on torch's default, docs/backends.md); the engines keep their own threads."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def _train(argv: list[str]) -> None:
     from asp.learn.config import parse_train_args
     from asp.learn.trainer import train
 
+    _one_torch_thread()
     train(parse_train_args(argv))
 
 
@@ -25,6 +34,7 @@ def _eval(argv: list[str]) -> None:
     from asp.learn.config import EvalConfig
     from asp.learn.evaluate import run_eval
 
+    _one_torch_thread()
     run_eval(tyro.cli(EvalConfig, args=argv, prog="asp eval"))
 
 
@@ -33,6 +43,7 @@ def _render(argv: list[str]) -> None:
 
     from asp.learn.video import RenderConfig, render_video
 
+    _one_torch_thread()
     render_video(tyro.cli(RenderConfig, args=argv, prog="asp render"))
 
 
