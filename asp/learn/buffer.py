@@ -22,17 +22,20 @@ from asp.learn.storage import RolloutStorage, obs_buffers
 
 
 class RoleBuffer:
-    """Packed per-env columns of one role's steps, with LSTM states at BPTT chunk starts."""
+    """Packed per-env columns of one role's steps, with LSTM states at BPTT chunk starts (and, for the hybrid
+    policy, the uint8 camera images of every step, on the worlds' device as rendered)."""
 
     def __init__(self, capacity: int, num_envs: int, robot_dim: int, num_objects: int, object_dim: int,
-                 bptt: int, lstm_sizes: tuple[int, int], device: torch.device) -> None:
+                 bptt: int, lstm_sizes: tuple[int, int], device: torch.device, cameras: tuple[str, ...] = (),
+                 image_size: tuple[int, int] = (64, 64)) -> None:
         self.bptt = bptt
         self.cap = -(-capacity // bptt) * bptt
         self.num_envs = num_envs
         self.dims = (robot_dim, num_objects, object_dim)
+        self.images = (tuple(cameras), tuple(image_size))
         self.device = device
         c, n, dev = self.cap, num_envs, device
-        self.obs: Obs = obs_buffers(c, n, robot_dim, num_objects, object_dim, dev)
+        self.obs: Obs = obs_buffers(c, n, robot_dim, num_objects, object_dim, dev, *self.images)
         self.actions = torch.zeros(c, n, ACTION_DIM, dtype=torch.long, device=dev)
         self.logp = torch.zeros(c, n, device=dev)
         self.values = torch.zeros(c, n, device=dev)
@@ -128,8 +131,8 @@ class RoleBuffer:
         zeros = torch.zeros(t, columns, device=dev)
         no = torch.zeros(t, columns, dtype=torch.bool, device=dev)
         return RolloutStorage(
-            obs_buffers(t, columns, robot_dim, k, obj_dim, dev), torch.zeros(t, columns, ACTION_DIM, dtype=torch.long,
-                                                                            device=dev),
+            obs_buffers(t, columns, robot_dim, k, obj_dim, dev, *self.images),
+            torch.zeros(t, columns, ACTION_DIM, dtype=torch.long, device=dev),
             zeros, zeros, zeros, no, no, no, zeros, zeros,
             AgentState(*(torch.zeros(columns, s.shape[-1], device=dev) for s in self.chunk_state)))
 

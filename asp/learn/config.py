@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-from asp.game.game import GameConfig
+from asp.game.game import ALICE, GameConfig
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
 from asp.scene import SceneSpec, blocks, meshes
@@ -83,6 +83,11 @@ class TrainConfig:
     """PPO and ABC hyperparameters (paper defaults)"""
     network: NetworkConfig = field(default_factory=NetworkConfig)
     """network sizes"""
+    vision: bool = False
+    """the hybrid policy: the game renders the front and wrist cameras (Bob also sees the goal image) and both roles
+    take them through the IMPALA CNN (sized by --network.vision.*), fused with the state before the LSTM"""
+    image_size: tuple[int, int] = (64, 64)
+    """(height, width) of the camera images: the scene renders at this size (what the networks see with --vision)"""
 
 
 PRESETS: dict[str, dict[str, object]] = {
@@ -104,19 +109,33 @@ PRESETS: dict[str, dict[str, object]] = {
 }
 
 
+ALICE_CAMERAS = ("front", "wrist")
+"""the cameras of the hybrid policy's Alice: the current state from the front and from the wrist"""
+BOB_CAMERAS = (*ALICE_CAMERAS, "goal")
+"""Bob's: Alice's and the front camera on his goal with the robot hidden"""
+
+
+def role_cameras(cfg: TrainConfig, role: int) -> tuple[str, ...]:
+    """The image observations a role's networks take: none for the state policy, else ALICE_ or BOB_CAMERAS."""
+    if not cfg.vision:
+        return ()
+    return ALICE_CAMERAS if role == ALICE else BOB_CAMERAS
+
+
 def train_scene(cfg: TrainConfig) -> SceneSpec:
     """The scene a run trains in: --num-objects blocks, or meshes of --mesh-source drawn by --seed."""
     if cfg.objects == "meshes":
-        return meshes(cfg.num_objects, source=cfg.mesh_source, seed=cfg.seed)
-    return blocks(cfg.num_objects, lettered=cfg.lettered)
+        return meshes(cfg.num_objects, source=cfg.mesh_source, seed=cfg.seed, image_size=cfg.image_size)
+    return blocks(cfg.num_objects, lettered=cfg.lettered, image_size=cfg.image_size)
 
 
 def train_game(cfg: TrainConfig, spec: SceneSpec) -> GameConfig:
     """The run's game rules, with the goal comparison its scene asks for: plain blocks' faces alike, lettered
-    blocks and meshes in full rotation, axially alike meshes by their tilt."""
+    blocks and meshes in full rotation, axially alike meshes by their tilt; with --vision the hybrid policy's cameras."""
     axial = tuple(o.symmetry == "axial" for o in spec.objects) if cfg.objects == "meshes" else ()
     goal = dataclasses.replace(cfg.game.goal, symmetric=not cfg.lettered and cfg.objects == "blocks", axial=axial)
-    return dataclasses.replace(cfg.game, goal=goal)
+    cameras = ALICE_CAMERAS if cfg.vision else cfg.game.cameras
+    return dataclasses.replace(cfg.game, goal=goal, cameras=cameras)
 
 
 def preset(name: str) -> TrainConfig:

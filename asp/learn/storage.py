@@ -37,13 +37,18 @@ class Minibatch:
 
 
 def obs_buffers(num_steps: int, num_envs: int, robot_dim: int, num_objects: int,
-                 object_dim: int, device: torch.device) -> Obs:
-    """Zeroed (T, N, ...) observation buffers of the layout every learner storage keeps."""
-    return {
+                 object_dim: int, device: torch.device, cameras: tuple[str, ...] = (),
+                 image_size: tuple[int, int] = (64, 64)) -> Obs:
+    """Zeroed (T, N, ...) observation buffers of the layout every learner storage keeps; each of `cameras`
+    adds uint8 (T, N, H, W, 3) images of `image_size` (the hybrid policy's, kept as rendered)."""
+    obs = {
         "robot": torch.zeros(num_steps, num_envs, robot_dim, device=device),
         "objects": torch.zeros(num_steps, num_envs, num_objects, object_dim, device=device),
         "obj_mask": torch.zeros(num_steps, num_envs, num_objects, dtype=torch.bool, device=device),
     }
+    for camera in cameras:
+        obs[camera] = torch.zeros(num_steps, num_envs, *image_size, 3, dtype=torch.uint8, device=device)
+    return obs
 
 
 def _env_splits(num: int, num_minibatches: int, generator: torch.Generator | None,

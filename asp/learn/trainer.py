@@ -33,7 +33,7 @@ from asp.game import (
 from asp.game.observations import Obs
 from asp.learn.buffer import RoleBuffer
 from asp.learn.checkpoint import load_checkpoint, load_run_config, resume_config, save_checkpoint
-from asp.learn.config import TrainConfig, train_game, train_scene
+from asp.learn.config import TrainConfig, role_cameras, train_game, train_scene
 from asp.learn.distributed import Context, probe, processes
 from asp.learn.evaluate import HoldoutEvaluator
 from asp.learn.logger import QuietLogger, RunLogger, truncate_metrics
@@ -53,8 +53,8 @@ def build_game(cfg: TrainConfig, device: torch.device, seed: int) -> SelfPlayGam
     return SelfPlayGame(sim, train_game(cfg, spec), seed=seed, lookahead=cfg.rollout_steps)
 
 
-def _rows(obs: Obs, ids: Tensor) -> Obs:
-    return {k: obs[k][ids] for k in OBS_KEYS}
+def _rows(obs: Obs, ids: Tensor, keys: tuple[str, ...]) -> Obs:
+    return {k: obs[k][ids] for k in keys}
 
 
 def _set_rows(state: AgentState, ids: Tensor, new: AgentState) -> None:
@@ -83,8 +83,10 @@ class Trainer:
                              f"the config asks for {cfg.num_envs} of {cfg.num_objects}")
         self.sim, self.game_config = self.game.sim, self.game.config
         n, k = cfg.num_envs, cfg.num_objects
-        self.agents = {ALICE: ActorCritic(ROBOT_DIM, OBJECT_DIM, cfg.network).to(self.device),
-                       BOB: ActorCritic(ROBOT_DIM, BOB_OBJECT_DIM, cfg.network).to(self.device)}
+        self.cameras = {r: role_cameras(cfg, r) for r in (ALICE, BOB)}
+        self.obs_keys = {r: OBS_KEYS + cams for r, cams in self.cameras.items()}
+        self.agents = {r: ActorCritic(ROBOT_DIM, dim, cfg.network, self.cameras[r], cfg.image_size).to(self.device)
+                       for r, dim in ((ALICE, OBJECT_DIM), (BOB, BOB_OBJECT_DIM))}
         shuffle = cfg.seed + 2 * self.ctx.rank
         self.ppo = {role: PPO(agent, dataclasses.replace(cfg.ppo, seed=shuffle + role), self.ctx.wrap(agent), self.ctx.reduce)
                     for role, agent in self.agents.items()}
@@ -97,8 +99,9 @@ class Trainer:
         bob_timeout = rules.bob_steps_per_object * k
         capacity = cfg.rollout_steps + max(bob_timeout, 2 * rules.alice_steps) + 2 * cfg.bptt
         lstm = (cfg.network.lstm_size, cfg.network.lstm_size)
-        self.buffers = {ALICE: RoleBuffer(capacity, n, ROBOT_DIM, k, OBJECT_DIM, cfg.bptt, lstm, self.device),
-                        BOB: RoleBuffer(capacity, n, ROBOT_DIM, k, BOB_OBJECT_DIM, cfg.bptt, lstm, self.device)}
+        self.buffers = {r: RoleBuffer(capacity, n, ROBOT_DIM, k, dim, cfg.bptt, lstm, self.device, self.cameras[r],
+                                      cfg.image_size)
+                        for r, dim in ((ALICE, OBJECT_DIM), (BOB, BOB_OBJECT_DIM))}
         m = int(n * cfg.opponent_share / 2)
         self.current = {r: torch.ones(n, dtype=torch.bool, device=self.device) for r in (ALICE, BOB)}
         self.current[ALICE][n - 2 * m : n - m] = False
@@ -132,6 +135,8 @@ class Trainer:
         self._demo_at = {"mask": torch.zeros(t, n, dtype=torch.bool, device=dev),
                          "start": torch.zeros(t, n, dtype=torch.long, device=dev),
                          "goal_pos": torch.zeros(t, n, k, 3, device=dev), "goal_quat": torch.zeros(t, n, k, 4, device=dev)}
+        if "goal" in self.cameras[BOB]:
+            self._demo_at["goal_image"] = torch.zeros(t, n, *self.cfg.image_size, 3, dtype=torch.uint8, device=dev)
         self._demo_steps = 0
         self.game.prefetch()
 
@@ -158,7 +163,8 @@ class Trainer:
             for current, ids in self.groups[role]:
                 agent = self.agents[role] if current else self.past[role]
                 states = self.state[role] if current else self.past_state[role]
-                o, before, starts, mine = _rows(role_obs, ids), states.index(ids), self.fresh[role][ids], acting[ids]
+                o, before, starts, mine = (_rows(role_obs, ids, self.obs_keys[role]), states.index(ids),
+                                           self.fresh[role][ids], acting[ids])
                 a, logp, value, after = self._infer(agent, o, before, starts, noise[ids])
                 _set_rows(states, ids, AgentState(*(torch.where(mine.unsqueeze(-1), x, y) for x, y in zip(after, before,
                                                                                                         strict=True))))
@@ -224,6 +230,8 @@ class Trainer:
         t, at = self._demo_steps, self._demo_at
         at["mask"][t], at["start"][t] = mask, self.alice_turn_start
         at["goal_pos"][t], at["goal_quat"][t] = self.goal_pos, self.goal_quat
+        if "goal_image" in at:  # the game's image of the goal goal_pos holds (both change at the same goal_set)
+            at["goal_image"][t] = self.game.goals.image
         self._demo_steps += 1
 
     def _flush_demos(self) -> None:
@@ -232,15 +240,22 @@ class Trainer:
         for t in range(self._demo_steps):
             ids = at["mask"][t].nonzero().squeeze(-1)
             if ids.numel():
-                self._add_demos(ids, at["start"][t][ids], at["goal_pos"][t][ids], at["goal_quat"][t][ids])
+                image = at["goal_image"][t][ids] if "goal_image" in at else None
+                self._add_demos(ids, at["start"][t][ids], at["goal_pos"][t][ids], at["goal_quat"][t][ids], image)
         self._demo_steps = 0
 
-    def _add_demos(self, ids: Tensor, start: Tensor, goal_pos: Tensor, goal_quat: Tensor) -> None:
-        """Alice's trajectories of these envs' latest goals, relabelled with the goal as Bob would see it."""
-        obs, actions = self.buffers[ALICE].segment(ids, start, self.game_config.alice_steps)
+    def _add_demos(self, ids: Tensor, start: Tensor, goal_pos: Tensor, goal_quat: Tensor,
+                   goal_image: Tensor | None = None) -> None:
+        """Alice's trajectories of these envs' latest goals, relabelled with the goal as Bob would see it (with the
+        hybrid policy: Alice's camera images, and the goal's image (M, H, W, 3) on every step)."""
+        length = self.game_config.alice_steps
+        obs, actions = self.buffers[ALICE].segment(ids, start, length)
         objects = add_goal_features(obs["objects"], None, None, goal_pos, goal_quat,
                                     mask=obs["obj_mask"], symmetric=self.game_config.goal.symmetric)
-        self._demos.append(({"robot": obs["robot"], "objects": objects, "obj_mask": obs["obj_mask"]}, actions))
+        demo = {**obs, "objects": objects}
+        if goal_image is not None:
+            demo["goal"] = goal_image.unsqueeze(0).expand(length, *goal_image.shape)
+        self._demos.append((demo, actions))
 
     # -- update ---------------------------------------------------------------------------
 
@@ -287,7 +302,7 @@ class Trainer:
     def _demo_storage(self) -> DemoStorage | None:
         if not self._demos:
             return None
-        obs = {k: torch.cat([o[k] for o, _ in self._demos], 1) for k in OBS_KEYS}
+        obs = {k: torch.cat([o[k] for o, _ in self._demos], 1) for k in self.obs_keys[BOB]}
         actions = torch.cat([a for _, a in self._demos], 1)
         return DemoStorage(obs, actions, torch.ones(actions.shape[:2], dtype=torch.bool, device=self.device))
 

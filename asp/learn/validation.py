@@ -90,7 +90,8 @@ def train_config_problems(cfg: TrainConfig) -> list[str]:
     if goal.symmetric != GoalConfig.symmetric or goal.axial != GoalConfig.axial:
         p.append("--game.goal.symmetric and --game.goal.axial follow the scene (--lettered, --objects): leave them unset")
     if cfg.game.cameras:
-        p.append("--game.cameras: the networks take state only; images are not used yet")
+        p.append("--game.cameras: the cameras follow --vision (front and wrist, Bob also the goal image); leave it unset")
+    _vision(p, cfg)
     p.real("--opponent-share", cfg.opponent_share, 0.0, 1.0, open_high=True)
     p.integer("--pool-every", cfg.pool_every, 0)
     p.integer("--eval-every", cfg.eval_every, 0)
@@ -132,6 +133,25 @@ def _network(p: _Problems, cfg: TrainConfig) -> None:
     if n.action_dims != ACTION_DIM:
         p.append(f"--network.action-dims must be {ACTION_DIM} (the backend protocol's action size), "
                  f"got {n.action_dims!r}")
+
+
+def _vision(p: _Problems, cfg: TrainConfig) -> None:
+    size = cfg.image_size
+    if isinstance(size, str) or not isinstance(size, (tuple, list)) or len(size) != 2:
+        p.append(f"--image-size must be two integers (height width), got {size!r}")
+    else:
+        for value in size:
+            p.integer("--image-size", value, 1)
+    v = cfg.network.vision
+    if isinstance(v.channels, str) or not isinstance(v.channels, (tuple, list)) or not v.channels:
+        p.append(f"--network.vision.channels must be one or more integers (a residual stage each), got {v.channels!r}")
+    else:
+        for value in v.channels:
+            p.integer("--network.vision.channels", value, 1)
+    p.integer("--network.vision.blocks-per-stage", v.blocks_per_stage, 0)
+    p.integer("--network.vision.embed-size", v.embed_size, 1)
+    if cfg.vision and cfg.eval_every:
+        p.append("--vision: the holdout evaluation does not render cameras for Bob yet; set --eval-every 0")
 
 
 def validate_train_config(cfg: TrainConfig) -> None:

@@ -1,0 +1,120 @@
+"""Vision gate (b): a short hybrid-policy (`asp train --vision`) run on mujoco trains end to end and resumes;
+the rendered images reach the rollout buffers and ABC's demonstrations as uint8, the goal image with them."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+import torch
+
+from asp.game import ALICE, BOB
+from asp.learn.checkpoint import load_checkpoint, save_checkpoint
+from asp.learn.config import parse_train_args
+from asp.learn.networks import NetworkConfig
+from asp.learn.trainer import Trainer, train
+from asp.learn.validation import train_config_problems
+from asp.learn.vision import VisionConfig
+from tests.learn.test_trainer import teleporting_alice, tiny_config
+
+SIZE = (16, 16)
+NETWORK = NetworkConfig(embed_size=16, hidden_size=16, mlp_layers=1, lstm_size=8,
+                        vision=VisionConfig(channels=(4, 8), blocks_per_stage=1, embed_size=8))
+
+
+def vision_config(**kw: object):
+    """The trainer tests' tiny run with the hybrid policy on 16x16 images."""
+    return tiny_config(vision=True, image_size=SIZE, network=NETWORK, **kw)
+
+
+def _run(trainer: Trainer, updates: int) -> list[dict[str, float]]:
+    rows = []
+    for _ in range(updates):
+        for _ in range(trainer.cfg.rollout_steps):
+            trainer.collect_step()
+        rows.append(trainer.update())
+    return rows
+
+
+def test_vision_renders_into_the_buffers_and_the_demos_carry_the_goal_image() -> None:
+    trainer = Trainer(vision_config())
+    assert trainer.game_config.cameras == ("front", "wrist")
+    assert trainer.agents[ALICE].cameras == ("front", "wrist")
+    assert trainer.agents[BOB].cameras == ("front", "wrist", "goal")
+    teleporting_alice(trainer)
+    for _ in range(trainer.cfg.rollout_steps):
+        trainer.collect_step()
+    alice, bob = trainer.buffers[ALICE], trainer.buffers[BOB]
+    for buf, cams in ((alice, ("front", "wrist")), (bob, ("front", "wrist", "goal"))):
+        assert set(buf.obs) == {"robot", "objects", "obj_mask", *cams}
+        for cam in cams:
+            assert buf.obs[cam].dtype == torch.uint8 and buf.obs[cam].shape[2:] == (*SIZE, 3)
+    written = alice.pos[0]
+    assert written > 0 and alice.obs["front"][:written, 0].float().std() > 0
+    steps = trainer.cfg.game.alice_steps
+    demos = trainer.demos
+    assert demos, "teleporting Alice sets goals Bob fails: there must be demonstrations"
+    obs, actions = demos[0]
+    assert set(obs) == {"robot", "objects", "obj_mask", "front", "wrist", "goal"}
+    assert obs["goal"].shape == (steps, actions.shape[1], *SIZE, 3) and obs["goal"].dtype == torch.uint8
+    assert torch.equal(obs["goal"][0], obs["goal"][-1]) and obs["goal"].float().std() > 0
+    # the goal image is the front camera with the robot hidden: unlike Alice's own front images of that turn
+    assert not torch.equal(obs["goal"][-1], obs["front"][-1])
+
+
+def test_a_vision_update_trains_the_shared_encoder_by_ppo_and_abc() -> None:
+    trainer = Trainer(vision_config())
+    teleporting_alice(trainer)
+    before = {r: {k: v.clone() for k, v in a.vision.state_dict().items()} for r, a in trainer.agents.items()}
+    rows = _run(trainer, 2)
+    assert sum(row.get("bob/demos", 0.0) for row in rows) > 0
+    assert all(torch.isfinite(torch.tensor(v)) for row in rows for v in row.values())
+    for role, agent in trainer.agents.items():
+        after = agent.vision.state_dict()
+        assert any(not torch.equal(before[role][k], after[k]) for k in after), f"role {role}'s CNN did not train"
+
+
+def test_a_resumed_vision_trainer_takes_the_same_next_update(tmp_path: Path) -> None:
+    cfg = vision_config()
+    a = Trainer(cfg)
+    _run(a, 2)
+    save_checkpoint(tmp_path / "checkpoint.pt", a.state_dict())
+    a.start_episodes()
+    b = Trainer(cfg)
+    b.load_state_dict(load_checkpoint(tmp_path / "checkpoint.pt"))
+    _run(a, 1)
+    _run(b, 1)
+    for role in a.agents:
+        sa, sb = a.agents[role].state_dict(), b.agents[role].state_dict()
+        assert any(k.startswith("vision.") for k in sa)
+        for name, value in sa.items():
+            assert torch.equal(value, sb[name]), f"role {role} {name} differs after resume"
+
+
+@pytest.mark.slow
+def test_b_asp_train_vision_runs_end_to_end_and_resumes(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    cfg = dataclasses.replace(vision_config(total_env_steps=2 * 12 * 2, checkpoint_every=1), run_dir=str(run))
+    train(cfg)
+    first = load_checkpoint(run / "checkpoint.pt")
+    assert first["update_count"] == 2 and first["config"]["vision"] is True
+    train(dataclasses.replace(cfg, resume=str(run), total_env_steps=2 * 12 * 4))
+    final = load_checkpoint(run / "checkpoint.pt")
+    assert final["update_count"] == 4 and final["env_steps"] == 2 * 12 * 4
+    assert final["ppo"][BOB]["agent"]["vision.encoder.fc.weight"].shape[0] == NETWORK.vision.embed_size
+    alice_fc = "vision.encoder.fc.weight"  # random Alices seldom set a goal Bob plays: her CNN trains every update
+    assert not torch.equal(final["ppo"][ALICE]["agent"][alice_fc], first["ppo"][ALICE]["agent"][alice_fc])
+    rows = (run / "metrics.jsonl").read_text().splitlines()
+    assert len(rows) == 4
+
+
+def test_asp_train_vision_flags_parse_and_are_checked() -> None:
+    cfg = parse_train_args(["--vision", "--image-size", "32", "24", "--network.vision.channels", "8", "16",
+                            "--eval-every", "0"])
+    assert cfg.vision and cfg.image_size == (32, 24) and cfg.network.vision.channels == (8, 16)
+    assert train_config_problems(cfg) == []
+    assert not parse_train_args([]).vision
+    bad = dataclasses.replace(cfg, image_size=(0, 24), eval_every=5)
+    problems = " ".join(train_config_problems(bad))
+    assert "--image-size" in problems and "--eval-every 0" in problems
