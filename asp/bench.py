@@ -54,6 +54,11 @@ class BenchConfig:
     """--selfplay: the training preset whose settings (network, PPO, turns) are timed"""
     updates: int = 2
     """--selfplay: timed rollouts with their update (after one untimed warm-up rollout and update)"""
+    vision: bool = False
+    """--selfplay: the hybrid policy (asp train --vision): front and wrist rendered every step, the goal image per
+    new goal, the IMPALA CNN in both roles' networks"""
+    vision_size: int = 64
+    """--selfplay --vision: square image resolution of the cameras (asp train --image-size N N)"""
 
 
 def machine() -> str:
@@ -167,9 +172,10 @@ def bench_cameras(cfg: BenchConfig) -> list[dict[str, float | int | str]]:
     return rows
 
 
-PHASES = ("physics", "state_io", "game", "policy", "storage", "update", "other")
-"""where a self-play step's time goes: sim.step; the backend's get/set_state, contacts, tcp_pose, faults;
-the game's own rules and observations; both roles' networks; the role buffers; PPO + ABC; the glue"""
+PHASES = ("physics", "render", "state_io", "game", "vision", "policy", "storage", "update", "other")
+"""where a self-play step's time goes: sim.step; sim.render (the cameras, --vision); the backend's get/set_state,
+contacts, tcp_pose, faults; the game's own rules and observations; the IMPALA CNN's forward passes (rollout and
+update; its backward is in update); the rest of both roles' networks; the role buffers; PPO + ABC; the glue"""
 
 
 class PhaseClock:
@@ -227,7 +233,8 @@ def _train_config(cfg: BenchConfig, num_envs: int) -> object:
     from asp.learn.config import preset
 
     return dataclasses.replace(preset(cfg.preset), backend=cfg.backend, device=cfg.device, num_envs=num_envs,
-                               num_objects=cfg.num_objects, objects=cfg.objects, rollout_steps=cfg.steps, eval_every=0, progress=False)
+                               num_objects=cfg.num_objects, objects=cfg.objects, rollout_steps=cfg.steps, eval_every=0,
+                               progress=False, vision=cfg.vision, image_size=(cfg.vision_size, cfg.vision_size))
 
 
 def _wrap_trainer(clock: PhaseClock, trainer: object) -> None:
@@ -235,6 +242,10 @@ def _wrap_trainer(clock: PhaseClock, trainer: object) -> None:
     for name in ("get_state", "set_state", "set_state_where", "contacts", "tcp_pose", "faults", "fault_kinds"):
         clock.wrap(trainer.sim, name, "state_io")
     clock.wrap(trainer.sim, "step", "physics")
+    clock.wrap(trainer.sim, "render", "render")
+    for agent in (*trainer.agents.values(), *trainer.past.values()):
+        if getattr(agent, "vision", None) is not None:
+            clock.wrap(agent, "embed_images", "vision")
     clock.wrap(trainer.game, "step", "game")
     clock.wrap(trainer.game, "observe", "game")
     if hasattr(trainer, "_infer"):

@@ -118,3 +118,15 @@ def test_asp_train_vision_flags_parse_and_are_checked() -> None:
     bad = dataclasses.replace(cfg, image_size=(0, 24), eval_every=5)
     problems = " ".join(train_config_problems(bad))
     assert "--image-size" in problems and "--eval-every 0" in problems
+
+
+def test_selfplay_bench_times_rendering_and_the_cnn_with_vision() -> None:
+    from asp.bench import PHASES, BenchConfig, bench_selfplay
+
+    rates, phases = bench_selfplay(BenchConfig(backend="mujoco", num_envs="2", steps=3, selfplay=True, preset="smoke",
+                                               updates=1, vision=True, vision_size=16))
+    game, training = phases
+    assert rates[0]["train_steps_per_s"] > 0
+    assert game["render_ms"] > 0 and game["vision_ms"] == 0
+    assert training["render_ms"] > 0 and training["vision_ms"] > 0
+    assert sum(training[f"{p}_%"] for p in PHASES) == pytest.approx(100)
