@@ -4,11 +4,19 @@ Importing this package registers the gymnasium ids asp/BlockPush-v0, asp/BlockFl
 asp/BlockPickAndPlace-v0 and asp/BlockStack-v0.
 """
 
-from asp.game.evaluation import HoldoutGame, PolicyFn, evaluate, make_holdout_backend
 from asp.game.game import ALICE, BOB, GameConfig, GameObs, SelfPlayGame, StepInfo
 from asp.game.goals import GoalCheck, GoalCode, GoalConfig, validate_goal
 from asp.game.gym_env import BlockEnv, BlockVectorEnv, register_envs
-from asp.game.holdouts import GoalSampling, Holdout, holdout_names, load_holdout
+from asp.game.holdouts import (
+    GoalSampling,
+    Holdout,
+    HoldoutGame,
+    PolicyFn,
+    evaluate,
+    holdout_names,
+    load_holdout,
+    make_holdout_backend,
+)
 from asp.game.observations import (
     BOB_OBJECT_DIM,
     OBJECT_DIM,

@@ -21,8 +21,8 @@ from gymnasium.vector.utils import batch_space
 
 from asp.actions import ACTION_DIM, NUM_BINS, bins_to_actions
 from asp.backends import make_backend
-from asp.game.evaluation import HoldoutGame
 from asp.game.holdouts import Holdout, holdout_names, load_holdout
+from asp.game.holdouts.game import HoldoutGame
 from asp.game.observations import BOB_OBJECT_DIM, ROBOT_DIM, Obs
 
 OBS_LIMIT = 100.0

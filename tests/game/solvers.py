@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import torch
 
 from asp.backends.base import SimState
-from asp.game.holdout_goals import resting_pose
+from asp.game.holdouts.goals import resting_pose
 from asp.robot.kinematics import ArmKinematics
 from asp.scene import SceneSpec
 

@@ -8,8 +8,8 @@ import pytest
 import torch
 
 import asp
-from asp.game.evaluation import HoldoutGame, evaluate, make_holdout_backend
 from asp.game.holdouts import load_holdout
+from asp.game.holdouts.game import HoldoutGame, evaluate, make_holdout_backend
 from asp.game.observations import OBJECT_DIM
 from tests.game.solvers import PickPlaceSolver
 

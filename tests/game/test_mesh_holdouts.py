@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from asp.game import HoldoutGame, holdout_names, load_holdout, make_holdout_backend
-from asp.game.holdout_goals import sample_goals
+from asp.game.holdouts.goals import sample_goals
 from asp.scene import SceneSpec
 from tests.game.solvers import Move, PickPlaceSolver, wrap_quarter
 

@@ -17,8 +17,8 @@ import torch
 
 from asp.actions import actions_to_bins, bins_to_actions
 from asp.backends.base import Backend
-from asp.game.evaluation import HoldoutGame, evaluate, make_holdout_backend
 from asp.game.holdouts import Holdout, load_holdout
+from asp.game.holdouts.game import HoldoutGame, evaluate, make_holdout_backend
 from asp.game.observations import Obs
 from asp.learn.evaluate import bob_policy
 from asp.learn.networks import ActorCritic

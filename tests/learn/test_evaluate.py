@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from asp.game.evaluation import HoldoutGame, make_holdout_backend
+from asp.game.holdouts.game import HoldoutGame, make_holdout_backend
 from asp.learn.evaluate import bob_policy
 from tests.learn.tasks import small_bob
 

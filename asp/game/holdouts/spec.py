@@ -2,7 +2,7 @@
 
 Each file names one block task: how many objects, lettered faces or not, whether rotations
 are compared over the cube symmetries, goals per episode, whether a failure ends the episode,
-Bob's timeout, and the parameters of its goal sampler (`asp.game.holdout_goals`). A file may
+Bob's timeout, and the parameters of its goal sampler (`asp.game.holdouts.goals`). A file may
 list aliases: "push" is "push-1", "flip" is "flip-1", "pick-and-place" is "pick-and-place-1",
 "stack" is "stack-2".
 
@@ -107,7 +107,7 @@ _GOAL_FIELDS: dict[str, tuple[str, ...]] = {
 
 
 def _holdout_dir() -> Path:
-    return Path(str(resources.files("asp.game") / "holdouts"))
+    return Path(str(resources.files("asp.game.holdouts")))
 
 
 def _read_all(meshes: bool = True) -> dict[str, Holdout]:

@@ -18,8 +18,8 @@ from asp.backends.base import Backend, SimState
 from asp.game.game import BOB, GameObs, StepInfo
 from asp.game.goal_tracker import Counters, GoalTracker
 from asp.game.goals import all_at_goal, objects_at_goal
-from asp.game.holdout_goals import sample_goals
-from asp.game.holdouts import Holdout, load_holdout
+from asp.game.holdouts.goals import sample_goals
+from asp.game.holdouts.spec import Holdout, load_holdout
 from asp.game.observations import Obs
 from asp.game.world import World
 

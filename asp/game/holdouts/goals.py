@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from asp.game.holdouts import Holdout
+from asp.game.holdouts.spec import Holdout
 from asp.game.rotations import CUBE_ROTATIONS
 from asp.objects import sample_placement
 from asp.quaternions import quat_from_axis_angle, quat_from_yaw, quat_mul, quat_to_matrix
