@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
 from asp import consistency
 from asp.scene import SceneSpec
-from tests.conftest import skip_unless_backend
-
-Recorder = Callable[[str], consistency.Recording]
+from tests.consistency.recorder import Recorder, recorder
 
 
 @pytest.fixture(scope="module")
@@ -27,15 +24,7 @@ def plan(spec: SceneSpec) -> consistency.Plan:
 @pytest.fixture(scope="module")
 def recordings(spec: SceneSpec, plan: consistency.Plan) -> Recorder:
     """Each backend's run of the plan, recorded once per module (warp on CPU takes ~30 s)."""
-    cache: dict[str, consistency.Recording] = {}
-
-    def get(name: str) -> consistency.Recording:
-        skip_unless_backend(name)
-        if name not in cache:
-            cache[name] = consistency.record(name, spec, plan)
-        return cache[name]
-
-    return get
+    return recorder(spec, plan)
 
 
 def test_plan_gives_every_scenario_its_own_world(plan: consistency.Plan) -> None:

@@ -3,17 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 
 import pytest
 
 from asp import consistency
 from asp.scene import SceneSpec, meshes
-from tests.conftest import skip_unless_backend
+from tests.consistency.recorder import Recorder, recorder
 
 MESH_SCENARIOS = ("push", "lift")
 MESH_YAW_LIMIT = 0.5
-Recorder = Callable[[str], consistency.Recording]
 
 
 @pytest.fixture(scope="module")
@@ -33,15 +31,8 @@ def plan(spec: SceneSpec) -> consistency.Plan:
 
 @pytest.fixture(scope="module")
 def recordings(spec: SceneSpec, plan: consistency.Plan) -> Recorder:
-    cache: dict[str, consistency.Recording] = {}
-
-    def get(name: str) -> consistency.Recording:
-        skip_unless_backend(name)
-        if name not in cache:
-            cache[name] = consistency.record(name, spec, plan)
-        return cache[name]
-
-    return get
+    """Each backend's run of the plan, recorded once per module (warp on CPU takes ~30 s)."""
+    return recorder(spec, plan)
 
 
 @pytest.mark.parametrize("other", [pytest.param("warp", marks=pytest.mark.slow), "bullet"])
