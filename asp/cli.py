@@ -32,10 +32,10 @@ def _eval(argv: list[str]) -> None:
     import tyro
 
     from asp.learn.config import EvalConfig
-    from asp.learn.evaluate import run_eval
+    from asp.learn.evaluate import eval_command
 
     _one_torch_thread()
-    run_eval(tyro.cli(EvalConfig, args=argv, prog="asp eval"))
+    eval_command(tyro.cli(EvalConfig, args=argv, prog="asp eval"))
 
 
 def _render(argv: list[str]) -> None:

@@ -12,10 +12,10 @@ from asp.game.holdouts import (
     Holdout,
     HoldoutGame,
     PolicyFn,
-    evaluate,
     holdout_names,
     load_holdout,
     make_holdout_backend,
+    play_holdout,
 )
 from asp.game.observations import (
     BOB_OBJECT_DIM,
@@ -52,7 +52,7 @@ __all__ = [
     "SelfPlayGame",
     "StepInfo",
     "add_goal_features",
-    "evaluate",
+    "play_holdout",
     "holdout_names",
     "load_holdout",
     "make_holdout_backend",

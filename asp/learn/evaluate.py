@@ -9,7 +9,7 @@ import torch
 
 from asp.actions import bins_to_actions
 from asp.backends import resolve_device
-from asp.game import BOB_OBJECT_DIM, ROBOT_DIM, PolicyFn, evaluate, holdout_names, make_holdout_backend
+from asp.game import BOB_OBJECT_DIM, ROBOT_DIM, PolicyFn, holdout_names, make_holdout_backend, play_holdout
 from asp.game.observations import Obs
 from asp.learn.config import EvalConfig, TrainConfig
 from asp.learn.networks import ActorCritic
@@ -44,13 +44,13 @@ def bob_policy(agent: ActorCritic, num_envs: int, device: torch.device, determin
     return policy
 
 
-def evaluate_holdout(agent: ActorCritic, holdout: str, backend: str, num_envs: int, episodes: int,
+def evaluate_bob(agent: ActorCritic, holdout: str, backend: str, num_envs: int, episodes: int,
                      device: torch.device, seed: int = 0, deterministic: bool = True,
                      sim: object | None = None) -> dict[str, float]:
     """Bob's success rate on one holdout (successes / goals, the paper's) with its 99% Wilson interval."""
     sim = sim or make_holdout_backend(holdout, backend, num_envs=num_envs, device=device, seed=seed)
     agent.eval()
-    out = evaluate(sim, holdout, bob_policy(agent, sim.num_envs, device, deterministic, seed), episodes,
+    out = play_holdout(sim, holdout, bob_policy(agent, sim.num_envs, device, deterministic, seed), episodes,
                    seed=seed)
     agent.train()
     return {**out, **intervals(out)}
@@ -87,7 +87,7 @@ class HoldoutEvaluator:
         row: dict[str, float] = {}
         for name, sim in self.sims.items():
             for mode, deterministic in EVAL_MODES.items():
-                res = evaluate_holdout(agent, name, self.cfg.backend, sim.num_envs, self.cfg.eval_episodes,
+                res = evaluate_bob(agent, name, self.cfg.backend, sim.num_envs, self.cfg.eval_episodes,
                                        self.device, seed=update, deterministic=deterministic, sim=sim)
                 prefix = f"eval/{name}/" if deterministic else f"eval/{name}/{mode}/"
                 row.update({prefix + key: res[key] for key in ROW_KEYS})
@@ -104,7 +104,7 @@ def load_bob(checkpoint: str, device: torch.device) -> ActorCritic:
     return bob
 
 
-def run_eval(cfg: EvalConfig) -> dict[str, dict[str, float]]:
+def eval_command(cfg: EvalConfig) -> dict[str, dict[str, float]]:
     """Evaluate and print a table of success rates with 99% intervals (options checked before any work)."""
     from asp.learn.validation import validate_eval_config
 
@@ -119,7 +119,7 @@ def run_eval(cfg: EvalConfig) -> dict[str, dict[str, float]]:
         sim = make_holdout_backend(name, cfg.backend, num_envs=min(cfg.num_envs, cfg.episodes), device=device,
                                    seed=cfg.seed)
         for mode in cfg.modes:
-            r = evaluate_holdout(bob, name, cfg.backend, sim.num_envs, cfg.episodes, device, cfg.seed,
+            r = evaluate_bob(bob, name, cfg.backend, sim.num_envs, cfg.episodes, device, cfg.seed,
                                  EVAL_MODES[mode], sim=sim)
             results[f"{name}/{mode}"] = r
             print(f"{name:<20} {mode:<8} {r['success_rate']:>8.3f}  [{r['ci99_low']:.3f}, {r['ci99_high']:.3f}]  "

@@ -9,7 +9,7 @@ import torch
 
 import asp
 from asp.game.holdouts import load_holdout
-from asp.game.holdouts.game import HoldoutGame, evaluate, make_holdout_backend
+from asp.game.holdouts.game import HoldoutGame, make_holdout_backend, play_holdout
 from asp.game.observations import OBJECT_DIM
 from tests.game.solvers import PickPlaceSolver
 
@@ -103,7 +103,7 @@ def test_evaluate_runs_exactly_the_episodes_asked_for() -> None:
         starts.append(start.clone())
         return torch.zeros(2, 6)
 
-    out = evaluate(sim, quick("push-1", 2), idle, episodes=3)
+    out = play_holdout(sim, quick("push-1", 2), idle, episodes=3)
     assert out["episodes"] == 3 and out["goals"] == 3 and out["success_rate"] == 0
     assert out["first_goals"] == 3 and out["later_goals"] == 0 and out["first_success_rate"] == 0
     assert out["steps"] == 4, "env 0 plays two episodes of 2 steps, env 1 one"
@@ -118,7 +118,7 @@ def test_evaluate_scores_a_perfect_bob() -> None:
         teleport_to_goals(sim, rows[..., :3], rows[..., 3:7], torch.arange(2))
         return torch.zeros(2, 6)
 
-    out = evaluate(sim, quick("pick-and-place-2", 5), perfect, episodes=2)
+    out = play_holdout(sim, quick("pick-and-place-2", 5), perfect, episodes=2)
     assert out["success_rate"] == 1 and out["goals"] == 10 and out["successes_per_episode"] == 5
     assert (out["first_goals"], out["later_goals"]) == (2, 8), "each episode's first goal is counted apart"
     assert out["first_success_rate"] == out["later_success_rate"] == 1
@@ -132,4 +132,4 @@ def test_scene_mismatch_is_refused() -> None:
     with pytest.raises(ValueError, match="lettered"):
         HoldoutGame(sim, dataclasses.replace(load_holdout("push-2"), lettered=True))
     with pytest.raises(ValueError, match="episodes"):
-        evaluate(sim, "push-2", lambda o, s: torch.zeros(1, 6), episodes=0)
+        play_holdout(sim, "push-2", lambda o, s: torch.zeros(1, 6), episodes=0)

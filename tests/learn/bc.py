@@ -18,7 +18,7 @@ import torch
 from asp.actions import actions_to_bins, bins_to_actions
 from asp.backends.base import Backend
 from asp.game.holdouts import Holdout, load_holdout
-from asp.game.holdouts.game import HoldoutGame, evaluate, make_holdout_backend
+from asp.game.holdouts.game import HoldoutGame, make_holdout_backend, play_holdout
 from asp.game.observations import Obs
 from asp.learn.evaluate import bob_policy
 from asp.learn.networks import ActorCritic
@@ -129,7 +129,7 @@ def first_goal_success(agent: ActorCritic, holdout: Holdout, sim: Backend, deter
                        seed: int = 1) -> float:
     """Bob's first-goal success over one episode per world (argmax or sampled actions), on unseen starts."""
     agent.eval()
-    res = evaluate(sim, holdout, bob_policy(agent, sim.num_envs, torch.device("cpu"), deterministic), sim.num_envs,
+    res = play_holdout(sim, holdout, bob_policy(agent, sim.num_envs, torch.device("cpu"), deterministic), sim.num_envs,
                    seed=seed)
     agent.train()
     return float(res["first_success_rate"])

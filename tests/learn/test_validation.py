@@ -9,7 +9,7 @@ import pytest
 
 from asp.game import GameConfig, GoalConfig
 from asp.learn.config import PRESETS, EvalConfig, TrainConfig, preset
-from asp.learn.evaluate import run_eval
+from asp.learn.evaluate import eval_command
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
 from asp.learn.validation import train_config_problems, validate_eval_config, validate_train_config
@@ -110,10 +110,10 @@ def test_eval_options(tmp_path: Path) -> None:
     validate_eval_config(EvalConfig(checkpoint=str(ckpt), holdout="juggle", all=True))
 
 
-def test_run_eval_validates_before_it_loads(tmp_path: Path) -> None:
+def test_eval_command_validates_before_it_loads(tmp_path: Path) -> None:
     ckpt = tmp_path / "checkpoint.pt"
     ckpt.write_bytes(b"garbage that loading would reject")
     with pytest.raises(ValueError, match="--episodes"):
-        run_eval(EvalConfig(checkpoint=str(ckpt), episodes=0))
+        eval_command(EvalConfig(checkpoint=str(ckpt), episodes=0))
     with pytest.raises(ValueError, match="cannot load checkpoint .*truncated or corrupt"):
-        run_eval(EvalConfig(checkpoint=str(ckpt)))
+        eval_command(EvalConfig(checkpoint=str(ckpt)))

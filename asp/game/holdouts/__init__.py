@@ -1,8 +1,14 @@
 """The holdout tasks in one place: their specs (the JSON files beside this module, `spec`), how their goals
 are drawn (`goals`), and the Bob-only game that plays them (`game`)."""
 
-from asp.game.holdouts.game import HoldoutGame, PolicyFn, check_holdout_scene, evaluate, make_holdout_backend
+from asp.game.holdouts.game import (
+           HoldoutGame,
+           PolicyFn,
+           check_holdout_scene,
+           make_holdout_backend,
+           play_holdout,
+)
 from asp.game.holdouts.spec import GoalSampling, Holdout, holdout_names, load_holdout
 
-__all__ = ["GoalSampling", "Holdout", "HoldoutGame", "PolicyFn", "check_holdout_scene", "evaluate", "holdout_names",
+__all__ = ["GoalSampling", "Holdout", "HoldoutGame", "PolicyFn", "check_holdout_scene", "play_holdout", "holdout_names",
            "load_holdout", "make_holdout_backend"]

@@ -1,4 +1,4 @@
-"""Bob-only evaluation on a holdout task: the holdout's goals in sequence, and `evaluate`.
+"""Bob-only evaluation on a holdout task: the holdout's goals in sequence (`HoldoutGame`), and `play_holdout`.
 
 An episode starts at a sampled s0 and presents `goals_per_episode` goals one after the other
 from wherever Bob left the world; a goal ends on success (every object within the thresholds,
@@ -202,7 +202,7 @@ class HoldoutGame:
         }
 
 
-def evaluate(sim: Backend, holdout: Holdout | str, policy: PolicyFn, episodes: int, seed: int = 0,
+def play_holdout(sim: Backend, holdout: Holdout | str, policy: PolicyFn, episodes: int, seed: int = 0,
              cameras: tuple[str, ...] = ()) -> dict[str, float]:
     """Run `episodes` holdout episodes split evenly over the backend's envs; the holdout's metrics.
 
@@ -235,6 +235,6 @@ def evaluate(sim: Backend, holdout: Holdout | str, policy: PolicyFn, episodes: i
 
 def make_holdout_backend(holdout: Holdout | str, backend: str = "mujoco", num_envs: int = 1,
                          device: str | torch.device = "cpu", seed: int = 0, **scene_kwargs: object) -> Backend:
-    """A backend of the holdout's block scene, ready for HoldoutGame or evaluate."""
+    """A backend of the holdout's block scene, ready for HoldoutGame or play_holdout."""
     h = holdout if isinstance(holdout, Holdout) else load_holdout(holdout)
     return make_backend(backend, h.scene(**scene_kwargs), num_envs=num_envs, device=device, seed=seed)
