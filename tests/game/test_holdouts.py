@@ -13,8 +13,8 @@ import pytest
 import torch
 
 from asp.game.goals import GoalConfig, validate_goal
-from asp.game.holdouts.spec import holdout_names, load_holdout, parse_holdout
 from asp.game.holdouts.goals import resting_pose, sample_goals
+from asp.game.holdouts.spec import holdout_names, load_holdout, parse_holdout
 from asp.game.rotations import CUBE_ROTATIONS, rotation_distance
 from asp.objects import sample_placement
 from asp.quaternions import (
