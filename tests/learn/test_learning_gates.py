@@ -38,7 +38,8 @@ def test_c_alice_learns_to_set_valid_goals_in_the_real_self_play_trainer() -> No
     """Alice's valid-goal rate over windows of 20 updates: near random at first, well above it at the end."""
     cfg = dataclasses.replace(
         TrainConfig(), num_envs=64, rollout_steps=16, bptt=16,
-        game=GameConfig(alice_steps=50, bob_steps_per_object=5, goals_per_episode=1), eval_every=0, progress=False, opponent_share=0.0, pool_every=0, abc=False,
+        game=GameConfig(alice_steps=50, bob_steps_per_object=5, goals_per_episode=1), eval_every=0, progress=False,
+        opponent_share=0.0, pool_every=0, abc=False,
         network=NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1, lstm_size=64),
         ppo=PPOConfig(lr=1e-3, num_minibatches=4))
     trainer = Trainer(cfg)
