@@ -28,6 +28,8 @@ class VisionConfig:
     """width of the per-camera embedding after the final linear layer"""
     channels_last: bool = True
     """run the convolutions in channels-last memory (NHWC images are already laid out that way)"""
+    mixed_precision: bool = False
+    """run the CNN under bfloat16 autocast (its embedding comes back float32); for the GPU, where it is to be measured"""
 
 
 class _Residual(nn.Module):
@@ -105,8 +107,10 @@ class ImpalaEncoder(nn.Module):
         x = x.to(dtype) * (1.0 / 255.0)
         x = x.contiguous(memory_format=torch.channels_last if self.config.channels_last
                          else torch.contiguous_format)
-        x = torch.relu(self.stages(x)).flatten(1)
-        return torch.relu(self.fc(x)).reshape(*lead, self.embed_size)
+        with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.config.mixed_precision):
+            x = torch.relu(self.stages(x)).flatten(1)
+            out = torch.relu(self.fc(x))
+        return out.to(dtype).reshape(*lead, self.embed_size)
 
 
 class CameraFusion(nn.Module):

@@ -66,3 +66,17 @@ def test_fusion_concatenates_cameras_in_its_order_through_one_encoder() -> None:
         CameraFusion(("front", "front"), (12, 10), SMALL)
     with pytest.raises(ValueError, match="tuple"):
         CameraFusion("front", (12, 10), SMALL)
+
+
+def test_mixed_precision_gives_a_float32_embedding_close_to_the_full_one() -> None:
+    torch.manual_seed(0)
+    full = ImpalaEncoder((12, 10), SMALL)
+    half = ImpalaEncoder((12, 10), VisionConfig(channels=(4, 8), blocks_per_stage=1, embed_size=6,
+                                                mixed_precision=True))
+    half.load_state_dict(full.state_dict())
+    x = _images(5)
+    out = half(x)
+    assert out.dtype == torch.float32
+    torch.testing.assert_close(out, full(x), atol=0.05, rtol=0.05)
+    out.sum().backward()
+    assert half.fc.weight.grad is not None and half.fc.weight.grad.dtype == torch.float32

@@ -21,7 +21,7 @@ IMAGE_SIZE = (48, 48)
 VISION = VisionConfig(channels=(8, 16, 16), blocks_per_stage=1, embed_size=64)
 TRAIN_IMAGES = 2400
 HELD_OUT_IMAGES = 500
-STEPS = 400
+STEPS = 300
 BATCH = 32
 LR = 3e-3
 WORLDS = 100
@@ -73,12 +73,12 @@ def test_a_impala_encoder_locates_a_block_from_the_front_camera_within_1_cm() ->
     threads = torch.get_num_threads()
     torch.set_num_threads(2)
     try:
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         train_images, train_xy = rendered_blocks(TRAIN_IMAGES, seed=0)
         test_images, test_xy = rendered_blocks(HELD_OUT_IMAGES, seed=1)
         t1 = time.perf_counter()
         model = fit_xy(train_images, train_xy)
-        t2 = time.perf_counter()
+        t2, cpu2 = time.perf_counter(), time.process_time()
         err = (predict_xy(model, test_images) - test_xy).norm(dim=-1)
     finally:
         torch.set_num_threads(threads)
@@ -86,7 +86,7 @@ def test_a_impala_encoder_locates_a_block_from_the_front_camera_within_1_cm() ->
     print(f"front {IMAGE_SIZE[0]}x{IMAGE_SIZE[1]}, {TRAIN_IMAGES} train / {HELD_OUT_IMAGES} held-out images: "
           f"xy error mean {100 * err.mean():.2f} cm, median {100 * err.median():.2f}, p90 {100 * err.quantile(0.9):.2f}, "
           f"max {100 * err.max():.2f} (predicting the mean: {100 * guess.mean():.1f} cm); "
-          f"render {t1 - t0:.0f} s, train {STEPS} steps {t2 - t1:.0f} s")
+          f"render {t1 - t0:.0f} s, train {STEPS} steps {t2 - t1:.0f} s; {cpu2 - cpu0:.0f} CPU s in all")
     assert err.mean() < 0.01
     assert err.median() < 0.01
     assert err.quantile(0.9) < 0.015
