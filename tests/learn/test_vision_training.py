@@ -130,3 +130,23 @@ def test_selfplay_bench_times_rendering_and_the_cnn_with_vision() -> None:
     assert game["render_ms"] > 0 and game["vision_ms"] == 0
     assert training["render_ms"] > 0 and training["vision_ms"] > 0
     assert sum(training[f"{p}_%"] for p in PHASES) == pytest.approx(100)
+
+
+def test_vision_collection_reads_the_device_only_to_render_new_goals() -> None:
+    """The sync counter of tests/learn/test_no_sync.py, also over the CNN: the one read is the game's check for
+    a new goal to render (documented there), none from the images' way into the networks and buffers."""
+    from tests.learn.test_no_sync import ROOT, WATCHED, _helped_trainer, count_syncs
+
+    with pytest.MonkeyPatch.context() as mp:
+        trainer = _helped_trainer(mp, vision=True, image_size=SIZE, network=NETWORK)
+        calls = []
+        for _ in range(2):
+            with count_syncs((*WATCHED, ROOT / "learn" / "vision.py")) as counter:
+                for _ in range(trainer.cfg.rollout_steps):
+                    trainer.collect_step()
+            calls += counter.calls
+            trainer.update()
+    assert trainer.game.metrics()["bob_goals"] > 0
+    lines = (ROOT / "game" / "game.py").read_text().splitlines()
+    others = [c for c in calls if not (c.startswith("game.py:") and "goal_set.any()" in lines[int(c.split()[0][8:]) - 1])]
+    assert calls and not others, "\n".join(others)
