@@ -61,6 +61,10 @@ def test_vision_renders_into_the_buffers_and_the_demos_carry_the_goal_image() ->
     assert torch.equal(obs["goal"][0], obs["goal"][-1]) and obs["goal"].float().std() > 0
     # the goal image is the front camera with the robot hidden: unlike Alice's own front images of that turn
     assert not torch.equal(obs["goal"][-1], obs["front"][-1])
+    # and it is the image Bob saw for that goal in his turn
+    seen = bob.obs["goal"][: int(bob.pos.max())].flatten(0, 1)
+    for m in range(actions.shape[1]):
+        assert (seen == obs["goal"][0, m]).flatten(1).all(1).any(), f"demo {m}'s goal image is none Bob saw"
 
 
 def test_a_vision_update_trains_the_shared_encoder_by_ppo_and_abc() -> None:
