@@ -115,9 +115,15 @@ class RoleBuffer:
             return y.reshape(length, nc * self.num_envs, *x.shape[2:])
 
         keep = chunked(mask).any(0).nonzero().squeeze(-1)
+        chunk, env = keep // self.num_envs, keep % self.num_envs
+
+        def kept(x: Tensor) -> Tensor:
+            """chunked(x)[:, keep], copying only the kept chunks (the camera images are most of the buffer)."""
+            return x.reshape(nc, length, self.num_envs, *x.shape[2:])[chunk, :, env].transpose(0, 1).contiguous()
+
         return RolloutStorage(
-            obs={key: chunked(v)[:, keep] for key, v in self.obs.items()},
-            **{name: chunked(x)[:, keep] for name, x in (
+            obs={key: kept(v) for key, v in self.obs.items()},
+            **{name: kept(x) for name, x in (
                 ("actions", self.actions), ("logp", self.logp), ("values", self.values), ("rewards", self.rewards),
                 ("dones", self.dones), ("starts", self.starts), ("mask", mask), ("advantages", adv),
                 ("returns", ret))},
