@@ -9,9 +9,18 @@ import torch
 
 from asp.actions import bins_to_actions
 from asp.backends import resolve_device
-from asp.game import BOB_OBJECT_DIM, ROBOT_DIM, PolicyFn, holdout_names, make_holdout_backend, play_holdout
+from asp.backends.base import Backend
+from asp.game import (
+    BOB,
+    BOB_OBJECT_DIM,
+    ROBOT_DIM,
+    PolicyFn,
+    holdout_names,
+    make_holdout_backend,
+    play_holdout,
+)
 from asp.game.observations import Obs
-from asp.learn.config import EvalConfig, TrainConfig
+from asp.learn.config import EvalConfig, TrainConfig, role_cameras
 from asp.learn.networks import ActorCritic
 
 Z_99 = 2.5758293035489004
@@ -35,23 +44,33 @@ def bob_policy(agent: ActorCritic, num_envs: int, device: torch.device, determin
     state = agent.initial_state(num_envs, device)
     generator = torch.Generator(device=device).manual_seed(seed)
 
+    keys = ("robot", "objects", "obj_mask", *agent.cameras)
+
     def policy(obs: Obs, start: torch.Tensor) -> torch.Tensor:
         nonlocal state
-        o = {k: obs[k] for k in ("robot", "objects", "obj_mask")}
+        o = {k: obs[k] for k in keys}
         bins, _, _, state = agent.act(o, state, start, deterministic=deterministic, generator=generator)
         return bins_to_actions(bins)
 
     return policy
 
 
+def holdout_worlds(agent: ActorCritic, holdout: str, backend: str, num_envs: int, device: torch.device,
+                   seed: int = 0) -> Backend:
+    """Worlds of a holdout for this Bob: its scene rendered at the size his cameras were trained on."""
+    size = {"image_size": agent.image_size} if agent.cameras else {}
+    return make_holdout_backend(holdout, backend, num_envs=num_envs, device=device, seed=seed, **size)
+
+
 def evaluate_bob(agent: ActorCritic, holdout: str, backend: str, num_envs: int, episodes: int,
-                     device: torch.device, seed: int = 0, deterministic: bool = True,
-                     sim: object | None = None) -> dict[str, float]:
+                 device: torch.device, seed: int = 0, deterministic: bool = True,
+                 sim: Backend | None = None) -> dict[str, float]:
     """Bob's success rate on one holdout (successes / goals, the paper's) with its 99% Wilson interval."""
-    sim = sim or make_holdout_backend(holdout, backend, num_envs=num_envs, device=device, seed=seed)
+    sim = sim or holdout_worlds(agent, holdout, backend, num_envs, device, seed)
     agent.eval()
+    cameras = tuple(c for c in agent.cameras if c != "goal")  # the holdout game renders Bob's goal image itself
     out = play_holdout(sim, holdout, bob_policy(agent, sim.num_envs, device, deterministic, seed), episodes,
-                   seed=seed)
+                       seed=seed, cameras=cameras)
     agent.train()
     return {**out, **intervals(out)}
 
@@ -77,8 +96,9 @@ class HoldoutEvaluator:
     def __init__(self, cfg: TrainConfig, device: torch.device) -> None:
         self.cfg = cfg
         self.device = device
+        size = {"image_size": cfg.image_size} if cfg.vision else {}
         self.sims = {h: make_holdout_backend(h, cfg.backend, num_envs=min(cfg.eval_envs, cfg.eval_episodes),
-                                             device=device, seed=cfg.seed + 1000)
+                                             device=device, seed=cfg.seed + 1000, **size)
                      for h in cfg.eval_holdouts}
 
     def run(self, agent: ActorCritic, update: int) -> dict[str, float]:
@@ -88,7 +108,7 @@ class HoldoutEvaluator:
         for name, sim in self.sims.items():
             for mode, deterministic in EVAL_MODES.items():
                 res = evaluate_bob(agent, name, self.cfg.backend, sim.num_envs, self.cfg.eval_episodes,
-                                       self.device, seed=update, deterministic=deterministic, sim=sim)
+                                   self.device, seed=update, deterministic=deterministic, sim=sim)
                 prefix = f"eval/{name}/" if deterministic else f"eval/{name}/{mode}/"
                 row.update({prefix + key: res[key] for key in ROW_KEYS})
         return row
@@ -99,7 +119,7 @@ def load_bob(checkpoint: str, device: torch.device) -> ActorCritic:
     from asp.learn.checkpoint import load_bob_state
 
     cfg, weights = load_bob_state(Path(checkpoint), device)
-    bob = ActorCritic(ROBOT_DIM, BOB_OBJECT_DIM, cfg.network).to(device)
+    bob = ActorCritic(ROBOT_DIM, BOB_OBJECT_DIM, cfg.network, role_cameras(cfg, BOB), cfg.image_size).to(device)
     bob.load_state_dict(weights)
     return bob
 
@@ -116,11 +136,10 @@ def eval_command(cfg: EvalConfig) -> dict[str, dict[str, float]]:
     print(f"{'holdout':<20} {'mode':<8} {'success':>8}  99% interval    {'first goals':<22} "
           f"{'later goals':<11} goals episodes")
     for name in names:
-        sim = make_holdout_backend(name, cfg.backend, num_envs=min(cfg.num_envs, cfg.episodes), device=device,
-                                   seed=cfg.seed)
+        sim = holdout_worlds(bob, name, cfg.backend, min(cfg.num_envs, cfg.episodes), device, cfg.seed)
         for mode in cfg.modes:
             r = evaluate_bob(bob, name, cfg.backend, sim.num_envs, cfg.episodes, device, cfg.seed,
-                                 EVAL_MODES[mode], sim=sim)
+                             EVAL_MODES[mode], sim=sim)
             results[f"{name}/{mode}"] = r
             print(f"{name:<20} {mode:<8} {r['success_rate']:>8.3f}  [{r['ci99_low']:.3f}, {r['ci99_high']:.3f}]  "
                   f"{r['first_success_rate']:.3f} [{r['first_ci99_low']:.3f}, {r['first_ci99_high']:.3f}]  "

@@ -150,8 +150,6 @@ def _vision(p: _Problems, cfg: TrainConfig) -> None:
             p.integer("--network.vision.channels", value, 1)
     p.integer("--network.vision.blocks-per-stage", v.blocks_per_stage, 0)
     p.integer("--network.vision.embed-size", v.embed_size, 1)
-    if cfg.vision and cfg.eval_every:
-        p.append("--vision: the holdout evaluation does not render cameras for Bob yet; set --eval-every 0")
 
 
 def validate_train_config(cfg: TrainConfig) -> None:

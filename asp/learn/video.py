@@ -48,8 +48,8 @@ def render_video(cfg: RenderConfig) -> Path:
         raise ValueError(f"--out must end in .gif or .mp4, got {out.name!r}")
     device = torch.device(resolve_device(cfg.backend, cfg.device))
     bob = load_bob(cfg.checkpoint, device)
-    sim = make_holdout_backend(cfg.holdout, cfg.backend, num_envs=1, device=device, seed=cfg.seed,
-                               image_size=(cfg.image_size, cfg.image_size))
+    size = bob.image_size if bob.cameras else (cfg.image_size, cfg.image_size)  # a hybrid Bob sees his own size
+    sim = make_holdout_backend(cfg.holdout, cfg.backend, num_envs=1, device=device, seed=cfg.seed, image_size=size)
     game = HoldoutGame(sim, cfg.holdout, seed=cfg.seed, cameras=("front", "wrist"))
     policy = bob_policy(bob, 1, device)
     frames, start, episodes = [], torch.ones(1, dtype=torch.bool, device=device), 0

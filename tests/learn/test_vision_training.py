@@ -4,6 +4,7 @@ the rendered images reach the rollout buffers and ABC's demonstrations as uint8,
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import pytest
@@ -11,7 +12,8 @@ import torch
 
 from asp.game import ALICE, BOB
 from asp.learn.checkpoint import load_checkpoint, save_checkpoint
-from asp.learn.config import parse_train_args
+from asp.learn.config import EvalConfig, parse_train_args
+from asp.learn.evaluate import eval_command
 from asp.learn.networks import NetworkConfig
 from asp.learn.trainer import Trainer, train
 from asp.learn.validation import train_config_problems
@@ -99,7 +101,8 @@ def test_a_resumed_vision_trainer_takes_the_same_next_update(tmp_path: Path) -> 
 @pytest.mark.slow
 def test_b_asp_train_vision_runs_end_to_end_and_resumes(tmp_path: Path) -> None:
     run = tmp_path / "run"
-    cfg = dataclasses.replace(vision_config(total_env_steps=2 * 12 * 2, checkpoint_every=1), run_dir=str(run))
+    cfg = dataclasses.replace(vision_config(total_env_steps=2 * 12 * 2, checkpoint_every=1, eval_every=2, eval_episodes=2,
+                                            eval_envs=2), run_dir=str(run))
     train(cfg)
     first = load_checkpoint(run / "checkpoint.pt")
     assert first["update_count"] == 2 and first["config"]["vision"] is True
@@ -109,19 +112,20 @@ def test_b_asp_train_vision_runs_end_to_end_and_resumes(tmp_path: Path) -> None:
     assert final["ppo"][BOB]["agent"]["vision.encoder.fc.weight"].shape[0] == NETWORK.vision.embed_size
     alice_fc = "vision.encoder.fc.weight"  # random Alices seldom set a goal Bob plays: her CNN trains every update
     assert not torch.equal(final["ppo"][ALICE]["agent"][alice_fc], first["ppo"][ALICE]["agent"][alice_fc])
-    rows = (run / "metrics.jsonl").read_text().splitlines()
-    assert len(rows) == 4
+    rows = [json.loads(r) for r in (run / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 4 and all("eval/push-1/success_rate" in r for r in rows[1::2])
+    # asp eval on the hybrid checkpoint: Bob sees front, wrist and goal images at his own size.
+    res = eval_command(EvalConfig(checkpoint=str(run), holdout="push-1", episodes=2, num_envs=2, modes=("sampled",)))
+    assert res["push-1/sampled"]["goals"] >= 2
 
 
 def test_asp_train_vision_flags_parse_and_are_checked() -> None:
-    cfg = parse_train_args(["--vision", "--image-size", "32", "24", "--network.vision.channels", "8", "16",
-                            "--eval-every", "0"])
+    cfg = parse_train_args(["--vision", "--image-size", "32", "24", "--network.vision.channels", "8", "16"])
     assert cfg.vision and cfg.image_size == (32, 24) and cfg.network.vision.channels == (8, 16)
     assert train_config_problems(cfg) == []
     assert not parse_train_args([]).vision
-    bad = dataclasses.replace(cfg, image_size=(0, 24), eval_every=5)
-    problems = " ".join(train_config_problems(bad))
-    assert "--image-size" in problems and "--eval-every 0" in problems
+    problems = " ".join(train_config_problems(dataclasses.replace(cfg, image_size=(0, 24))))
+    assert "--image-size" in problems
 
 
 def test_selfplay_bench_times_rendering_and_the_cnn_with_vision() -> None:
