@@ -8,23 +8,12 @@ import pytest
 
 from asp import consistency
 from asp.scene import SceneSpec
-from tests.consistency.recorder import Recorder, recorder
+from tests.consistency.recorder import Recorder
 
 
 @pytest.fixture(scope="module")
 def spec() -> SceneSpec:
     return consistency.scene()
-
-
-@pytest.fixture(scope="module")
-def plan(spec: SceneSpec) -> consistency.Plan:
-    return consistency.plan(spec)
-
-
-@pytest.fixture(scope="module")
-def recordings(spec: SceneSpec, plan: consistency.Plan) -> Recorder:
-    """Each backend's run of the plan, recorded once per module (warp on CPU takes ~30 s)."""
-    return recorder(spec, plan)
 
 
 def test_plan_gives_every_scenario_its_own_world(plan: consistency.Plan) -> None:

@@ -8,7 +8,7 @@ import pytest
 
 from asp import consistency
 from asp.scene import SceneSpec, meshes
-from tests.consistency.recorder import Recorder, recorder
+from tests.consistency.recorder import Recorder
 
 MESH_SCENARIOS = ("push", "lift")
 MESH_YAW_LIMIT = 0.5
@@ -22,17 +22,6 @@ def spec() -> SceneSpec:
     convex colliders (MuJoCo's and MuJoCo Warp's) part by a few millimetres (3.3 mm on the push).
     """
     return meshes(2, source=("random/000", "cup"), convex="hull")
-
-
-@pytest.fixture(scope="module")
-def plan(spec: SceneSpec) -> consistency.Plan:
-    return consistency.plan(spec)
-
-
-@pytest.fixture(scope="module")
-def recordings(spec: SceneSpec, plan: consistency.Plan) -> Recorder:
-    """Each backend's run of the plan, recorded once per module (warp on CPU takes ~30 s)."""
-    return recorder(spec, plan)
 
 
 @pytest.mark.parametrize("other", [pytest.param("warp", marks=pytest.mark.slow), "bullet"])
