@@ -48,6 +48,21 @@ def place_block(sim, state: SimState, k: int, xy: tuple[float, float], far: bool
     return new
 
 
+
+def replay_twice(sim: object, start: SimState, actions: list[torch.Tensor]) -> list[SimState]:
+    """Play `actions` twice from `start` (restored each time); both replays must end in the same state."""
+    replays = []
+    for _ in range(2):
+        sim.set_state(start)
+        for a in actions:
+            sim.step(a)
+        replays.append(sim.get_state())
+    for f in dataclasses.fields(SimState):
+        first, second = getattr(replays[0], f.name), getattr(replays[1], f.name)
+        assert torch.equal(first, second), f"replays from one restored state differ in {f.name}"
+    return replays
+
+
 def test_shapes_at_n1_and_n2(backend_name: str) -> None:
     for n in (1, 2):
         s = build(backend_name, SPEC, num_envs=n)
@@ -99,17 +114,10 @@ def test_restore_replays_exactly_and_subsets_leave_others(sim) -> None:
     for a in actions:
         sim.step(a)
     live = sim.get_state()
-    replays = []
-    for _ in range(2):
-        sim.set_state(start)
-        for a in actions:
-            sim.step(a)
-        replays.append(sim.get_state())
+    replay = replay_twice(sim, start, actions)[0]
     for f in dataclasses.fields(SimState):
-        first, second = getattr(replays[0], f.name), getattr(replays[1], f.name)
-        assert torch.equal(first, second), f"replays from one restored state differ in {f.name}"
         if f.name != "obj_mask":
-            diff = (first.double() - getattr(live, f.name).double()).abs().max().item()
+            diff = (getattr(replay, f.name).double() - getattr(live, f.name).double()).abs().max().item()
             assert diff < 1e-6, f"restored replay departs from the live run in {f.name} by {diff}"
     before = sim.get_state()
     sim.set_state(start, env_ids=torch.tensor([1]))
@@ -516,14 +524,7 @@ def test_mesh_scene_rests_replays_lifts_and_renders(backend_name: str) -> None:
     assert sim.contacts().obj_table.all()
     gen = torch.Generator().manual_seed(1)
     actions = [torch.rand(2, 6, generator=gen) * 2 - 1 for _ in range(4)]
-    replays = []
-    for _ in range(2):
-        sim.set_state(rested)
-        for a in actions:
-            sim.step(a)
-        replays.append(sim.get_state())
-    for f in dataclasses.fields(SimState):
-        assert torch.equal(getattr(replays[0], f.name), getattr(replays[1], f.name)), f.name
+    replay_twice(sim, rested, actions)
     pos = rested.obj_pos.clone()
     pos[:, 0, :2] = torch.tensor([0.55, 0.05], dtype=pos.dtype)
     pos[:, 1, :2] = torch.tensor([0.40, 0.22], dtype=pos.dtype)
