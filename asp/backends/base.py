@@ -141,8 +141,8 @@ class Backend(Protocol):
         """TCP position (N, 3) and quaternion (N, 4, wxyz) in the world frame."""
         ...
 
-    def render(self, cameras: tuple[str, ...]) -> dict[str, torch.Tensor]:
-        """uint8 (N, H, W, 3) images of the named cameras."""
+    def render(self, cameras: tuple[str, ...], env_ids: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """uint8 (N, H, W, 3) images of the named cameras (of worlds env_ids only, in that order, where given)."""
         ...
 
     def set_state_where(self, state: SimState, mask: torch.Tensor) -> None:
@@ -584,10 +584,12 @@ class BackendBase:
         """A snapshot of every env: the engine's fields (`_read`) and the controller's, in STATE_DTYPE."""
         return SimState(**self._read(), **self.controller_state(self.STATE_DTYPE))
 
-    def render(self, cameras: tuple[str, ...]) -> dict[str, torch.Tensor]:
-        """uint8 (N, H, W, 3) per camera; 'goal' is the front camera with the robot hidden."""
+    def render(self, cameras: tuple[str, ...], env_ids: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """uint8 (N, H, W, 3) per camera, or (len(env_ids), H, W, 3) of those worlds (a CPU engine draws only
+        them: the goal image of the worlds that just got a goal); 'goal' is the front camera with the robot hidden."""
         check_cameras(cameras, self.spec.camera_names)
-        return self._render(tuple(cameras))
+        ids = None if env_ids is None else check_env_ids(env_ids, self.num_envs, self.device)
+        return self._render(tuple(cameras), ids)
 
     def close(self) -> None:
         """Free what the engine holds (threads, processes, clients); nothing by default."""
@@ -624,8 +626,8 @@ class BackendBase:
         """TCP position (N, 3) and quaternion (N, 4, wxyz) of every world."""
         raise NotImplementedError
 
-    def _render(self, cameras: tuple[str, ...]) -> dict[str, torch.Tensor]:
-        """uint8 (N, H, W, 3) per camera of a checked request."""
+    def _render(self, cameras: tuple[str, ...], env_ids: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        """uint8 images per camera of a checked request: every world's (None), else those of env_ids in order."""
         raise NotImplementedError
 
     def _corrupt_world(self, env: int) -> None:

@@ -247,9 +247,10 @@ class SelfPlayGame:
         self.goal_out_of_zone = torch.where(goal_set, out_of_zone, self.goal_out_of_zone)
         self.has_goal |= goal_set
         self.goals_set += goal_set.long()
-        if self.goals.image is not None and goal_set.any():  # the one device read, with cameras only
-            img = self.world.render_goal()
-            self.goals.image = torch.where(goal_set.view(-1, 1, 1, 1), img, self.goals.image)
+        if self.goals.image is not None:
+            ids = goal_set.nonzero().squeeze(-1)  # the one device read, with cameras only
+            if ids.numel():
+                self.goals.image[ids] = self.world.render_goal(ids)
 
     def _alice_reward(self, bob_end: torch.Tensor, skipped: torch.Tensor, timeout: torch.Tensor) -> torch.Tensor:
         """(N,) Alice's reward for her current goal where it is decided (Bob's turn over or skipped)."""

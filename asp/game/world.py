@@ -58,9 +58,9 @@ class World:
         """A queue of this world's initial states sampled ahead, handed out without reading the device."""
         return InitialStates(self, num_envs, lookahead)
 
-    def render_goal(self) -> torch.Tensor:
-        """uint8 (N, H, W, 3): every world's front view with the robot hidden."""
-        return self.sim.render(("goal",))["goal"]
+    def render_goal(self, env_ids: torch.Tensor | None = None) -> torch.Tensor:
+        """uint8 (N, H, W, 3): every world's front view with the robot hidden (of worlds env_ids only, where given)."""
+        return self.sim.render(("goal",), env_ids)["goal"]
 
     def observe(self, goal_pos: torch.Tensor, goal_quat: torch.Tensor, has_goal: torch.Tensor,
                 symmetric: bool, goal_image: torch.Tensor | None, state: SimState | None = None

@@ -378,6 +378,21 @@ def test_images(backend_name: str) -> None:
     assert red.float().mean() > 0.02 and red.float().mean() > red_before.float().mean()
 
 
+def test_rendering_some_worlds_gives_their_rows_of_rendering_all(backend_name: str) -> None:
+    """The goal image of the worlds that just got a goal: only those are drawn, each as in a full render."""
+    sim = build(backend_name, dataclasses.replace(SPEC, image_size=(24, 24)), num_envs=3)
+    sim.reset()  # each world at its own sampled placement
+    full = sim.render(("front", "goal"))
+    assert not torch.equal(full["goal"][0], full["goal"][2])
+    some = sim.render(("front", "goal"), torch.tensor([2, 0]))
+    for cam in ("front", "goal"):
+        assert some[cam].shape == (2, 24, 24, 3)
+        assert torch.equal(some[cam], full[cam][[2, 0]]), cam
+    assert sim.render(("goal",), torch.tensor([], dtype=torch.long))["goal"].shape == (0, 24, 24, 3)
+    with pytest.raises(ValueError, match="env_ids"):
+        sim.render(("goal",), torch.tensor([3]))
+
+
 def settled_pair(sim) -> tuple[SimState, SimState]:
     """Two different restorable states of the same worlds: a stepped one and a fresh reset."""
     gen = torch.Generator().manual_seed(4)

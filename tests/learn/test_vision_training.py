@@ -156,5 +156,5 @@ def test_vision_collection_reads_the_device_only_to_render_new_goals() -> None:
             trainer.update()
     assert trainer.game.metrics()["bob_goals"] > 0
     lines = (ROOT / "game" / "game.py").read_text().splitlines()
-    others = [c for c in calls if not (c.startswith("game.py:") and "goal_set.any()" in lines[int(c.split()[0][8:]) - 1])]
+    others = [c for c in calls if not (c.startswith("game.py:") and "the one device read" in lines[int(c.split()[0][8:]) - 1])]
     assert calls and not others, "\n".join(others)

@@ -8,6 +8,7 @@ every substep. Cameras use the TinyRenderer.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from asp.backends.base import (
@@ -96,9 +97,10 @@ class BulletBackend(BackendBase):
         pos, quat = self.worlds.tcp()
         return self._tensor(pos), self._tensor(quat)
 
-    def _render(self, cameras: tuple[str, ...]) -> dict[str, torch.Tensor]:
-        """Each world's TinyRenderer images; 'goal' with the robot's visuals hidden."""
-        return {name: self._tensor(img) for name, img in self.worlds.render(cameras).items()}
+    def _render(self, cameras: tuple[str, ...], env_ids: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        """The asked worlds' TinyRenderer images; 'goal' with the robot's visuals hidden."""
+        ids = np.arange(self.num_envs) if env_ids is None else env_ids.cpu().numpy()
+        return {name: self._tensor(img) for name, img in self.worlds.render(cameras, ids).items()}
 
     def _corrupt_world(self, env: int) -> None:
         """Object 0 of world env launched at 10 km/s: it leaves the world within the next step."""

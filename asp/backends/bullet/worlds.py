@@ -47,9 +47,11 @@ class LocalWorlds:
         c = [w.contacts() for w in self.worlds]
         return np.stack([g for g, _ in c]), np.stack([t for _, t in c])
 
-    def render(self, names: tuple[str, ...]) -> dict[str, np.ndarray]:
-        """uint8 (n, H, W, 3) per camera name."""
-        return {name: np.stack([w.render(name) for w in self.worlds]) for name in names}
+    def render(self, names: tuple[str, ...], ids: np.ndarray) -> dict[str, np.ndarray]:
+        """uint8 (len(ids), H, W, 3) per camera name, of worlds ids in order."""
+        h, w = self.worlds[0].spec.image_size
+        return {name: np.stack([self.worlds[i].render(name) for i in ids]) if len(ids) else
+                np.zeros((0, h, w, 3), dtype=np.uint8) for name in names}
 
     def corrupt(self, env: int | None) -> None:
         """Launch object 0 of world env (None: none) out of the world (the contract tests' engine fault)."""
@@ -136,10 +138,15 @@ class ProcessWorlds:
         parts = self._all("contacts")
         return np.concatenate([g for g, _ in parts]), np.concatenate([t for _, t in parts])
 
-    def render(self, names: tuple[str, ...]) -> dict[str, np.ndarray]:
-        """uint8 (n, H, W, 3) per camera name."""
-        parts = self._call("render", [(names,)] * len(self.conns))
-        return {name: np.concatenate([p[name] for p in parts]) for name in names}
+    def render(self, names: tuple[str, ...], ids: np.ndarray) -> dict[str, np.ndarray]:
+        """uint8 (len(ids), H, W, 3) per camera name, of worlds ids in order, each drawn by the worker that owns it."""
+        order = np.argsort(ids, kind="stable")
+        ascending = ids[order]
+        parts = self._call("render", [(names, ascending[(ascending >= c[0]) & (ascending <= c[-1])] - c[0])
+                                      for c in self.chunks])
+        back = np.empty_like(order)
+        back[order] = np.arange(len(order))
+        return {name: np.concatenate([p[name] for p in parts])[back] for name in names}
 
     def corrupt(self, env: int) -> None:
         """Launch object 0 of world env out of the world, on the worker that owns it."""

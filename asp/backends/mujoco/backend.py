@@ -187,18 +187,19 @@ class MujocoBackend(BackendBase):
             mujoco.mju_mat2Quat(quat[e], d.site_xmat[sid])
         return self._tensor(pos), self._tensor(quat)
 
-    def _render(self, cameras: tuple[str, ...]) -> dict[str, torch.Tensor]:
-        """One mujoco.Renderer over every world in turn; 'goal' hides the robot's geom group."""
+    def _render(self, cameras: tuple[str, ...], env_ids: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        """One mujoco.Renderer over the asked worlds in turn; 'goal' hides the robot's geom group."""
         h, w = self.spec.image_size
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, height=h, width=w)
         hide = mujoco.MjvOption()
         hide.geomgroup[ROBOT_GROUP] = 0
+        datas = self.datas if env_ids is None else [self.datas[i] for i in env_ids.tolist()]
         out = {}
         for cam in cameras:
             name, opt = ("front", hide) if cam == "goal" else (cam, None)
-            imgs = np.empty((self.num_envs, h, w, 3), dtype=np.uint8)
-            for e, d in enumerate(self.datas):
+            imgs = np.empty((len(datas), h, w, 3), dtype=np.uint8)
+            for e, d in enumerate(datas):
                 if opt is None:
                     self._renderer.update_scene(d, camera=name)
                 else:

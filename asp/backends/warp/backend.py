@@ -268,8 +268,9 @@ class WarpBackend(BackendBase):
                 )
         return self._render_ctx[key]
 
-    def _render(self, cameras: tuple[str, ...]) -> dict[str, torch.Tensor]:
-        """MuJoCo Warp's batched ray tracer, one context for the views and one with the robot hidden for 'goal'."""
+    def _render(self, cameras: tuple[str, ...], env_ids: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        """MuJoCo Warp's batched ray tracer, one context for the views and one with the robot hidden for 'goal'
+        (it draws every world in one batch; env_ids picks rows of that)."""
         h, w = self.spec.image_size
         out: dict[str, torch.Tensor] = {}
         names = [c.name for c in self.spec.cameras]
@@ -287,7 +288,7 @@ class WarpBackend(BackendBase):
                     mjw.get_rgb(rc, index, rgb)
                     img = wp.to_torch(rgb)
                     out[cam] = (img.clamp(0, 1) * 255).round().to(torch.uint8)
-        return {c: out[c] for c in cameras}
+        return {c: out[c] if env_ids is None else out[c][env_ids] for c in cameras}
 
     def _corrupt_world(self, env: int) -> None:
         """A NaN joint velocity in world env, on the device."""

@@ -115,10 +115,10 @@ class HoldoutGame:
                         obj_quat=self.goals.quat[ids].to(now.obj_quat.dtype),
                         obj_linvel=torch.zeros_like(now.obj_linvel), obj_angvel=torch.zeros_like(now.obj_angvel))
         self.sim.set_state(shown, ids)
-        img = self.world.render_goal()
+        img = self.world.render_goal(ids)
         self.sim.set_state(state.index(ids), ids)
         assert self.goals.image is not None
-        self.goals.image[ids] = img[ids]
+        self.goals.image[ids] = img
 
     def observe(self) -> GameObs:
         """Bob's (and, for symmetry with the self-play game, Alice's) observations; role is always Bob."""
