@@ -98,6 +98,17 @@ def test_config_from_dict_drops_keys_of_other_versions() -> None:
     assert cfg.num_envs == 5 and cfg.ppo == PPOConfig() and isinstance(cfg.eval_holdouts, tuple)
 
 
+def test_config_round_trips_and_older_flat_game_keys_move_under_game() -> None:
+    cfg = dataclasses.replace(preset("smoke"), image_size=(32, 24))
+    assert config_from_dict(json.loads(json.dumps(dataclasses.asdict(cfg)))) == cfg
+    old = dataclasses.asdict(TrainConfig())
+    del old["game"]
+    old.update(alice_steps=7, bob_steps_per_object=9, goals_per_episode=3, alice_reward="timestep")
+    game = config_from_dict(old).game
+    assert (game.alice_steps, game.bob_steps_per_object, game.goals_per_episode) == (7, 9, 3)
+    assert game.reward.variant == "timestep"
+
+
 def test_resume_applies_allowed_options_and_refuses_the_others(tmp_path: Path) -> None:
     saved = dataclasses.replace(preset("smoke"), num_envs=3, time_limit=60.0)
     cli = dataclasses.replace(TrainConfig(), total_env_steps=9_000, resume=str(tmp_path))
