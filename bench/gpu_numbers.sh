@@ -9,6 +9,9 @@ timeout 100 python -m pytest -q -rs tests/backends/test_warp.py tests/learn/test
 timeout 160 python -m asp bench --selfplay --backend warp --num-objects 1 --num-envs 4096,16384 --steps 32 --updates 3 \
   > "$OUT/bench_selfplay.txt" 2>&1
 timeout 60 python -m asp bench --backend mujoco --num-envs 1024 --threads 1,16 --steps 10 > "$OUT/bench_mujoco.txt" 2>&1
-timeout 150 python -m asp bench --selfplay --backend warp --num-objects 1 --num-envs 4096 --steps 32 --updates 2 \
-  --vision --vision-size 64 > "$OUT/bench_vision.txt" 2>&1
+# the hybrid policy's role buffers at 4096 worlds and 64x64 take ~80 GB (docs/results.md): half the worlds on an H100
+MIB=$(nvidia-smi --query-gpu=memory.total --format=csv,noheader,nounits | head -1)
+VISION_ENVS=$([ "${MIB:-0}" -gt 100000 ] && echo 4096 || echo 2048)
+timeout 150 python -m asp bench --selfplay --backend warp --num-objects 1 --num-envs "$VISION_ENVS" --steps 32 \
+  --updates 2 --vision --vision-size 64 > "$OUT/bench_vision.txt" 2>&1
 nvidia-smi --query-gpu=name --format=csv,noheader >> "$OUT/gpu.txt"
