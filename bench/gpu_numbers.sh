@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One device call for the GPU numbers of issues 11, 12 and 14 (no training): bench/gpu_numbers.sh
-# CUDA-only tests, the self-play bench at 4096 and 16384 worlds, the mujoco backend on the host's cores, and
-# (MJ=1) and the hybrid policy's self-play bench; each step has its own time limit and writes $OUT/<step>.txt.
+# CUDA-only tests, the self-play bench at 4096 and 16384 worlds, the mujoco backend on the host's cores (MJ=1),
+# and the hybrid policy's self-play bench; each step has its own time limit and writes $OUT/<step>.txt.
 set -uo pipefail
 export MUJOCO_GL=disable
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
