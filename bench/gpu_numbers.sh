@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One device call for the GPU numbers of issues 11, 12 and 14 (no training): bench/gpu_numbers.sh
 # CUDA-only tests, the self-play bench at 4096 and 16384 worlds, the mujoco backend on the host's cores (MJ=1),
-# and the hybrid policy's self-play bench; each step has its own time limit and writes $OUT/<step>.txt.
+# and the hybrid policy's self-play bench (VISION=0 skips it); each step has its own time limit and writes $OUT/<step>.txt.
 set -uo pipefail
 export MUJOCO_GL=disable
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
@@ -11,9 +11,11 @@ timeout 160 python -m asp bench --selfplay --backend warp --num-objects 1 --num-
 if [ -n "${MJ:-}" ]; then
   timeout 60 python -m asp bench --backend mujoco --num-envs 1024 --threads 1,16 --steps 10 > "$OUT/bench_mujoco.txt" 2>&1
 fi
-# the hybrid policy's role buffers at 4096 worlds and 64x64 take ~80 GB (docs/results.md): half the worlds on an H100
-MIB=$(nvidia-smi --query-gpu=memory.total --format=csv,noheader,nounits | head -1)
-VISION_ENVS=$([ "${MIB:-0}" -gt 100000 ] && echo 4096 || echo 2048)
-timeout 150 python -m asp bench --selfplay --backend warp --num-objects 1 --num-envs "$VISION_ENVS" --steps 32 \
-  --updates 2 --vision --vision-size 64 > "$OUT/bench_vision.txt" 2>&1
+if [ "${VISION:-1}" = 1 ]; then
+  # the hybrid policy's role buffers at 4096 worlds and 64x64 take ~80 GB (docs/results.md): half on an H100
+  MIB=$(nvidia-smi --query-gpu=memory.total --format=csv,noheader,nounits | head -1)
+  VISION_ENVS=$([ "${MIB:-0}" -gt 100000 ] && echo 4096 || echo 2048)
+  timeout 150 python -m asp bench --selfplay --backend warp --num-objects 1 --num-envs "$VISION_ENVS" --steps 32 \
+    --updates 2 --vision --vision-size 64 > "$OUT/bench_vision.txt" 2>&1
+fi
 nvidia-smi --query-gpu=name --format=csv,noheader >> "$OUT/gpu.txt"
