@@ -103,9 +103,10 @@ def time_steps(sim: Backend, steps: int, device: torch.device) -> float:
     return (time.perf_counter() - t0) / steps
 
 
-RAW_COLUMN = {"mujoco": "raw_mj_step_per_s_x_threads"}
-"""the column of a backend's engine_rate where it is not raw_physics_steps_per_s (mujoco's: one core's rate
-times the backend's threads)"""
+RAW_COLUMN = {"mujoco": "raw_mj_step_per_s"}
+"""the column of a backend's engine_rate where it is not raw_physics_steps_per_s (mujoco's: bare mj_step on the
+backend's threads; tables before 2026-12-16's session 4 have raw_mj_step_per_s_x_threads, one core's rate times
+the threads)"""
 
 
 def bench_scene(cfg: BenchConfig, image_size: tuple[int, int] = (64, 64)) -> SceneSpec:

@@ -213,8 +213,9 @@ class MujocoBackend(BackendBase):
         self.datas[env].qvel[0] = float("nan")
 
     def engine_rate(self, steps: int) -> float:
-        """Bare mj_step on one core from a copy of every world's current state, times num_threads: the rate of
-        MuJoCo alone on these cores (every world, not world 0 alone: a step's cost depends on the state)."""
+        """Bare mj_step from a copy of every world's current state, on the backend's own threads and chunks:
+        the rate of MuJoCo alone on these cores (every world, not world 0 alone: a step's cost depends on the
+        state; measured, not one core's rate times the threads, which two cores of a VM do not reach)."""
         n = steps * self.spec.timing.substeps
         copies = []
         for src in self.datas:
@@ -222,11 +223,17 @@ class MujocoBackend(BackendBase):
             d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = src.qpos, src.qvel, src.act, src.ctrl
             mujoco.mj_forward(self.model, d)
             copies.append(d)
+
+        def run(envs: np.ndarray) -> None:
+            for e in envs.tolist():
+                mujoco.mj_step(self.model, copies[e], n)
+
         t0 = time.perf_counter()
-        for d in copies:
-            for _ in range(n):
-                mujoco.mj_step(self.model, d)
-        return n * len(copies) / (time.perf_counter() - t0) * self.num_threads
+        if self._pool is None:
+            run(self._chunks[0])
+        else:
+            list(self._pool.map(run, self._chunks))
+        return n * len(copies) / (time.perf_counter() - t0)
 
     def close(self) -> None:
         """Free the thread pool and renderer."""
