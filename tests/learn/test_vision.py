@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -23,12 +25,17 @@ def test_encoder_keeps_leading_dims_and_is_nonnegative() -> None:
     assert torch.allclose(out[1, 0], enc(_images(3, 2)[1:2, 0])[0], atol=1e-6)
 
 
-def test_channels_last_and_contiguous_layouts_compute_the_same() -> None:
+def _twin(**options: object) -> tuple[ImpalaEncoder, ImpalaEncoder]:
+    """The SMALL encoder and one with `options` changed, holding the same weights."""
     torch.manual_seed(0)
-    fast = ImpalaEncoder((12, 10), SMALL)
-    plain = ImpalaEncoder((12, 10), VisionConfig(channels=(4, 8), blocks_per_stage=1, embed_size=6,
-                                                 channels_last=False))
-    plain.load_state_dict(fast.state_dict())
+    base = ImpalaEncoder((12, 10), SMALL)
+    other = ImpalaEncoder((12, 10), dataclasses.replace(SMALL, **options))
+    other.load_state_dict(base.state_dict())
+    return base, other
+
+
+def test_channels_last_and_contiguous_layouts_compute_the_same() -> None:
+    fast, plain = _twin(channels_last=False)
     x = _images(5)
     assert torch.allclose(fast(x), plain(x), atol=1e-5)
 
@@ -69,11 +76,7 @@ def test_fusion_concatenates_cameras_in_its_order_through_one_encoder() -> None:
 
 
 def test_mixed_precision_gives_a_float32_embedding_close_to_the_full_one() -> None:
-    torch.manual_seed(0)
-    full = ImpalaEncoder((12, 10), SMALL)
-    half = ImpalaEncoder((12, 10), VisionConfig(channels=(4, 8), blocks_per_stage=1, embed_size=6,
-                                                mixed_precision=True))
-    half.load_state_dict(full.state_dict())
+    full, half = _twin(mixed_precision=True)
     x = _images(5)
     out = half(x)
     assert out.dtype == torch.float32
