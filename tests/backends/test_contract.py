@@ -289,19 +289,25 @@ def test_a_world_the_engine_resets_or_cannot_simulate_is_a_fault(sim, monkeypatc
     assert not sim.faults().any(), "reset clears the fault and whatever the engine counted"
 
 
-UNSIMULABLE = [
-    ("obj_linvel", torch.tensor([0.0, 0.0, 1e6]), "faster"),
-    ("obj_angvel", torch.tensor([0.0, 60.0, 0.0]), "spinning"),
-    ("arm_qvel", torch.tensor(-51.0), "faster"),
-    ("obj_quat", torch.tensor([0.0, 0.0, 0.0, 0.0]), "zero norm"),
-    ("obj_pos", torch.tensor([0.5, 0.0, 100.0]), "outside the world"),
-    ("obj_pos", torch.tensor([float("inf"), 0.0, 0.5]), "NaN or inf"),
+BAD_ROWS = [
+    ("obj_linvel", torch.tensor([0.0, 0.0, 1e6]), "faster", "speed"),
+    ("obj_angvel", torch.tensor([0.0, 60.0, 0.0]), "spinning", "speed"),
+    ("arm_qvel", torch.tensor(-51.0), "faster", "speed"),
+    ("obj_quat", torch.tensor([0.0, 0.0, 0.0, 0.0]), "zero norm", "bad_quat"),
+    ("obj_pos", torch.tensor([0.5, 0.0, 100.0]), "outside the world", "outside_world"),
+    ("obj_pos", torch.tensor([float("inf"), 0.0, 0.5]), "NaN or inf", "outside_world"),
+    ("arm_qpos", torch.tensor(float("nan")), None, "nonfinite"),
+    ("tcp_target_pos", torch.tensor(float("nan")), None, "nonfinite"),
+    ("pid_integral", torch.tensor(float("inf")), None, "nonfinite"),
 ]
+"""(field, a bad value of one row, set_state's message where it names the cause, the fault kind set_state_where flags)"""
 
 
 def test_set_state_refuses_what_cannot_be_simulated_and_names_field_and_env(sim) -> None:
     state = sim.reset()
-    for name, value, why in UNSIMULABLE:
+    for name, value, why, _ in BAD_ROWS:
+        if why is None:
+            continue
         with pytest.raises(ValueError, match=f"state.{name} of env 1 .*{why}"):
             sim.set_state(with_row(state, name, 1, value))
         with pytest.raises(ValueError, match=f"state.{name} of env 1 "):
@@ -442,23 +448,12 @@ def test_set_state_where_with_nothing_masked_changes_no_later_step(sim) -> None:
     assert_states_equal(runs[2][1], runs[1][1], "stepping after a write of no row")
 
 
-BAD_ROWS = [
-    ("obj_linvel", torch.tensor([0.0, 0.0, 1e6]), "speed"),
-    ("obj_angvel", torch.tensor([0.0, 60.0, 0.0]), "speed"),
-    ("arm_qvel", torch.tensor(-51.0), "speed"),
-    ("obj_quat", torch.tensor([0.0, 0.0, 0.0, 0.0]), "bad_quat"),
-    ("obj_pos", torch.tensor([0.5, 0.0, 100.0]), "outside_world"),
-    ("obj_pos", torch.tensor([float("inf"), 0.0, 0.5]), "outside_world"),
-    ("arm_qpos", torch.tensor(float("nan")), "nonfinite"),
-    ("tcp_target_pos", torch.tensor(float("nan")), "nonfinite"),
-    ("pid_integral", torch.tensor(float("inf")), "nonfinite"),
-]
 
 
 def test_set_state_where_turns_a_bad_masked_row_into_a_fault_of_its_kind(sim) -> None:
     here, other = settled_pair(sim)
     both = torch.ones(2, dtype=torch.bool)
-    for name, value, kind in BAD_ROWS:
+    for name, value, _, kind in BAD_ROWS:
         sim.set_state(here)
         before = sim.get_state()
         sim.set_state_where(with_row(other, name, 1, value), torch.tensor([False, True]) & ~both)
