@@ -544,6 +544,8 @@ class BackendBase:
         """
         mask = check_mask(mask, self.num_envs, self.device)
         state = check_state_shapes(state, self.num_envs, self.spec.num_objects, self.device)
+        if host_checks(self.device) and not bool(mask.any()):
+            return  # most steps change no world's turn: nothing to check or write (a free read on the CPU)
         bad = {k: b & mask for k, b in row_faults(state).items()}
         ok = mask & ~any_of(bad.values())
         targets = targets_where(ok, ControlTargets(

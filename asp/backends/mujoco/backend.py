@@ -84,45 +84,48 @@ class MujocoBackend(BackendBase):
         """`substeps` physics steps of every world, the gripper law inside them, chunks of worlds on threads."""
         t = host_arrays(targets, ("arm_target", "gripper_target"))
         arm_target, grip = t["arm_target"], t["gripper_target"]
-        ix = self.idx
-        for e, d in enumerate(self.datas):
-            d.ctrl[ix.arm_ctrl] = arm_target[e]
-            d.ctrl[ix.finger_ctrl] = grip[e]
         if self._pool is None:
-            self._step_chunk(self._chunks[0])
+            self._step_chunk(self._chunks[0], arm_target, grip)
         else:
-            list(self._pool.map(self._step_chunk, self._chunks))
-        if not self._plainly_sound():
-            self.fault_log.add(state_fault_kinds(self._engine_fields()))
+            list(self._pool.map(self._step_chunk, self._chunks, [arm_target] * len(self._chunks),
+                                [grip] * len(self._chunks)))
+        qpos, qvel = self._stacked()
+        if not self._plainly_sound(qpos, qvel):
+            self.fault_log.add(state_fault_kinds(self._engine_fields(qpos, qvel)))
 
-    def _plainly_sound(self) -> bool:
+    def _stacked(self) -> tuple[np.ndarray, np.ndarray]:
+        """(N, nq) qpos and (N, nv) qvel of every world, copied once for the checks and reads of one call."""
+        return np.stack([d.qpos for d in self.datas]), np.stack([d.qvel for d in self.datas])
+
+    def _plainly_sound(self, qpos: np.ndarray, qvel: np.ndarray) -> bool:
         """Whether no world can break `unsimulable`, from a few whole-batch bounds (a tenth of its cost).
 
         Stricter than the rule (component speeds to half MAX_SPEED bound the object speed norms), so
         False only means the full check must run.
         """
-        qpos = np.stack([d.qpos for d in self.datas])
-        qvel = np.stack([d.qvel for d in self.datas])
         quat = qpos[:, self._obj_quat_cols]
         return bool(np.isfinite(qpos).all() and np.abs(qvel).max() <= MAX_SPEED / 2
                     and np.abs(qpos[:, self._obj_pos_cols]).max(initial=0.0) <= WORLD_EXTENT
                     and ((quat * quat).sum(-1) >= MIN_QUAT_NORM**2).all())
 
-    def _step_chunk(self, envs: np.ndarray) -> None:
-        """One control step of each world in envs: one GIL-free mj_step call per world."""
-        m, n = self.model, self.spec.timing.substeps
+    def _step_chunk(self, envs: np.ndarray, arm_target: np.ndarray, grip: np.ndarray) -> None:
+        """One control step of each world in envs: its controls, then one GIL-free mj_step call (on the worker
+        thread, so one chunk's writes overlap the others' stepping)."""
+        m, n, ix = self.model, self.spec.timing.substeps, self.idx
         for e in envs.tolist():
             d = self.datas[e]
+            d.ctrl[ix.arm_ctrl] = arm_target[e]
+            d.ctrl[ix.finger_ctrl] = grip[e]
             mujoco.mj_step(m, d, n)
             if take_warnings(d):
                 self.fault_log.flags["engine"][e] = True  # MuJoCo warned about (and maybe reset) this world
 
     # -- state ----------------------------------------------------------------------------
 
-    def _engine_fields(self) -> dict[str, np.ndarray]:
+    def _engine_fields(self, qpos: np.ndarray | None = None, qvel: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """ENGINE_FIELDS of every world as MuJoCo holds them (object angular velocity in the body frame)."""
-        qpos = np.stack([d.qpos for d in self.datas])
-        qvel = np.stack([d.qvel for d in self.datas])
+        if qpos is None or qvel is None:
+            qpos, qvel = self._stacked()
         return engine_fields(qpos, qvel, np.stack([d.act for d in self.datas])[:, self.idx.finger_act], self.cols)
 
     def _read(self) -> dict[str, torch.Tensor]:
