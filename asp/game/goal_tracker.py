@@ -58,7 +58,7 @@ class GoalTracker:
         at_goal = self.at_goal(state)
         success = all_at_goal(at_goal, mask) & acting
         r = bob_object_reward(at_goal, self.prev_at_goal, mask) + bob_success_reward(success)
-        reward = torch.where(acting, r.float(), torch.zeros(acting.shape, dtype=torch.float32, device=acting.device))
+        reward = torch.where(acting, r.float(), 0.0)
         self.prev_at_goal = torch.where(acting.unsqueeze(-1), at_goal, self.prev_at_goal)
         self.ret += reward
         return reward, success

@@ -134,8 +134,7 @@ def train_game(cfg: TrainConfig, spec: SceneSpec) -> GameConfig:
     blocks and meshes in full rotation, axially alike meshes by their tilt; with --vision the hybrid policy's cameras."""
     axial = tuple(o.symmetry == "axial" for o in spec.objects) if cfg.objects == "meshes" else ()
     goal = dataclasses.replace(cfg.game.goal, symmetric=not cfg.lettered and cfg.objects == "blocks", axial=axial)
-    cameras = ALICE_CAMERAS if cfg.vision else cfg.game.cameras
-    return dataclasses.replace(cfg.game, goal=goal, cameras=cameras)
+    return dataclasses.replace(cfg.game, goal=goal, cameras=ALICE_CAMERAS if cfg.vision else ())
 
 
 def preset(name: str) -> TrainConfig:
