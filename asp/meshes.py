@@ -129,6 +129,9 @@ def _ring_of(r_out: float) -> Callable[[], list[trimesh.Trimesh]]:
     return lambda: _ring(0.016, r_out, 0.012, segments=8)
 
 
+BUILT_SOURCE = ("plate", "cup", "fork", "spoon", "domino", "peg", "ring0")
+"""what source="built" draws from, in order"""
+
 BUILT: dict[str, Callable[[], list[trimesh.Trimesh]]] = {
     "plate": _plate, "cup": _cup, "fork": _fork, "spoon": _spoon, "peg": _peg, "domino": _domino,
     **{f"ring{i}": _ring_of(0.04 - 0.004 * i) for i in range(6)},

@@ -344,8 +344,7 @@ def meshes(
     elif source == "named":
         names = [list(m.NAMED)[i % len(m.NAMED)] for i in range(num_objects)]
     elif source == "built":
-        built = ["plate", "cup", "fork", "spoon", "domino", "peg", "ring0"]
-        names = [built[i % len(built)] for i in range(num_objects)]
+        names = [m.BUILT_SOURCE[i % len(m.BUILT_SOURCE)] for i in range(num_objects)]
     else:
         raise ValueError(f"source must be one of {MESH_SOURCES} or a tuple of names, got {source!r}")
     objs = tuple(

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from asp.actions import bins_to_actions
+from asp.actions import ACTION_DIM, bins_to_actions
 from asp.backends import make_backend, resolve_device
 from asp.game import (
     ALICE,
@@ -157,7 +157,7 @@ class Trainer:
         """
         obs = self.game.observe()
         noise = self._noise(obs.role)
-        bins = torch.zeros(self.cfg.num_envs, 6, dtype=torch.long, device=self.device)
+        bins = torch.zeros(self.cfg.num_envs, ACTION_DIM, dtype=torch.long, device=self.device)
         for role, role_obs in ((ALICE, obs.alice), (BOB, obs.bob)):
             acting = obs.role == role
             for current, ids in self.groups[role]:

@@ -215,8 +215,9 @@ def _build_robot(cid: int, spec: SceneSpec) -> int:
         cls = LINK_CLASS[j]
         pb.setCollisionFilterGroupMask(robot, j, cls, MASKS[cls], physicsClientId=cid)
     for j in ARM_JOINTS:
+        # no bullet damping: the arm's damping is in world.servo_velocity, implicit as in MuJoCo
         pb.changeDynamics(robot, j, jointLowerLimit=arm.joint_low[j], jointUpperLimit=arm.joint_high[j],
-                          jointDamping=ARM_DAMPING, physicsClientId=cid)
+                          jointDamping=0.0, physicsClientId=cid)
     for j in FINGER_JOINTS:
         pb.changeDynamics(robot, j, jointLowerLimit=0.0, jointUpperLimit=g.finger_travel,
                           jointDamping=g.finger_damping, physicsClientId=cid)

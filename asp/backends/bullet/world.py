@@ -85,8 +85,6 @@ class BulletWorld:
         self.free_implicit = np.diag(spec.timing.timestep * (self.arm_kd + ARM_DAMPING))
         self.arm_force = list(arm.force_limit)
         self.movable = [*ARM_JOINTS, *FINGER_JOINTS]
-        for j in ARM_JOINTS:  # the damping is in servo_velocity, implicit as in MuJoCo
-            pb.changeDynamics(self.bodies.robot, j, jointDamping=0.0, physicsClientId=self.cid)
         self.integral = np.zeros(2)
         self.hidden = False
         h, w = spec.image_size
