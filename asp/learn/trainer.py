@@ -128,14 +128,14 @@ class Trainer:
         self.fresh = {r: torch.ones(n, dtype=torch.bool, device=dev) for r in (ALICE, BOB)}
         self.alice_turn_start = torch.zeros(n, dtype=torch.long, device=dev)
         self.pending_goal = torch.zeros(n, dtype=torch.bool, device=dev)
-        self.goal_pos = torch.zeros(n, k, 3, device=dev)
-        self.goal_quat = torch.zeros(n, k, 4, device=dev)
         self._demos: list[tuple[Obs, Tensor]] = []
         t = self.cfg.rollout_steps
         self._demo_at = {"mask": torch.zeros(t, n, dtype=torch.bool, device=dev),
                          "start": torch.zeros(t, n, dtype=torch.long, device=dev),
                          "goal_pos": torch.zeros(t, n, k, 3, device=dev), "goal_quat": torch.zeros(t, n, k, 4, device=dev)}
-        if "goal" in self.cameras[BOB]:
+        # A demo's goal stays the env's current goal until Alice's next turn ends, at least alice_steps later: when
+        # that is after the next flush, the flush reads its image from the game (a copy per step is ~50 MB at 4096 worlds)
+        if "goal" in self.cameras[BOB] and t >= self.game_config.alice_steps:
             self._demo_at["goal_image"] = torch.zeros(t, n, *self.cfg.image_size, 3, dtype=torch.uint8, device=dev)
         self._demo_steps = 0
         self.game.prefetch()
@@ -205,9 +205,6 @@ class Trainer:
             else:
                 self.alice_turn_start = torch.where(ended, (alice.pos - self.game_config.alice_steps).clamp(min=0),
                                                     self.alice_turn_start)
-        goal = info.goal_set.view(-1, 1, 1)
-        self.goal_pos = torch.where(goal, info.goal_pos.to(self.goal_pos.dtype), self.goal_pos)
-        self.goal_quat = torch.where(goal, info.goal_quat.to(self.goal_quat.dtype), self.goal_quat)
         resolved = info.alice_reward_ready & self.current[ALICE]
         alice.add_reward_where(resolved, info.alice_reward)
         alice.finalize_where(resolved)
@@ -229,8 +226,8 @@ class Trainer:
             self._flush_demos()
         t, at = self._demo_steps, self._demo_at
         at["mask"][t], at["start"][t] = mask, self.alice_turn_start
-        at["goal_pos"][t], at["goal_quat"][t] = self.goal_pos, self.goal_quat
-        if "goal_image" in at:  # the game's image of the goal goal_pos holds (both change at the same goal_set)
+        at["goal_pos"][t], at["goal_quat"][t] = self.game.goals.pos, self.game.goals.quat
+        if "goal_image" in at:
             at["goal_image"][t] = self.game.goals.image
         self._demo_steps += 1
 
@@ -240,9 +237,14 @@ class Trainer:
         for t in range(self._demo_steps):
             ids = at["mask"][t].nonzero().squeeze(-1)
             if ids.numel():
-                image = at["goal_image"][t][ids] if "goal_image" in at else None
-                self._add_demos(ids, at["start"][t][ids], at["goal_pos"][t][ids], at["goal_quat"][t][ids], image)
+                self._add_demos(ids, at["start"][t][ids], at["goal_pos"][t][ids], at["goal_quat"][t][ids], self._demo_image(t, ids))
         self._demo_steps = 0
+
+    def _demo_image(self, t: int, ids: Tensor) -> Tensor | None:
+        """The goal images (M, H, W, 3) of the demos noted at step t in envs `ids` (None without Bob's goal camera)."""
+        if "goal" not in self.cameras[BOB]:
+            return None
+        return (self._demo_at["goal_image"][t] if "goal_image" in self._demo_at else self.game.goals.image)[ids]
 
     def _add_demos(self, ids: Tensor, start: Tensor, goal_pos: Tensor, goal_quat: Tensor,
                    goal_image: Tensor | None = None) -> None:

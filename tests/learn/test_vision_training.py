@@ -39,13 +39,16 @@ def _run(trainer: Trainer, updates: int) -> list[dict[str, float]]:
     return rows
 
 
-def test_vision_renders_into_the_buffers_and_the_demos_carry_the_goal_image() -> None:
-    trainer = Trainer(vision_config())
+@pytest.mark.parametrize("rollout", [12, 3], ids=["goal-images-kept-per-step", "goal-images-read-at-the-flush"])
+def test_vision_renders_into_the_buffers_and_the_demos_carry_the_goal_image(rollout: int) -> None:
+    trainer = Trainer(vision_config(rollout_steps=rollout))
+    # rollouts shorter than Alice's turn (4 steps) let the demos take their goal image from the game at the flush
+    assert ("goal_image" in trainer._demo_at) == (rollout >= trainer.cfg.game.alice_steps)
     assert trainer.game_config.cameras == ("front", "wrist")
     assert trainer.agents[ALICE].cameras == ("front", "wrist")
     assert trainer.agents[BOB].cameras == ("front", "wrist", "goal")
     teleporting_alice(trainer)
-    for _ in range(trainer.cfg.rollout_steps):
+    for _ in range(12):
         trainer.collect_step()
     alice, bob = trainer.buffers[ALICE], trainer.buffers[BOB]
     for buf, cams in ((alice, ("front", "wrist")), (bob, ("front", "wrist", "goal"))):
