@@ -125,7 +125,7 @@ class RoleBuffer:
             obs={key: kept(v) for key, v in self.obs.items()},
             **{name: kept(x) for name, x in (
                 ("actions", self.actions), ("logp", self.logp), ("values", self.values), ("rewards", self.rewards),
-                ("dones", self.dones), ("starts", self.starts), ("mask", mask), ("advantages", adv),
+                ("starts", self.starts), ("mask", mask), ("advantages", adv),
                 ("returns", ret))},
             initial_state=AgentState(*(s.reshape(nc * self.num_envs, -1)[keep] for s in self.chunk_state)))
 
@@ -139,7 +139,7 @@ class RoleBuffer:
         return RolloutStorage(
             obs_buffers(t, columns, robot_dim, k, obj_dim, dev, *self.images),
             torch.zeros(t, columns, ACTION_DIM, dtype=torch.long, device=dev),
-            zeros, zeros, zeros, no, no, no, zeros, zeros,
+            zeros, zeros, zeros, no, no, zeros, zeros,
             AgentState(*(torch.zeros(columns, s.shape[-1], device=dev) for s in self.chunk_state)))
 
     def advance(self) -> Tensor:

@@ -4,9 +4,9 @@ the one writing path) and ABC's demonstrations.
 Each sequence holds one role's own steps back to back (the self-play game interleaves the roles per
 env; the buffer packs them apart), so the LSTM replays every step; ``mask`` False marks steps that
 do not train (not final yet, or trained by an earlier update), and losses average over the rest.
-Two flags per step, on purpose distinct: ``starts[t]`` is the reset flag that was passed to
-``ActorCritic.act`` at step t (an episode ended before it), replayed verbatim for BPTT;
-``dones[t]`` says the turn ended after step t, for GAE.
+``starts[t]`` is the reset flag that was passed to ``ActorCritic.act`` at step t (an episode ended
+before it), replayed verbatim for BPTT; the buffer's own ``dones`` (the turn ended after step t) has
+served GAE by the time a storage exists.
 """
 
 from __future__ import annotations
@@ -72,17 +72,11 @@ class RolloutStorage:
     logp: Tensor
     values: Tensor
     rewards: Tensor
-    dones: Tensor
     starts: Tensor
     mask: Tensor
     advantages: Tensor
     returns: Tensor
     initial_state: AgentState
-
-    @property
-    def num_steps(self) -> int:
-        """T, the length of every sequence."""
-        return self.mask.shape[0]
 
     @property
     def num_envs(self) -> int:
