@@ -20,7 +20,7 @@ import torch
 from asp.backends.base import Backend, SimState
 from asp.game.goal_tracker import Counters, GoalTracker
 from asp.game.goals import GoalConfig, validate_goal
-from asp.game.observations import Obs
+from asp.game.observations import Obs, time_left_share
 from asp.game.rewards import RewardConfig, alice_goal_reward, alice_timestep_reward
 from asp.game.world import World, select_rows, where_rows
 
@@ -44,6 +44,8 @@ class GameConfig:
     """Alice's reward variant"""
     cameras: tuple[str, ...] = ()
     """cameras rendered into both observations (e.g. front wrist); Bob also gets the goal image"""
+    bob_time_left: bool = False
+    """Bob also observes the share of his timeout still left, as a last robot feature (not in the paper)"""
 
     def __post_init__(self) -> None:
         for name in ("alice_steps", "bob_steps_per_object", "goals_per_episode"):
@@ -171,8 +173,9 @@ class SelfPlayGame:
         state = self.sim.get_state()
         if self._fresh_pending:
             self._take_fresh(state)
+        time_left = time_left_share(self.turn_step, self.goals.timeout) if self.config.bob_time_left else None
         alice, bob = self.world.observe(self.goals.pos, self.goals.quat, self.has_goal,
-                                        self.config.goal.symmetric, self.goals.image, state)
+                                        self.config.goal.symmetric, self.goals.image, state, time_left)
         return GameObs(self.role.clone(), alice, bob)
 
     # -- stepping -------------------------------------------------------------------------

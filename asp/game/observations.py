@@ -13,6 +13,8 @@ Layout (float32 unless noted; padded objects are zero rows with `obj_mask` False
   smallest rotation from object to goal (4, in the object's frame; over the cube symmetries
   when the task has faces alike).
 - ``"obj_mask"`` (N, K) bool.
+- With ``GameConfig.bob_time_left`` (a switch, not in the paper), Bob's ``"robot"`` row has one more
+  feature (BOB_ROBOT_DIM = ROBOT_DIM + 1): the share of his timeout still left, 1 at his turn's start.
 - With images on: ``"front"`` and ``"wrist"`` uint8 (N, H, W, 3) for both, and Bob's
   ``"goal"`` (the front camera on the goal state, robot hidden).
 """
@@ -30,6 +32,8 @@ from asp.scene import SceneSpec
 Obs = dict[str, torch.Tensor]
 
 ROBOT_DIM = 20
+BOB_ROBOT_DIM = ROBOT_DIM + 1
+"""Bob's robot row with the time-left feature"""
 OBJECT_DIM = 21
 GOAL_DIM = 14
 BOB_OBJECT_DIM = OBJECT_DIM + GOAL_DIM
@@ -83,18 +87,31 @@ class ObservationBuilder:
 
     def bob(self, alice: Obs, state: SimState, goal_pos: torch.Tensor, goal_quat: torch.Tensor,
             symmetric: bool = False, goal_image: torch.Tensor | None = None,
-            has_goal: torch.Tensor | None = None) -> Obs:
+            has_goal: torch.Tensor | None = None, time_left: torch.Tensor | None = None) -> Obs:
         """Bob's observation dict: Alice's with goal features on every object row (and the goal image).
 
-        `has_goal` (N,) bool zeroes the goal features of worlds that have no goal yet.
+        `has_goal` (N,) bool zeroes the goal features of worlds that have no goal yet; `time_left` (N,),
+        where given, is appended to the robot row.
         """
         obs = dict(alice)
+        if time_left is not None:
+            obs["robot"] = with_time_left(alice["robot"], time_left)
         mask = state.obj_mask if has_goal is None else state.obj_mask & has_goal.unsqueeze(-1)
         obs["objects"] = add_goal_features(alice["objects"], state.obj_pos, state.obj_quat, goal_pos,
                                            goal_quat, mask=mask, symmetric=symmetric)
         if goal_image is not None:
             obs["goal"] = goal_image
         return obs
+
+
+def time_left_share(turn_step: torch.Tensor, timeout: torch.Tensor) -> torch.Tensor:
+    """The share of Bob's timeout still left after `turn_step` steps of his turn, in [0, 1]."""
+    return (1.0 - turn_step.to(torch.float32) / timeout.clamp(min=1).to(torch.float32)).clamp(0.0, 1.0)
+
+
+def with_time_left(robot: torch.Tensor, time_left: torch.Tensor) -> torch.Tensor:
+    """Robot rows (..., ROBOT_DIM) with the time-left feature (...,) appended: Bob's (..., BOB_ROBOT_DIM)."""
+    return torch.cat([robot, time_left.to(robot.dtype).unsqueeze(-1)], -1)
 
 
 def add_goal_features(

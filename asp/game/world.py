@@ -63,10 +63,11 @@ class World:
         return self.sim.render(("goal",), env_ids)["goal"]
 
     def observe(self, goal_pos: torch.Tensor, goal_quat: torch.Tensor, has_goal: torch.Tensor,
-                symmetric: bool, goal_image: torch.Tensor | None, state: SimState | None = None
-                ) -> tuple[Obs, Obs]:
+                symmetric: bool, goal_image: torch.Tensor | None, state: SimState | None = None,
+                time_left: torch.Tensor | None = None) -> tuple[Obs, Obs]:
         """Alice's and Bob's observations of every world's current state (Bob's goal rows zero where no goal);
-        `state` is the backend's get_state() when the caller already took it."""
+        `state` is the backend's get_state() when the caller already took it; `time_left` (N,), where given,
+        ends Bob's robot row."""
         state = self.sim.get_state() if state is None else state
         tcp_pos, _ = self.sim.tcp_pose()
         contacts = self.sim.contacts()
@@ -76,7 +77,7 @@ class World:
         if self.cameras and goal_image is not None:
             image = goal_image * has_goal.view(-1, 1, 1, 1).to(goal_image.dtype)
         bob = self.builder.bob(alice, state, goal_pos, goal_quat, symmetric=symmetric, goal_image=image,
-                               has_goal=has_goal)
+                               has_goal=has_goal, time_left=time_left)
         return alice, bob
 
 

@@ -6,6 +6,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from asp.game.game import ALICE, GameConfig
+from asp.game.observations import BOB_OBJECT_DIM, BOB_ROBOT_DIM, OBJECT_DIM, ROBOT_DIM
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
 from asp.scene import SceneSpec, blocks, meshes
@@ -120,6 +121,13 @@ def role_cameras(cfg: TrainConfig, role: int) -> tuple[str, ...]:
     if not cfg.vision:
         return ()
     return ALICE_CAMERAS if role == ALICE else BOB_CAMERAS
+
+
+def role_dims(cfg: TrainConfig, role: int) -> tuple[int, int]:
+    """(robot, object) features a role observes: Alice's rows, or Bob's with the goal (and the time left)."""
+    if role == ALICE:
+        return ROBOT_DIM, OBJECT_DIM
+    return BOB_ROBOT_DIM if cfg.game.bob_time_left else ROBOT_DIM, BOB_OBJECT_DIM
 
 
 def train_scene(cfg: TrainConfig) -> SceneSpec:

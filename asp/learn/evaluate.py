@@ -12,15 +12,13 @@ from asp.backends import resolve_device
 from asp.backends.base import Backend
 from asp.game import (
     BOB,
-    BOB_OBJECT_DIM,
-    ROBOT_DIM,
     PolicyFn,
     holdout_names,
     make_holdout_backend,
     play_holdout,
 )
-from asp.game.observations import Obs
-from asp.learn.config import EvalConfig, TrainConfig, role_cameras
+from asp.game.observations import BOB_ROBOT_DIM, Obs
+from asp.learn.config import EvalConfig, TrainConfig, role_cameras, role_dims
 from asp.learn.networks import ActorCritic
 
 Z_99 = 2.5758293035489004
@@ -55,6 +53,11 @@ def bob_policy(agent: ActorCritic, num_envs: int, device: torch.device, determin
     return policy
 
 
+def observes_time_left(agent: ActorCritic) -> bool:
+    """Whether this Bob was trained with GameConfig.bob_time_left (his robot rows are one feature longer)."""
+    return agent.robot_dim == BOB_ROBOT_DIM
+
+
 def holdout_worlds(agent: ActorCritic, holdout: str, backend: str, num_envs: int, device: torch.device,
                    seed: int = 0) -> Backend:
     """Worlds of a holdout for this Bob: its scene rendered at the size his cameras were trained on."""
@@ -70,7 +73,7 @@ def evaluate_bob(agent: ActorCritic, holdout: str, backend: str, num_envs: int, 
     agent.eval()
     cameras = tuple(c for c in agent.cameras if c != "goal")  # the holdout game renders Bob's goal image itself
     out = play_holdout(sim, holdout, bob_policy(agent, sim.num_envs, device, deterministic, seed), episodes,
-                       seed=seed, cameras=cameras)
+                       seed=seed, cameras=cameras, time_left=observes_time_left(agent))
     agent.train()
     return {**out, **intervals(out)}
 
@@ -119,7 +122,7 @@ def load_bob(checkpoint: str, device: torch.device) -> ActorCritic:
     from asp.learn.checkpoint import load_bob_state
 
     cfg, weights = load_bob_state(Path(checkpoint), device)
-    bob = ActorCritic(ROBOT_DIM, BOB_OBJECT_DIM, cfg.network, role_cameras(cfg, BOB), cfg.image_size).to(device)
+    bob = ActorCritic(*role_dims(cfg, BOB), cfg.network, role_cameras(cfg, BOB), cfg.image_size).to(device)
     bob.load_state_dict(weights)
     return bob
 

@@ -24,16 +24,13 @@ from asp.backends import make_backend, resolve_device
 from asp.game import (
     ALICE,
     BOB,
-    BOB_OBJECT_DIM,
-    OBJECT_DIM,
-    ROBOT_DIM,
     SelfPlayGame,
     add_goal_features,
 )
-from asp.game.observations import Obs
+from asp.game.observations import Obs, time_left_share, with_time_left
 from asp.learn.buffer import RoleBuffer
 from asp.learn.checkpoint import load_checkpoint, load_run_config, resume_config, save_checkpoint
-from asp.learn.config import TrainConfig, role_cameras, train_game, train_scene
+from asp.learn.config import TrainConfig, role_cameras, role_dims, train_game, train_scene
 from asp.learn.distributed import Context, probe, processes
 from asp.learn.evaluate import HoldoutEvaluator
 from asp.learn.logger import QuietLogger, RunLogger, truncate_metrics
@@ -85,8 +82,8 @@ class Trainer:
         n, k = cfg.num_envs, cfg.num_objects
         self.cameras = {r: role_cameras(cfg, r) for r in (ALICE, BOB)}
         self.obs_keys = {r: OBS_KEYS + cams for r, cams in self.cameras.items()}
-        self.agents = {r: ActorCritic(ROBOT_DIM, dim, cfg.network, self.cameras[r], cfg.image_size).to(self.device)
-                       for r, dim in ((ALICE, OBJECT_DIM), (BOB, BOB_OBJECT_DIM))}
+        self.agents = {r: ActorCritic(*role_dims(cfg, r), cfg.network, self.cameras[r], cfg.image_size).to(self.device)
+                       for r in (ALICE, BOB)}
         shuffle = cfg.seed + 2 * self.ctx.rank
         self.ppo = {role: PPO(agent, dataclasses.replace(cfg.ppo, seed=shuffle + role), self.ctx.wrap(agent), self.ctx.reduce)
                     for role, agent in self.agents.items()}
@@ -99,9 +96,9 @@ class Trainer:
         bob_timeout = rules.bob_steps_per_object * k
         capacity = cfg.rollout_steps + max(bob_timeout, 2 * rules.alice_steps) + 2 * cfg.bptt
         lstm = (cfg.network.lstm_size, cfg.network.lstm_size)
-        self.buffers = {r: RoleBuffer(capacity, n, ROBOT_DIM, k, dim, cfg.bptt, lstm, self.device, self.cameras[r],
-                                      cfg.image_size)
-                        for r, dim in ((ALICE, OBJECT_DIM), (BOB, BOB_OBJECT_DIM))}
+        self.buffers = {r: RoleBuffer(capacity, n, role_dims(cfg, r)[0], k, role_dims(cfg, r)[1], cfg.bptt, lstm,
+                                      self.device, self.cameras[r], cfg.image_size)
+                        for r in (ALICE, BOB)}
         m = int(n * cfg.opponent_share / 2)
         self.current = {r: torch.ones(n, dtype=torch.bool, device=self.device) for r in (ALICE, BOB)}
         self.current[ALICE][n - 2 * m : n - m] = False
@@ -255,6 +252,10 @@ class Trainer:
         objects = add_goal_features(obs["objects"], None, None, goal_pos, goal_quat,
                                     mask=obs["obj_mask"], symmetric=self.game_config.goal.symmetric)
         demo = {**obs, "objects": objects}
+        if self.game_config.bob_time_left:  # as if Bob had taken Alice's steps: his turn's time running from 1
+            steps = torch.arange(length, device=self.device).unsqueeze(1)
+            timeout = obs["obj_mask"][0].sum(-1) * self.game_config.bob_steps_per_object
+            demo["robot"] = with_time_left(obs["robot"], time_left_share(steps, timeout.unsqueeze(0)))
         if goal_image is not None:
             demo["goal"] = goal_image.unsqueeze(0).expand(length, *goal_image.shape)
         self._demos.append((demo, actions))

@@ -10,7 +10,7 @@ import torch
 
 from asp.backends import resolve_device
 from asp.game import HoldoutGame, make_holdout_backend
-from asp.learn.evaluate import bob_policy, load_bob
+from asp.learn.evaluate import bob_policy, load_bob, observes_time_left
 
 
 @dataclass
@@ -50,7 +50,7 @@ def render_video(cfg: RenderConfig) -> Path:
     bob = load_bob(cfg.checkpoint, device)
     size = bob.image_size if bob.cameras else (cfg.image_size, cfg.image_size)  # a hybrid Bob sees his own size
     sim = make_holdout_backend(cfg.holdout, cfg.backend, num_envs=1, device=device, seed=cfg.seed, image_size=size)
-    game = HoldoutGame(sim, cfg.holdout, seed=cfg.seed, cameras=("front", "wrist"))
+    game = HoldoutGame(sim, cfg.holdout, seed=cfg.seed, cameras=("front", "wrist"), time_left=observes_time_left(bob))
     policy = bob_policy(bob, 1, device)
     frames, start, episodes = [], torch.ones(1, dtype=torch.bool, device=device), 0
     with torch.no_grad():

@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from asp.game.game import ALICE, BOB, GameConfig, SelfPlayGame
-from asp.game.observations import BOB_OBJECT_DIM, OBJECT_DIM, ROBOT_DIM
+from asp.game.holdouts.game import HoldoutGame, make_holdout_backend
+from asp.game.observations import BOB_OBJECT_DIM, BOB_ROBOT_DIM, OBJECT_DIM, ROBOT_DIM
 from tests.game.helpers import (
     OFF_TABLE_XY,
     OUT_OF_ZONE_XY,
@@ -43,6 +44,28 @@ def test_first_observation_is_alice_without_a_goal() -> None:
     assert obs.bob["objects"].shape == (2, 2, BOB_OBJECT_DIM)
     assert (obs.bob["objects"][..., OBJECT_DIM:] == 0).all(), "no goal yet: Bob's goal features are zero"
     assert torch.equal(obs.bob["objects"][..., :OBJECT_DIM], obs.alice["objects"])
+
+
+def test_bob_s_time_left_runs_from_one_to_his_timeout_when_switched_on() -> None:
+    game = make_game(bob_steps=3, time_left=True)  # 2 objects: a 6-step timeout
+    obs = game.observe()
+    assert obs.alice["robot"].shape == (2, ROBOT_DIM) and obs.bob["robot"].shape == (2, BOB_ROBOT_DIM)
+    assert torch.equal(obs.bob["robot"][:, :ROBOT_DIM], obs.alice["robot"])
+    alice_turn(game, {0: SPOTS[0], 1: SPOTS[1]})
+    seen = []
+    for _ in range(6):
+        obs = game.observe()
+        assert obs.role.tolist() == [BOB, BOB]
+        seen.append(obs.bob["robot"][:, -1])
+        game.step(zeros(game))
+    want = torch.tensor([1 - k / 6 for k in range(6)]).unsqueeze(1).expand(6, 2)
+    torch.testing.assert_close(torch.stack(seen), want)
+    assert make_game().observe().bob["robot"].shape == (2, ROBOT_DIM), "off by default: the paper's observation"
+    holdout = HoldoutGame(make_holdout_backend("push-1", "mujoco", num_envs=2), "push-1", time_left=True)
+    timeout = int(holdout.goals.timeout[0])
+    for k in range(3):
+        torch.testing.assert_close(holdout.observe().bob["robot"][:, -1], torch.full((2,), 1 - k / timeout))
+        holdout.step(torch.zeros(2, 6))
 
 
 def test_bob_starts_at_s0_then_alice_resumes_from_her_own_last_state() -> None:

@@ -15,9 +15,11 @@ import pytest
 import torch
 
 from asp.actions import bins_to_actions
-from asp.game import ALICE, OBJECT_DIM, GameConfig
+from asp.game import ALICE, BOB, OBJECT_DIM, GameConfig
+from asp.game.observations import BOB_ROBOT_DIM
 from asp.learn.checkpoint import load_checkpoint, save_checkpoint
 from asp.learn.config import TrainConfig, preset
+from asp.learn.evaluate import evaluate_bob, load_bob, observes_time_left
 from asp.learn.networks import NetworkConfig
 from asp.learn.trainer import Trainer, build_game
 from tests.game.helpers import SPOTS, place
@@ -67,6 +69,26 @@ def test_abc_demos_are_alices_turns_relabelled_with_her_goals() -> None:
     assert torch.allclose(goal[..., 0, :2], spot.expand_as(goal[..., 0, :2]), atol=2e-3)
     first_turn = [a for e, a in taken if e == 0][:length]
     assert torch.allclose(bins_to_actions(actions[:, 0]), torch.stack(first_turn))
+
+
+def test_with_bob_s_time_left_the_demos_count_down_as_his_turn_would_and_the_checkpoint_evaluates(
+        tmp_path: Path) -> None:
+    trainer = Trainer(tiny_config(game=tiny_game(bob_time_left=True)))
+    teleporting_alice(trainer)
+    for _ in range(12):
+        trainer.collect_step()
+    assert trainer.buffers[BOB].obs["robot"].shape[-1] == BOB_ROBOT_DIM
+    obs, _ = trainer.demos[0]
+    length, timeout = trainer.cfg.game.alice_steps, trainer.cfg.game.bob_steps_per_object  # one block
+    assert obs["robot"].shape[-1] == BOB_ROBOT_DIM
+    want = torch.tensor([1 - i / timeout for i in range(length)]).unsqueeze(1).expand(length, obs["robot"].shape[1])
+    torch.testing.assert_close(obs["robot"][..., -1], want)
+    assert trainer.update()["bob/demos"] > 0
+    save_checkpoint(tmp_path / "checkpoint.pt", trainer.state_dict())
+    bob = load_bob(str(tmp_path / "checkpoint.pt"), torch.device("cpu"))
+    assert observes_time_left(bob)
+    res = evaluate_bob(bob, "push-1", "mujoco", num_envs=1, episodes=1, device=torch.device("cpu"))
+    assert res["goals"] >= 1
 
 
 def test_checkpoint_resume_gives_identical_next_update(tmp_path: Path) -> None:

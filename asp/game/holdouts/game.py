@@ -20,7 +20,7 @@ from asp.game.goal_tracker import Counters, GoalTracker
 from asp.game.goals import all_at_goal, objects_at_goal
 from asp.game.holdouts.goals import sample_goals
 from asp.game.holdouts.spec import Holdout, load_holdout
-from asp.game.observations import Obs
+from asp.game.observations import Obs, time_left_share
 from asp.game.world import World
 
 PolicyFn = Callable[[Obs, torch.Tensor], torch.Tensor]
@@ -54,7 +54,8 @@ class HoldoutGame:
     """N holdout episodes over one N-world backend; Bob always acts (role 1)."""
 
     def __init__(self, sim: Backend, holdout: Holdout | str, seed: int = 0, cameras: tuple[str, ...] = (),
-                 auto_reset: bool = True):
+                 auto_reset: bool = True, time_left: bool = False):
+        """`time_left`: Bob's robot row ends with the share of his timeout left (GameConfig.bob_time_left)."""
         self.holdout = holdout if isinstance(holdout, Holdout) else load_holdout(holdout)
         check_holdout_scene(sim, self.holdout)
         self.sim = sim
@@ -63,6 +64,7 @@ class HoldoutGame:
         self.num_envs = sim.num_envs
         self.device = self.world.device
         self.auto_reset = auto_reset
+        self.time_left = time_left
         n, k, dev = self.num_envs, sim.spec.num_objects, self.device
         self.active = torch.zeros(n, dtype=torch.bool, device=dev)
         self.turn_step = torch.zeros(n, dtype=torch.long, device=dev)
@@ -122,8 +124,9 @@ class HoldoutGame:
 
     def observe(self) -> GameObs:
         """Bob's (and, for symmetry with the self-play game, Alice's) observations; role is always Bob."""
+        time_left = time_left_share(self.turn_step, self.goals.timeout) if self.time_left else None
         alice, bob = self.world.observe(self.goals.pos, self.goals.quat, self.active, self.goal_cfg.symmetric,
-                                        self.goals.image)
+                                        self.goals.image, time_left=time_left)
         return GameObs(torch.full((self.num_envs,), BOB, dtype=torch.long, device=self.device), alice, bob)
 
     def step(self, action: torch.Tensor) -> StepInfo:
@@ -203,7 +206,7 @@ class HoldoutGame:
 
 
 def play_holdout(sim: Backend, holdout: Holdout | str, policy: PolicyFn, episodes: int, seed: int = 0,
-             cameras: tuple[str, ...] = ()) -> dict[str, float]:
+             cameras: tuple[str, ...] = (), time_left: bool = False) -> dict[str, float]:
     """Run `episodes` holdout episodes split evenly over the backend's envs; the holdout's metrics.
 
     Each env plays a fixed quota of episodes (so short, failed episodes are not over-counted);
@@ -211,7 +214,7 @@ def play_holdout(sim: Backend, holdout: Holdout | str, policy: PolicyFn, episode
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    game = HoldoutGame(sim, holdout, seed=seed, cameras=cameras, auto_reset=False)
+    game = HoldoutGame(sim, holdout, seed=seed, cameras=cameras, auto_reset=False, time_left=time_left)
     n, dev = game.num_envs, game.device
     quota = torch.full((n,), episodes // n, dtype=torch.long, device=dev)
     quota[: episodes % n] += 1

@@ -1,0 +1,69 @@
+"""Short self-play runs on the CPU for issue 10's levers, in the real Trainer, one lever at a time.
+
+`python bench/selfplay_ab.py UPDATES [--step S] [--time-left]` prints, per 20 updates, Alice's goal validity,
+Bob's success (over the goals he played), and Bob's entropy and value explained variance (means over the
+updates): 64 mujoco worlds, Alice and Bob 50 steps a turn, one goal an episode, ABC, no past opponents, the
+gates' small networks, lr 1e-3, 16-step rollouts. `--step` hands the trainer a game whose scene has another
+TCP position step (`ControlSpec.pos_step`, default 0.04 m); `--time-left` turns on `GameConfig.bob_time_left`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import torch
+
+from asp.backends import make_backend
+from asp.game import GameConfig, SelfPlayGame
+from asp.learn.config import TrainConfig, train_game, train_scene
+from asp.learn.networks import NetworkConfig
+from asp.learn.ppo import PPOConfig
+from asp.learn.trainer import Trainer
+
+
+def main(updates: int, step: float | None, time_left: bool, seed: int) -> None:
+    """Train and print one row per 20 updates."""
+    torch.set_num_threads(1)
+    cfg = dataclasses.replace(
+        TrainConfig(), num_envs=64, rollout_steps=16, bptt=16, eval_every=0, progress=False, opponent_share=0.0,
+        pool_every=0, seed=seed,
+        game=GameConfig(alice_steps=50, bob_steps_per_object=50, goals_per_episode=1, bob_time_left=time_left),
+        network=NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1, lstm_size=64),
+        ppo=PPOConfig(lr=1e-3, num_minibatches=4))
+    spec = train_scene(cfg)
+    if step is not None:
+        spec = dataclasses.replace(spec, control=dataclasses.replace(spec.control, pos_step=step))
+    torch.manual_seed(cfg.seed)
+    sim = make_backend("mujoco", spec, num_envs=cfg.num_envs, seed=cfg.seed)
+    trainer = Trainer(cfg, game=SelfPlayGame(sim, train_game(cfg, spec), seed=cfg.seed, lookahead=cfg.rollout_steps))
+    sums = dict.fromkeys(("valid", "episodes", "successes", "goals", "entropy", "ev", "rows"), 0.0)
+    for update in range(1, updates + 1):
+        for _ in range(cfg.rollout_steps):
+            trainer.collect_step()
+        row = trainer.update()
+        m = trainer.game.metrics()
+        sums["valid"] += m["goal_validity"] * m["episodes"]
+        sums["episodes"] += m["episodes"]
+        sums["successes"] += m["success_rate"] * m["bob_goals"]
+        sums["goals"] += m["bob_goals"]
+        if "bob/entropy" in row:
+            sums["entropy"] += row["bob/entropy"]
+            sums["ev"] += row["bob/explained_variance"]
+            sums["rows"] += 1
+        if update % 20 == 0:
+            rows = max(sums["rows"], 1)
+            print(f"updates {update - 19}-{update}: validity {sums['valid'] / max(sums['episodes'], 1):.3f} "
+                  f"bob success {sums['successes'] / max(sums['goals'], 1):.3f} ({sums['goals']:.0f} goals) "
+                  f"entropy {sums['entropy'] / rows:.2f} explained variance {sums['ev'] / rows:.3f}", flush=True)
+            sums = dict.fromkeys(sums, 0.0)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("updates", type=int)
+    parser.add_argument("--step", type=float, default=None, help="TCP position step in m (the scene's default 0.04)")
+    parser.add_argument("--time-left", action="store_true", help="Bob observes the share of his timeout left")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    main(args.updates, args.step, args.time_left, args.seed)
