@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# One device call for the GPU numbers of issues 11, 12 and 14 (no training): bench/gpu_numbers.sh
+# One device call for the GPU numbers of issues 11-14 (no training): bench/gpu_numbers.sh
 # CUDA-only tests, the self-play bench at 4096 and 16384 worlds, the mujoco backend on the host's cores (MJ=1),
-# and the hybrid policy's self-play bench (VISION=0 skips it); each step has its own time limit and writes $OUT/<step>.txt.
+# warp with 8 random meshes at 4096 and 16384 worlds and 1/4/10 meshes at 4096 (MESH=1; the convex parts come
+# from $ASP_CACHE when staged there), and the hybrid policy's self-play bench (VISION=0 skips it); each step has
+# its own time limit and writes $OUT/<step>.txt.
 set -uo pipefail
 export MUJOCO_GL=disable
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
@@ -10,6 +12,14 @@ timeout 160 python -m asp bench --selfplay --backend warp --num-objects 1 --num-
   > "$OUT/bench_selfplay.txt" 2>&1
 if [ -n "${MJ:-}" ]; then
   timeout 60 python -m asp bench --backend mujoco --num-envs 1024 --threads 1,16 --steps 10 > "$OUT/bench_mujoco.txt" 2>&1
+fi
+if [ -n "${MESH:-}" ]; then
+  timeout 150 python -m asp bench --backend warp --objects meshes --num-objects 8 --num-envs 4096,16384 --steps 20 \
+    > "$OUT/bench_mesh8.txt" 2>&1
+  for k in 1 4 10; do
+    timeout 60 python -m asp bench --backend warp --objects meshes --num-objects $k --num-envs 4096 --steps 20 \
+      > "$OUT/bench_mesh$k.txt" 2>&1
+  done
 fi
 if [ "${VISION:-1}" = 1 ]; then
   # the hybrid policy's role buffers at 4096 worlds and 64x64 take ~80 GB (docs/results.md): half on an H100

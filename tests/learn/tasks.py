@@ -3,7 +3,8 @@
 `NearBlockPush`: the TCP starts beside a block with the gripper closed; the goal is the block
 pushed GOAL_SHIFT further along the line from the TCP through the block; a turn ends at success
 (Bob's reward table: +1 entering, -1 leaving, +5 all in place) or after TIMEOUT steps. The TCP
-starts from a few precomputed poses (one IK solve each, at construction).
+starts from a few precomputed poses (one IK solve each, at construction). With `time_left`, Bob's robot row
+ends with the share of the timeout left (`GameConfig.bob_time_left`), for bench/time_left_nearblock.py.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import torch
 from asp.actions import bins_to_actions
 from asp.backends import make_backend
 from asp.game.goals import GoalConfig, all_at_goal, objects_at_goal
-from asp.game.observations import BOB_OBJECT_DIM, ROBOT_DIM, Obs
+from asp.game.observations import BOB_OBJECT_DIM, BOB_ROBOT_DIM, ROBOT_DIM, Obs, time_left_share
 from asp.game.rewards import bob_object_reward, bob_success_reward
 from asp.game.world import World
 from asp.learn.buffer import RoleBuffer
@@ -37,11 +38,12 @@ START_OFFSETS = ((0.0, 0.0), (0.1, 0.1), (-0.1, 0.1), (0.1, -0.1), (-0.1, -0.1))
 class NearBlockPush:
     """N worlds of the near-block push task on mujoco; observe() gives Bob's observation."""
 
-    def __init__(self, num_envs: int, seed: int = 0) -> None:
+    def __init__(self, num_envs: int, seed: int = 0, time_left: bool = False) -> None:
         self.spec = blocks(1)
         self.sim = make_backend("mujoco", self.spec, num_envs=num_envs, seed=seed)
         self.world = World(self.sim, seed)
         self.n = num_envs
+        self.time_left = time_left
         self.goal_cfg = GoalConfig(symmetric=True)
         self.g = torch.Generator().manual_seed(seed)
         t, g = self.spec.table, self.spec.gripper
@@ -86,8 +88,9 @@ class NearBlockPush:
 
     def observe(self) -> Obs:
         """Bob's observation of every world (robot, objects with goal features, obj_mask)."""
+        left = time_left_share(self.t, torch.full_like(self.t, TIMEOUT)) if self.time_left else None
         _, bob = self.world.observe(self.goal_pos, self.goal_quat, torch.ones(self.n, dtype=torch.bool),
-                                    symmetric=True, goal_image=None)
+                                    symmetric=True, goal_image=None, time_left=left)
         return {k: bob[k] for k in ("robot", "objects", "obj_mask")}
 
     def step(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -104,10 +107,10 @@ class NearBlockPush:
         return reward.float(), done, success
 
 
-def small_bob(seed: int = 0) -> ActorCritic:
+def small_bob(seed: int = 0, time_left: bool = False) -> ActorCritic:
     """Bob's network at a size that trains in seconds on two cores."""
     torch.manual_seed(seed)
-    return ActorCritic(ROBOT_DIM, BOB_OBJECT_DIM, NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1,
+    return ActorCritic(BOB_ROBOT_DIM if time_left else ROBOT_DIM, BOB_OBJECT_DIM, NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1,
                                                                 lstm_size=64))
 
 
@@ -129,12 +132,13 @@ def success_rate(task: NearBlockPush, agent: ActorCritic, steps: int = 60, seed:
 
 
 def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: int = 16, seed: int = 0,
-              log: bool = False, **ppo_options: object) -> list[float]:
-    """PPO on the task through the real RoleBuffer and PPO; the success rate of each update's finished turns."""
+              log: bool = False, history: list[dict[str, float]] | None = None, **ppo_options: object) -> list[float]:
+    """PPO on the task through the real RoleBuffer and PPO; the success rate of each update's finished turns
+    (each update's PPO metrics appended to `history`, where given)."""
     n = task.n
     ppo = PPO(agent, PPOConfig(**{"lr": 1e-3, "num_minibatches": 4, **ppo_options}, seed=seed))
     lstm = (agent.config.lstm_size, agent.config.lstm_size)
-    buf = RoleBuffer(rollout + TIMEOUT + 16, n, ROBOT_DIM, 1, BOB_OBJECT_DIM, 16, lstm, torch.device("cpu"))
+    buf = RoleBuffer(rollout + TIMEOUT + 16, n, agent.robot_dim, 1, BOB_OBJECT_DIM, 16, lstm, torch.device("cpu"))
     ids, everyone = torch.arange(n), torch.ones(n, dtype=torch.bool)
     task.reset(torch.ones(n, dtype=torch.bool))
     state, fresh = agent.initial_state(n), torch.ones(n, dtype=torch.bool)
@@ -158,6 +162,8 @@ def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: in
         metrics = ppo.update(buf.storage(0.99, 0.95))
         buf.advance()
         rates.append(wins / max(turns, 1))
+        if history is not None:
+            history.append(metrics)
         if log:
             print(f"update {u}: success {rates[-1]:.3f} entropy {metrics['entropy']:.2f} "
                   f"kl {metrics['approx_kl']:.4f} ev {metrics['explained_variance']:.2f}", flush=True)
