@@ -1,10 +1,12 @@
 """Short self-play runs on the CPU for issue 10's levers, in the real Trainer, one lever at a time.
 
-`python bench/selfplay_ab.py UPDATES [--step S] [--time-left]` prints, per 20 updates, Alice's goal validity,
-Bob's success (over the goals he played), and Bob's entropy and value explained variance (means over the
-updates): 64 mujoco worlds, Alice and Bob 50 steps a turn, one goal an episode, ABC, no past opponents, the
+`python bench/selfplay_ab.py UPDATES [--step S] [--time-left] [--start-near] [--eval N]` prints, per 20 updates,
+Alice's goal validity, Bob's success (over the goals he played), and Bob's entropy and value explained variance
+(means over the updates), then (with --eval N) Bob's push-1 holdout success over N episodes from the holdout's own
+start, argmax and sampled: 64 mujoco worlds, Alice and Bob 50 steps a turn, one goal an episode, ABC, no past opponents, the
 gates' small networks, lr 1e-3, 16-step rollouts. `--step` hands the trainer a game whose scene has another
-TCP position step (`ControlSpec.pos_step`, default 0.04 m); `--time-left` turns on `GameConfig.bob_time_left`.
+TCP position step (`ControlSpec.pos_step`, default 0.04 m); `--time-left` turns on `GameConfig.bob_time_left`,
+`--start-near` the training aid `GameConfig.bob_starts_near`.
 """
 
 from __future__ import annotations
@@ -15,20 +17,22 @@ import dataclasses
 import torch
 
 from asp.backends import make_backend
-from asp.game import GameConfig, SelfPlayGame
+from asp.game import BOB, GameConfig, SelfPlayGame
 from asp.learn.config import TrainConfig, train_game, train_scene
+from asp.learn.evaluate import EVAL_MODES, evaluate_bob
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
 from asp.learn.trainer import Trainer
 
 
-def main(updates: int, step: float | None, time_left: bool, seed: int) -> None:
+def main(updates: int, step: float | None, time_left: bool, start_near: bool, seed: int, episodes: int) -> None:
     """Train and print one row per 20 updates."""
     torch.set_num_threads(1)
     cfg = dataclasses.replace(
         TrainConfig(), num_envs=64, rollout_steps=16, bptt=16, eval_every=0, progress=False, opponent_share=0.0,
         pool_every=0, seed=seed,
-        game=GameConfig(alice_steps=50, bob_steps_per_object=50, goals_per_episode=1, bob_time_left=time_left),
+        game=GameConfig(alice_steps=50, bob_steps_per_object=50, goals_per_episode=1, bob_time_left=time_left,
+                        bob_starts_near=start_near),
         network=NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1, lstm_size=64),
         ppo=PPOConfig(lr=1e-3, num_minibatches=4))
     spec = train_scene(cfg)
@@ -57,6 +61,12 @@ def main(updates: int, step: float | None, time_left: bool, seed: int) -> None:
                   f"bob success {sums['successes'] / max(sums['goals'], 1):.3f} ({sums['goals']:.0f} goals) "
                   f"entropy {sums['entropy'] / rows:.2f} explained variance {sums['ev'] / rows:.3f}", flush=True)
             sums = dict.fromkeys(sums, 0.0)
+    for mode, deterministic in EVAL_MODES.items():
+        if episodes:
+            res = evaluate_bob(trainer.agents[BOB], "push-1", "mujoco", 20, episodes, trainer.device, seed=1,
+                               deterministic=deterministic)
+            print(f"push-1 {mode}: {res['success_rate']:.3f} [{res['ci99_low']:.3f}, {res['ci99_high']:.3f}] "
+                  f"over {res['goals']:.0f} goals", flush=True)
 
 
 if __name__ == "__main__":
@@ -64,6 +74,8 @@ if __name__ == "__main__":
     parser.add_argument("updates", type=int)
     parser.add_argument("--step", type=float, default=None, help="TCP position step in m (the scene's default 0.04)")
     parser.add_argument("--time-left", action="store_true", help="Bob observes the share of his timeout left")
+    parser.add_argument("--start-near", action="store_true", help="Bob's turns start beside the object (an aid)")
+    parser.add_argument("--eval", type=int, default=0, help="push-1 holdout episodes after training (0: none)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    main(args.updates, args.step, args.time_left, args.seed)
+    main(args.updates, args.step, args.time_left, args.start_near, args.seed, args.eval)

@@ -12,7 +12,7 @@ own last state; at most `goals_per_episode` goals.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import torch
@@ -26,6 +26,8 @@ from asp.game.world import World, select_rows, where_rows
 
 ALICE = 0
 BOB = 1
+NEAR_GAP = 0.035
+"""metres between an object's side and the TCP where GameConfig.bob_starts_near starts Bob's turns"""
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,9 @@ class GameConfig:
     """cameras rendered into both observations (e.g. front wrist); Bob also gets the goal image"""
     bob_time_left: bool = False
     """Bob also observes the share of his timeout still left, as a last robot feature (not in the paper)"""
+    bob_starts_near: bool = False
+    """a training aid, not in the paper: Bob's turns start with the TCP beside the object farthest from its
+    goal, on the side away from the goal (holdouts still start him at s0's pose)"""
 
     def __post_init__(self) -> None:
         for name in ("alice_steps", "bob_steps_per_object", "goals_per_episode"):
@@ -271,7 +276,8 @@ class SelfPlayGame:
                       alice_again: torch.Tensor, new_episode: torch.Tensor) -> None:
         """Swap the next role's snapshot into each env whose turn changed, in one state write."""
         s0 = self.initial.take(new_episode)
-        rows = select_rows(to_bob, self.bob_state, select_rows(to_alice, self.alice_state, s0))
+        bob_rows = self._beside_object(self.bob_state) if self.config.bob_starts_near else self.bob_state
+        rows = select_rows(to_bob, bob_rows, select_rows(to_alice, self.alice_state, s0))
         self.sim.set_state_where(rows, to_bob | to_alice | new_episode)
         self.fresh = self.fresh | new_episode
         self._fresh_pending = True
@@ -286,6 +292,31 @@ class SelfPlayGame:
         self.start_pos = torch.where(starts, self.alice_state.obj_pos, self.start_pos)
         self.start_quat = torch.where(starts, self.alice_state.obj_quat, self.start_quat)
         self.goals.start_where(to_bob, self.bob_state)
+
+    def _beside_object(self, state: SimState) -> SimState:
+        """`state` with the robot at rest, its TCP at the table NEAR_GAP behind the object farthest from its
+        goal (seen from the goal), pointing down, the gripper closed (open fingers would reach the object), the
+        joints from the controller's IK (GameConfig.bob_starts_near)."""
+        ctl, spec = self.world.controller, self.sim.spec
+        to_goal = (self.goals.pos - state.obj_pos.to(self.goals.pos.dtype))[..., :2]
+        far = torch.where(state.obj_mask, to_goal.norm(dim=-1), -1.0).argmax(-1)
+        rows = torch.arange(self.num_envs, device=self.device)
+        d = to_goal[rows, far]
+        d = torch.where(d.norm(dim=-1, keepdim=True) > 1e-6, d, torch.tensor([1.0, 0.0], device=self.device))
+        d = d / d.norm(dim=-1, keepdim=True)
+        obj = state.obj_pos[rows, far].to(torch.float32)
+        gap = NEAR_GAP + float(max(max(o.half_size[:2]) for o in spec.objects))
+        z = torch.full_like(obj[:, 2], spec.table.height + spec.control.min_tcp_height)
+        tcp = ctl.clip_pos(torch.cat([obj[:, :2] - gap * d.to(torch.float32), z.unsqueeze(-1)], -1))
+        rot = torch.zeros(self.num_envs, 2, device=self.device)
+        q = ctl.ik.yaw_pitch(tcp, rot, state.arm_target.to(torch.float32)).to(self.device)
+        return replace(state, arm_qpos=q.to(state.arm_qpos.dtype), arm_qvel=torch.zeros_like(state.arm_qvel),
+                       arm_target=q.to(state.arm_target.dtype), tcp_target_pos=tcp.to(state.tcp_target_pos.dtype),
+                       tcp_target_rot=rot.to(state.tcp_target_rot.dtype),
+                       finger_qpos=torch.full_like(state.finger_qpos, ctl.travel),
+                       finger_qvel=torch.zeros_like(state.finger_qvel),
+                       gripper_target=torch.full_like(state.gripper_target, ctl.travel),
+                       pid_integral=torch.zeros_like(state.pid_integral))
 
     # -- metrics --------------------------------------------------------------------------
 

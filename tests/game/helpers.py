@@ -22,12 +22,14 @@ OFF_TABLE_XY = (0.55, 0.95)
 
 def make_game(num_envs: int = 2, num_objects: int = 2, alice_steps: int = 3, bob_steps: int = 2,
               goals: int = 5, fixed: bool = True, variant: str = "game", cameras: tuple[str, ...] = (),
-              image_size: tuple[int, int] = (64, 64), seed: int = 0, time_left: bool = False) -> SelfPlayGame:
+              image_size: tuple[int, int] = (64, 64), seed: int = 0, time_left: bool = False,
+              starts_near: bool = False) -> SelfPlayGame:
     """A mujoco self-play game with tiny turns; `fixed` makes every s0 the HOME_XY layout."""
     spec = asp.scene.blocks(num_objects, image_size=image_size)
     sim = asp.make_backend("mujoco", spec, num_envs=num_envs, seed=seed)
     cfg = GameConfig(alice_steps=alice_steps, bob_steps_per_object=bob_steps, goals_per_episode=goals,
-                     goal=GoalConfig(), reward=RewardConfig(variant=variant), cameras=cameras, bob_time_left=time_left)
+                     goal=GoalConfig(), reward=RewardConfig(variant=variant), cameras=cameras, bob_time_left=time_left,
+                     bob_starts_near=starts_near)
     game = SelfPlayGame(sim, cfg, seed=seed)
     if fixed:
         sample = game.world.sample_initial

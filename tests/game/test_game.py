@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from asp.game.game import ALICE, BOB, GameConfig, SelfPlayGame
+from asp.game.game import ALICE, BOB, NEAR_GAP, GameConfig, SelfPlayGame
 from asp.game.holdouts.game import HoldoutGame, make_holdout_backend
 from asp.game.observations import BOB_OBJECT_DIM, BOB_ROBOT_DIM, OBJECT_DIM, ROBOT_DIM
 from tests.game.helpers import (
@@ -66,6 +66,29 @@ def test_bob_s_time_left_runs_from_one_to_his_timeout_when_switched_on() -> None
     for k in range(3):
         torch.testing.assert_close(holdout.observe().bob["robot"][:, -1], torch.full((2,), 1 - k / timeout))
         holdout.step(torch.zeros(2, 6))
+
+
+def test_the_start_near_aid_puts_bob_s_closed_gripper_behind_the_object_farthest_from_its_goal() -> None:
+    game = make_game(num_objects=1, bob_steps=5, starts_near=True)
+    s0 = game.sim.get_state()
+    alice_turn(game, {0: SPOTS[0], 1: SPOTS[1]})
+    assert game.observe().role.tolist() == [BOB, BOB]
+    state, (tcp, _) = game.sim.get_state(), game.sim.tcp_pose()
+    assert close(state.obj_pos, s0.obj_pos), "Bob starts from s0's objects"
+    to_goal = (game.goals.pos - state.obj_pos)[:, 0, :2]
+    gap = NEAR_GAP + game.sim.spec.objects[0].half_size[0]
+    want = state.obj_pos[:, 0, :2] - gap * to_goal / to_goal.norm(dim=-1, keepdim=True)
+    assert close(tcp[:, :2], want, atol=2e-3) and close(tcp[:, 2], state.tcp_target_pos[:, 2], atol=2e-3)
+    spec = game.sim.spec
+    assert close(state.tcp_target_pos[:, 2], torch.full((2,), spec.table.height + spec.control.min_tcp_height))
+    assert close(state.finger_qpos, torch.full((2, 2), spec.gripper.finger_travel), atol=1e-3)
+    for _ in range(3):
+        game.step(zeros(game))
+    assert close(game.sim.get_state().obj_pos, s0.obj_pos, atol=1e-3), "the closed gripper clears the object"
+    plain = make_game(num_objects=1)
+    plain_s0 = plain.sim.get_state()
+    alice_turn(plain, {0: SPOTS[0], 1: SPOTS[1]})
+    assert close(plain.sim.get_state().arm_qpos, plain_s0.arm_qpos, atol=1e-6), "off by default: Bob starts at s0"
 
 
 def test_bob_starts_at_s0_then_alice_resumes_from_her_own_last_state() -> None:
