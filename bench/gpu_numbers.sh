@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One device call for the GPU numbers of issues 11-14 (no training): bench/gpu_numbers.sh
 # CUDA-only tests, the self-play bench at 4096 and 16384 worlds, the mujoco backend on the host's cores (MJ=1),
-# warp with 8 random meshes at 4096 and 16384 worlds and 1/4/10 meshes at 4096 (MESH=1; the convex parts come
+# warp with 8 random meshes at 4096 and 16384 worlds (MESH=1) and 1/4/10 meshes at 4096 (MESH_SCALE=1; the convex parts come
 # from $ASP_CACHE when staged there), and the hybrid policy's self-play bench (VISION=0 skips it); each step has
 # its own time limit and writes $OUT/<step>.txt.
 set -uo pipefail
@@ -16,6 +16,8 @@ fi
 if [ -n "${MESH:-}" ]; then
   timeout 150 python -m asp bench --backend warp --objects meshes --num-objects 8 --num-envs 4096,16384 --steps 20 \
     > "$OUT/bench_mesh8.txt" 2>&1
+fi
+if [ -n "${MESH_SCALE:-}" ]; then
   for k in 1 4 10; do
     timeout 60 python -m asp bench --backend warp --objects meshes --num-objects $k --num-envs 4096 --steps 20 \
       > "$OUT/bench_mesh$k.txt" 2>&1

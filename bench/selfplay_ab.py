@@ -1,6 +1,6 @@
 """Short self-play runs on the CPU for issue 10's levers, in the real Trainer, one lever at a time.
 
-`python bench/selfplay_ab.py UPDATES [--step S] [--time-left] [--start-near] [--eval N]` prints, per 20 updates,
+`python bench/selfplay_ab.py UPDATES [--step S] [--time-left] [--start-near] [--no-abc] [--eval N]` prints, per 20 updates,
 Alice's goal validity, Bob's success (over the goals he played), and Bob's entropy and value explained variance
 (means over the updates), then (with --eval N) Bob's push-1 holdout success over N episodes from the holdout's own
 start, argmax and sampled: 64 mujoco worlds, Alice and Bob 50 steps a turn, one goal an episode, ABC, no past opponents, the
@@ -25,12 +25,13 @@ from asp.learn.ppo import PPOConfig
 from asp.learn.trainer import Trainer
 
 
-def main(updates: int, step: float | None, time_left: bool, start_near: bool, seed: int, episodes: int) -> None:
+def main(updates: int, step: float | None, time_left: bool, start_near: bool, abc: bool, seed: int,
+         episodes: int) -> None:
     """Train and print one row per 20 updates."""
     torch.set_num_threads(1)
     cfg = dataclasses.replace(
         TrainConfig(), num_envs=64, rollout_steps=16, bptt=16, eval_every=0, progress=False, opponent_share=0.0,
-        pool_every=0, seed=seed,
+        pool_every=0, seed=seed, abc=abc,
         game=GameConfig(alice_steps=50, bob_steps_per_object=50, goals_per_episode=1, bob_time_left=time_left,
                         bob_starts_near=start_near),
         network=NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1, lstm_size=64),
@@ -61,12 +62,11 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, se
                   f"bob success {sums['successes'] / max(sums['goals'], 1):.3f} ({sums['goals']:.0f} goals) "
                   f"entropy {sums['entropy'] / rows:.2f} explained variance {sums['ev'] / rows:.3f}", flush=True)
             sums = dict.fromkeys(sums, 0.0)
-    for mode, deterministic in EVAL_MODES.items():
-        if episodes:
-            res = evaluate_bob(trainer.agents[BOB], "push-1", "mujoco", 20, episodes, trainer.device, seed=1,
-                               deterministic=deterministic)
-            print(f"push-1 {mode}: {res['success_rate']:.3f} [{res['ci99_low']:.3f}, {res['ci99_high']:.3f}] "
-                  f"over {res['goals']:.0f} goals", flush=True)
+    for mode, deterministic in EVAL_MODES.items() if episodes else ():
+        res = evaluate_bob(trainer.agents[BOB], "push-1", "mujoco", 20, episodes, trainer.device, seed=1,
+                           deterministic=deterministic)
+        print(f"push-1 {mode}: {res['success_rate']:.3f} [{res['ci99_low']:.3f}, {res['ci99_high']:.3f}] "
+              f"over {res['goals']:.0f} goals", flush=True)
 
 
 if __name__ == "__main__":
@@ -75,7 +75,8 @@ if __name__ == "__main__":
     parser.add_argument("--step", type=float, default=None, help="TCP position step in m (the scene's default 0.04)")
     parser.add_argument("--time-left", action="store_true", help="Bob observes the share of his timeout left")
     parser.add_argument("--start-near", action="store_true", help="Bob's turns start beside the object (an aid)")
+    parser.add_argument("--no-abc", action="store_true", help="Bob learns by PPO alone")
     parser.add_argument("--eval", type=int, default=0, help="push-1 holdout episodes after training (0: none)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    main(args.updates, args.step, args.time_left, args.start_near, args.seed, args.eval)
+    main(args.updates, args.step, args.time_left, args.start_near, not args.no_abc, args.seed, args.eval)
