@@ -241,6 +241,7 @@ def mesh_object(name: str, *, rgba: tuple[float, float, float, float] = PALETTE[
             s = size / visual.extents.max()
             parts = [p.copy().apply_scale(s) for p in parts]
             visual = trimesh.util.concatenate(parts)
+        points = [np.asarray(p.vertices) for p in parts]
     elif name in NAMED or name.startswith("random/"):
         visual, default = _load(name)
         visual.apply_translation(-visual.bounds.mean(0))
@@ -252,13 +253,13 @@ def mesh_object(name: str, *, rgba: tuple[float, float, float, float] = PALETTE[
             unit = visual.copy()
             unit.apply_scale(1.0 / unit.extents.max())
             scale = visual.extents.max()
-            parts = [_reduce(v * scale) for v in _decompose(unit)]
+            points = [v * scale for v in _decompose(unit)]
         else:
-            parts = [_reduce(np.asarray(visual.vertices))]
+            points = [np.asarray(visual.vertices)]
     else:
         known = ", ".join([*BUILT, *NAMED, "random/NNN"])
         raise ValueError(f"unknown mesh object {name!r}; known: {known}")
-    parts = [_reduce(np.asarray(p.vertices)) for p in parts]
+    parts = [_reduce(v) for v in points]  # each part's convex hull, at most MAX_HULL_VERTICES
     mass, com, tensor = _mass_properties(parts, density)
     # Random objects turn to their principal axes; built and named ones keep their own upright axes (built
     # ones are symmetric, so those are principal; for named ones the small products of inertia are dropped).
