@@ -7,6 +7,7 @@ The game and the learner see only what is defined here, so any engine that imple
 from __future__ import annotations
 
 import functools
+import math
 import operator
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields
@@ -287,7 +288,7 @@ def unsimulable(s: Mapping[str, Any]) -> dict[str, Any]:
     inf = float("inf")
 
     def bad(ok: Any) -> Any:
-        return ~ok.reshape(n, -1).all(1)
+        return ~ok.reshape(n, math.prod(ok.shape[1:])).all(1)  # no -1: an empty batch has no size to infer
 
     def norm2(v: Any) -> Any:
         return (v * v).sum(-1)

@@ -137,6 +137,12 @@ def test_reset_is_seeded(backend_name: str) -> None:
     assert not torch.allclose(a.obj_pos, c.obj_pos)
 
 
+def test_resetting_no_world_changes_nothing(sim) -> None:
+    before = sim.get_state()
+    sim.reset(torch.zeros(0, dtype=torch.long))
+    assert torch.equal(sim.get_state().obj_pos, before.obj_pos)
+
+
 def settle(sim, steps: int = 30) -> None:
     for _ in range(steps):
         sim.step(torch.zeros(sim.num_envs, 6))

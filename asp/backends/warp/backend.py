@@ -63,6 +63,14 @@ def _gripper_pid(
     ctrl[w, cadr[f]] = kp * err + ki * i
 
 
+def default_buffers(num_objects: int) -> tuple[int, int]:
+    """(nconmax, njmax) a world gets by default: box-box contacts up to 8 a pair, objects against the table, the
+    fingers and each other, and 6 constraint rows a contact (bench/contact_counts.py checks them on meshes)."""
+    k = num_objects
+    nconmax = 16 + 8 * k * (k + 5)
+    return nconmax, 6 * nconmax + 64
+
+
 class WarpBackend(BackendBase):
     """N worlds of one SceneSpec stepped together by MuJoCo Warp on a GPU (or warp's CPU device)."""
 
@@ -78,10 +86,9 @@ class WarpBackend(BackendBase):
         self.wp_device = "cpu" if self.device.type == "cpu" else f"cuda:{self.device.index or 0}"
         self.mjm = build_model(spec, native_pid=False)  # MuJoCo Warp has no pid actuator: the kernel below
         self.idx = model_index(self.mjm, spec.num_objects)
-        k = spec.num_objects
-        # Contacts a world can hold: box-box up to 8 per pair; objects vs table, fingers, each other.
-        self.nconmax = nconmax or int(16 + 8 * k * (k + 5))
-        self.njmax = njmax or int(6 * self.nconmax + 64)
+        default_con, default_jac = default_buffers(spec.num_objects)
+        self.nconmax = nconmax or default_con
+        self.njmax = njmax or default_jac
         with wp.ScopedDevice(self.wp_device):
             self.m = mjw.put_model(self.mjm)
             # A fresh MjData (no contacts yet): reset(), after _build, sets every world and runs forward.
