@@ -22,7 +22,10 @@ from asp.robot.controller import ControlTargets, TCPController
 from asp.scene import SceneSpec
 
 MAX_SPEED = 50.0
-"""m/s or rad/s: a world moving faster than this is unstable and reported by faults()"""
+"""m/s or rad/s: a world whose joints or objects move faster than this is unstable and reported by faults()"""
+MAX_SPIN = 300.0
+"""rad/s: the same for an object's spin. Light mesh objects (10-30 g) knocked by the arm at full speed spin at
+50-75 rad/s and simulate on (bench/contact_counts.py: 3-6 such world-steps in 16,000 with 8 random meshes)"""
 WORLD_EXTENT = 5.0
 """m: an object farther than this from the arm's base (the origin) along any axis has left the world"""
 MIN_QUAT_NORM = 1e-6
@@ -273,7 +276,7 @@ UNSIMULABLE = {
     "obj_pos": f"puts an object outside the world (farther than WORLD_EXTENT = {WORLD_EXTENT} m along an axis)",
     "obj_quat": f"has a quaternion of (near) zero norm (below {MIN_QUAT_NORM}); it must be a rotation (w, x, y, z)",
     "obj_linvel": f"has an object faster than MAX_SPEED = {MAX_SPEED} m/s",
-    "obj_angvel": f"has an object spinning faster than MAX_SPEED = {MAX_SPEED} rad/s",
+    "obj_angvel": f"has an object spinning faster than MAX_SPIN = {MAX_SPIN} rad/s",
 }
 """Why a world fails `unsimulable`, per field, for set_state's error message"""
 
@@ -302,7 +305,7 @@ def unsimulable(s: Mapping[str, Any]) -> dict[str, Any]:
         "obj_pos": bad(abs(s["obj_pos"]) <= WORLD_EXTENT),
         "obj_quat": bad((quat2 >= MIN_QUAT_NORM**2) & (quat2 < inf)),
         "obj_linvel": bad(norm2(s["obj_linvel"]) <= MAX_SPEED**2),
-        "obj_angvel": bad(norm2(s["obj_angvel"]) <= MAX_SPEED**2),
+        "obj_angvel": bad(norm2(s["obj_angvel"]) <= MAX_SPIN**2),
     }
 
 
