@@ -297,7 +297,7 @@ def test_a_world_the_engine_resets_or_cannot_simulate_is_a_fault(sim, monkeypatc
 
 BAD_ROWS = [
     ("obj_linvel", torch.tensor([0.0, 0.0, 1e6]), "faster", "speed"),
-    ("obj_angvel", torch.tensor([0.0, 60.0, 0.0]), "spinning", "speed"),
+    ("obj_angvel", torch.tensor([0.0, 400.0, 0.0]), "spinning", "speed"),
     ("arm_qvel", torch.tensor(-51.0), "faster", "speed"),
     ("obj_quat", torch.tensor([0.0, 0.0, 0.0, 0.0]), "zero norm", "bad_quat"),
     ("obj_pos", torch.tensor([0.5, 0.0, 100.0]), "outside the world", "outside_world"),
@@ -319,6 +319,9 @@ def test_set_state_refuses_what_cannot_be_simulated_and_names_field_and_env(sim)
         with pytest.raises(ValueError, match=f"state.{name} of env 1 "):
             sim.set_state(with_row(state, name, 0, value).index(torch.tensor([0])), torch.tensor([1]))
     assert_states_equal(sim.get_state(), state, "a refused set_state")
+    flicked = with_row(state, "obj_angvel", 1, torch.tensor([0.0, 80.0, 0.0]))  # a light mesh knocked by the arm
+    sim.set_state(flicked)
+    assert not sim.faults().any(), "a spin under MAX_SPIN is simulable"
 
 
 def failing_engine(targets) -> None:
