@@ -1,9 +1,9 @@
 """Short self-play runs on the CPU for issue 10's levers, in the real Trainer, one lever at a time.
 
-`python bench/selfplay_ab.py UPDATES [--step S] [--time-left] [--start-near] [--no-abc] [--rot-threshold R] [--eval N]` prints, per 20 updates,
+`python bench/selfplay_ab.py UPDATES [--step S] [--time-left] [--start-near] [--no-abc] [--rot-threshold R] [--worlds W] [--eval N]` prints, per 20 updates,
 Alice's goal validity, Bob's success (over the goals he played), and Bob's entropy and value explained variance
 (means over the updates), then (with --eval N) Bob's push-1 holdout success over N episodes from the holdout's own
-start, argmax and sampled: 64 mujoco worlds, Alice and Bob 50 steps a turn, one goal an episode, ABC, no past opponents, the
+start, argmax and sampled: 64 mujoco worlds (`--worlds`), Alice and Bob 50 steps a turn, one goal an episode, ABC, no past opponents, the
 gates' small networks, lr 1e-3, 16-step rollouts. `--step` hands the trainer a game whose scene has another
 TCP position step (`ControlSpec.pos_step`, default 0.04 m); `--time-left` turns on `GameConfig.bob_time_left`,
 `--start-near` the training aid `GameConfig.bob_starts_near`; `--rot-threshold` loosens the success test's rotation
@@ -27,11 +27,11 @@ from asp.learn.trainer import Trainer
 
 
 def main(updates: int, step: float | None, time_left: bool, start_near: bool, abc: bool, seed: int,
-         episodes: int, rot_threshold: float | None = None) -> None:
+         episodes: int, rot_threshold: float | None = None, worlds: int = 64) -> None:
     """Train and print one row per 20 updates."""
     torch.set_num_threads(1)
     cfg = dataclasses.replace(
-        TrainConfig(), num_envs=64, rollout_steps=16, bptt=16, eval_every=0, progress=False, opponent_share=0.0,
+        TrainConfig(), num_envs=worlds, rollout_steps=16, bptt=16, eval_every=0, progress=False, opponent_share=0.0,
         pool_every=0, seed=seed, abc=abc,
         game=GameConfig(alice_steps=50, bob_steps_per_object=50, goals_per_episode=1, bob_time_left=time_left,
                         bob_starts_near=start_near),
@@ -81,8 +81,9 @@ if __name__ == "__main__":
     parser.add_argument("--start-near", action="store_true", help="Bob's turns start beside the object (an aid)")
     parser.add_argument("--no-abc", action="store_true", help="Bob learns by PPO alone")
     parser.add_argument("--rot-threshold", type=float, default=None, help="training's rotation threshold (rad)")
+    parser.add_argument("--worlds", type=int, default=64)
     parser.add_argument("--eval", type=int, default=0, help="push-1 holdout episodes after training (0: none)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     main(args.updates, args.step, args.time_left, args.start_near, not args.no_abc, args.seed, args.eval,
-         args.rot_threshold)
+         args.rot_threshold, args.worlds)
