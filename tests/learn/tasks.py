@@ -38,12 +38,16 @@ START_OFFSETS = ((0.0, 0.0), (0.1, 0.1), (-0.1, 0.1), (0.1, -0.1), (-0.1, -0.1))
 class NearBlockPush:
     """N worlds of the near-block push task on mujoco; observe() gives Bob's observation."""
 
-    def __init__(self, num_envs: int, seed: int = 0, time_left: bool = False) -> None:
+    def __init__(self, num_envs: int, seed: int = 0, time_left: bool = False, spread: float = 0.0,
+                 reach: tuple[float, float] = (GOAL_SHIFT, GOAL_SHIFT), turn: float = 0.0) -> None:
+        """`spread`, `reach`, `turn` (bench/varied_goals.py) draw each goal off the push line by up to `spread` rad,
+        `reach` metres from the block, turned up to `turn` rad; the defaults are the gate's straight push."""
         self.spec = blocks(1)
         self.sim = make_backend("mujoco", self.spec, num_envs=num_envs, seed=seed)
         self.world = World(self.sim, seed)
         self.n = num_envs
         self.time_left = time_left
+        self.spread, self.reach, self.turn = spread, reach, turn
         self.goal_cfg = GoalConfig(symmetric=True)
         self.g = torch.Generator().manual_seed(seed)
         t, g = self.spec.table, self.spec.gripper
@@ -81,8 +85,19 @@ class NearBlockPush:
             gripper_target=torch.full((m,), self.closed, dtype=s.gripper_target.dtype),
             obj_pos=block.unsqueeze(1).to(s.obj_pos.dtype), obj_quat=quat.unsqueeze(1).to(s.obj_quat.dtype))
         self.sim.set_state(s, env_ids=ids)
-        self.goal_pos[ids] = (block + GOAL_SHIFT * d).unsqueeze(1)
-        self.goal_quat[ids] = quat.unsqueeze(1)
+        if (self.spread, self.reach, self.turn) == (0.0, (GOAL_SHIFT, GOAL_SHIFT), 0.0):
+            self.goal_pos[ids] = (block + GOAL_SHIFT * d).unsqueeze(1)
+            self.goal_quat[ids] = quat.unsqueeze(1)
+        else:
+            def draw(low: float, high: float) -> torch.Tensor:
+                return low + (high - low) * torch.rand(m, generator=self.g, dtype=torch.float64)
+
+            off = angle + draw(-self.spread, self.spread)
+            way = torch.stack([off.cos(), off.sin(), torch.zeros_like(off)], -1)
+            self.goal_pos[ids] = (block + draw(*self.reach).unsqueeze(-1) * way).unsqueeze(1)
+            gyaw = yaw + draw(-self.turn, self.turn) / 2
+            self.goal_quat[ids] = torch.stack([gyaw.cos(), torch.zeros_like(gyaw), torch.zeros_like(gyaw),
+                                               gyaw.sin()], -1).unsqueeze(1)
         self.t[ids] = 0
         self.at_goal[ids] = False
 
