@@ -103,6 +103,19 @@ def time_steps(sim: Backend, steps: int, device: torch.device) -> float:
     return (time.perf_counter() - t0) / steps
 
 
+def random_rollout_faults(sim: Backend, steps: int, device: torch.device) -> dict[str, int]:
+    """World-steps that faulted, per fault kind, in `steps` random control steps (a faulted world reset at once)."""
+    counts = dict.fromkeys(sim.fault_kinds(), 0)
+    for action in random_actions(sim.num_envs, steps, device):
+        sim.step(action)
+        for kind, hit in sim.fault_kinds().items():
+            counts[kind] += int(hit.sum())
+        faulted = sim.faults()
+        if faulted.any():
+            sim.reset(faulted.nonzero().squeeze(-1))
+    return counts
+
+
 RAW_COLUMN = {"mujoco": "raw_mj_step_per_s"}
 """the column of a backend's engine_rate where it is not raw_physics_steps_per_s (mujoco's: bare mj_step on the
 backend's threads; tables before 2026-12-16's session 4 have raw_mj_step_per_s_x_threads, one core's rate times

@@ -9,13 +9,13 @@ these are the counts its buffers must hold.
 
 from __future__ import annotations
 
-import sys
+import argparse
 
 import torch
 
 from asp.backends import make_backend
 from asp.backends.warp.backend import default_buffers
-from asp.bench import random_actions
+from asp.bench import random_rollout_faults
 from asp.scene import meshes
 
 
@@ -25,12 +25,7 @@ def main(objects: int, worlds: int, steps: int) -> None:
     spec = meshes(objects)
     sim = make_backend("mujoco", spec, num_envs=worlds, seed=0, num_threads=1)
     sim.reset()
-    faults: dict[str, int] = {}
-    for action in random_actions(worlds, steps, torch.device("cpu")):
-        sim.step(action)
-        for kind, worlds_hit in sim.fault_kinds().items():
-            faults[kind] = faults.get(kind, 0) + int(worlds_hit.sum())
-        sim.reset(sim.faults().nonzero().squeeze(-1))
+    faults = random_rollout_faults(sim, steps, torch.device("cpu"))
     # MjData.maxuse_con / maxuse_efc: the most contacts and constraint rows since the world's last mj_resetData
     ncon, nefc = max(d.maxuse_con for d in sim.datas), max(d.maxuse_efc for d in sim.datas)
     nconmax, njmax = default_buffers(spec.num_objects)
@@ -40,5 +35,9 @@ def main(objects: int, worlds: int, steps: int) -> None:
 
 
 if __name__ == "__main__":
-    args = [int(a) for a in sys.argv[1:]] + [16, 1000][len(sys.argv) - 2:]
-    main(*args[:3])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("objects", type=int)
+    parser.add_argument("worlds", type=int, nargs="?", default=16)
+    parser.add_argument("steps", type=int, nargs="?", default=1000)
+    args = parser.parse_args()
+    main(args.objects, args.worlds, args.steps)

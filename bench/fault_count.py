@@ -7,33 +7,25 @@ K random meshes) with random binned actions, resets each faulted world at once, 
 from __future__ import annotations
 
 import argparse
-import collections
 import time
 
 import torch
 
 from asp.backends import make_backend
-from asp.bench import random_actions
+from asp.bench import random_rollout_faults
 from asp.scene import blocks, meshes
 
 
 def main(backend: str, worlds: int, steps: int, mesh_count: int, device: str) -> None:
-    """One rollout; one line per kind."""
+    """One rollout; one line of counts."""
     torch.set_num_threads(1)
     spec = meshes(mesh_count) if mesh_count else blocks(1)
     sim = make_backend(backend, spec, num_envs=worlds, seed=0, device=device)
     sim.reset()
-    counts: collections.Counter[str] = collections.Counter()
     t0 = time.perf_counter()
-    for action in random_actions(worlds, steps, torch.device(device)):
-        sim.step(action)
-        for kind, hit in sim.fault_kinds().items():
-            counts[kind] += int(hit.sum())
-        faulted = sim.faults()
-        if faulted.any():
-            sim.reset(faulted.nonzero().squeeze(-1))
+    counts = random_rollout_faults(sim, steps, torch.device(device))
     print(f"{backend} ({device}), {worlds} worlds x {steps} steps of {mesh_count or 1} "
-          f"{'meshes' if mesh_count else 'block'}: {dict(counts)} in {time.perf_counter() - t0:.0f} s")
+          f"{'meshes' if mesh_count else 'block'}: {counts} in {time.perf_counter() - t0:.0f} s")
 
 
 if __name__ == "__main__":

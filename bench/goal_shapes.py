@@ -8,7 +8,7 @@ of goals a straight push could meet (turned less than the success test's rotatio
 
 from __future__ import annotations
 
-import sys
+import argparse
 
 import torch
 
@@ -40,5 +40,8 @@ def main(worlds: int, steps: int) -> None:
 
 
 if __name__ == "__main__":
-    args = [int(a) for a in sys.argv[1:]] + [64, 2000][len(sys.argv) - 1:]
-    main(*args[:2])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("worlds", type=int, nargs="?", default=64)
+    parser.add_argument("steps", type=int, nargs="?", default=2000)
+    args = parser.parse_args()
+    main(args.worlds, args.steps)

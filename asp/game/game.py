@@ -140,7 +140,7 @@ class SelfPlayGame:
         self.has_goal = torch.zeros(n, dtype=torch.bool, device=dev)
         self.goals = GoalTracker(n, k, self.config.goal, self.config.bob_steps_per_object, dev, dt,
                                  self.sim.spec.image_size if self.config.cameras else None)
-        self.goals.timeout = self.goals.timeout_of(state)
+        self.goals.timeout = self.goals.timeout_of(state.obj_mask)
         self.goal_out_of_zone = torch.zeros(n, dtype=torch.bool, device=dev)
         self.start_pos = state.obj_pos.clone()
         self.start_quat = state.obj_quat.clone()
@@ -220,7 +220,7 @@ class SelfPlayGame:
         self._store_goal(goal_set, state, check.out_of_zone)
 
         # Alice's reward for a goal: known at Bob's turn end, at a skip, or at an invalid goal.
-        self.goals.timeout = torch.where(skipped, self.goals.timeout_of(state), self.goals.timeout)
+        self.goals.timeout = torch.where(skipped, self.goals.timeout_of(state.obj_mask), self.goals.timeout)
         alice_reward = self._alice_reward(bob_end, skipped, timeout)
         ready = bob_end | skipped | invalid
         alice_reward = torch.where(ready, alice_reward, zeros_f)
@@ -302,7 +302,9 @@ class SelfPlayGame:
         far = torch.where(state.obj_mask, to_goal.norm(dim=-1), -1.0).argmax(-1)
         rows = torch.arange(self.num_envs, device=self.device)
         d = to_goal[rows, far]
-        d = torch.where(d.norm(dim=-1, keepdim=True) > 1e-6, d, torch.tensor([1.0, 0.0], device=self.device))
+        along_x = torch.zeros_like(d)
+        along_x[:, 0] = 1.0  # any side will do for an object already at its goal's xy (made on the device, no copy)
+        d = torch.where(d.norm(dim=-1, keepdim=True) > 1e-6, d, along_x)
         d = d / d.norm(dim=-1, keepdim=True)
         obj = state.obj_pos[rows, far].to(torch.float32)
         gap = NEAR_GAP + float(max(max(o.half_size[:2]) for o in spec.objects))

@@ -32,9 +32,9 @@ class GoalTracker:
         """Bob's return on the current goal so far"""
         self.image = None if image_size is None else torch.zeros(n, *image_size, 3, dtype=torch.uint8, device=device)
 
-    def timeout_of(self, state: SimState) -> torch.Tensor:
-        """(N,) Bob's timeout for a goal in each world of `state`: steps per object times its objects."""
-        return state.obj_mask.sum(-1) * self.steps_per_object
+    def timeout_of(self, obj_mask: torch.Tensor) -> torch.Tensor:
+        """(...,) Bob's timeout for a goal in each world of these object masks (..., K): steps per object times its objects."""
+        return obj_mask.sum(-1) * self.steps_per_object
 
     def at_goal(self, state: SimState) -> torch.Tensor:
         """(N, K) objects of `state` within the thresholds of their goal."""
@@ -48,7 +48,7 @@ class GoalTracker:
 
     def start_where(self, mask: torch.Tensor, state: SimState) -> None:
         """Bob's turn on the current goal starts from `state` where `mask`: timeout, objects already in, return 0."""
-        self.timeout = torch.where(mask, self.timeout_of(state), self.timeout)
+        self.timeout = torch.where(mask, self.timeout_of(state.obj_mask), self.timeout)
         self.prev_at_goal = torch.where(mask.unsqueeze(-1), self.at_goal(state), self.prev_at_goal)
         self.ret = torch.where(mask, 0.0, self.ret)
 

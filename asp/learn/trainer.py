@@ -82,7 +82,8 @@ class Trainer:
         n, k = cfg.num_envs, cfg.num_objects
         self.cameras = {r: role_cameras(cfg, r) for r in (ALICE, BOB)}
         self.obs_keys = {r: OBS_KEYS + cams for r, cams in self.cameras.items()}
-        self.agents = {r: ActorCritic(*role_dims(cfg, r), cfg.network, self.cameras[r], cfg.image_size).to(self.device)
+        dims = {r: role_dims(cfg, r) for r in (ALICE, BOB)}  # (robot, object) features
+        self.agents = {r: ActorCritic(*dims[r], cfg.network, self.cameras[r], cfg.image_size).to(self.device)
                        for r in (ALICE, BOB)}
         shuffle = cfg.seed + 2 * self.ctx.rank
         self.ppo = {role: PPO(agent, dataclasses.replace(cfg.ppo, seed=shuffle + role), self.ctx.wrap(agent), self.ctx.reduce)
@@ -96,8 +97,8 @@ class Trainer:
         bob_timeout = rules.bob_steps_per_object * k
         capacity = cfg.rollout_steps + max(bob_timeout, 2 * rules.alice_steps) + 2 * cfg.bptt
         lstm = (cfg.network.lstm_size, cfg.network.lstm_size)
-        self.buffers = {r: RoleBuffer(capacity, n, role_dims(cfg, r)[0], k, role_dims(cfg, r)[1], cfg.bptt, lstm,
-                                      self.device, self.cameras[r], cfg.image_size)
+        self.buffers = {r: RoleBuffer(capacity, n, dims[r][0], k, dims[r][1], cfg.bptt, lstm, self.device,
+                                      self.cameras[r], cfg.image_size)
                         for r in (ALICE, BOB)}
         m = int(n * cfg.opponent_share / 2)
         self.current = {r: torch.ones(n, dtype=torch.bool, device=self.device) for r in (ALICE, BOB)}
@@ -254,7 +255,7 @@ class Trainer:
         demo = {**obs, "objects": objects}
         if self.game_config.bob_time_left:  # as if Bob had taken Alice's steps: his turn's time running from 1
             steps = torch.arange(length, device=self.device).unsqueeze(1)
-            timeout = obs["obj_mask"][0].sum(-1) * self.game_config.bob_steps_per_object
+            timeout = self.game.goals.timeout_of(obs["obj_mask"][0])
             demo["robot"] = with_time_left(obs["robot"], time_left_share(steps, timeout.unsqueeze(0)))
         if goal_image is not None:
             demo["goal"] = goal_image.unsqueeze(0).expand(length, *goal_image.shape)
