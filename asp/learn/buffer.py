@@ -8,6 +8,11 @@ her goal is resolved). Each update trains on the final, untrained steps; columns
 left by whole BPTT chunks so that unfinished turns wait for the next update with their LSTM
 state intact. Turns are episodic for GAE (done at each turn's end), as in Algorithm 2, while the
 LSTM memory runs on across the turns of an episode.
+
+A camera that shows the same image for a whole turn (Bob's goal) can be kept once per turn instead of
+once per step (`turn_cameras`): each env keeps the images of its last `turn_slots` turns in a ring, and
+each step remembers its turn. A step whose turn has left the ring by the update (more than
+`turn_slots` turns in one column, only possible with very short turns) does not train.
 """
 
 from __future__ import annotations
@@ -23,11 +28,13 @@ from asp.learn.storage import RolloutStorage, obs_buffers
 
 class RoleBuffer:
     """Packed per-env columns of one role's steps, with LSTM states at BPTT chunk starts (and, for the hybrid
-    policy, the uint8 camera images of every step, on the worlds' device as rendered)."""
+    policy, the uint8 camera images of every step, or of every turn for `turn_cameras`, on the worlds' device
+    as rendered)."""
 
     def __init__(self, capacity: int, num_envs: int, robot_dim: int, num_objects: int, object_dim: int,
                  bptt: int, lstm_sizes: tuple[int, int], device: torch.device, cameras: tuple[str, ...] = (),
-                 image_size: tuple[int, int] = (64, 64)) -> None:
+                 image_size: tuple[int, int] = (64, 64), turn_cameras: tuple[str, ...] = (),
+                 turn_slots: int = 32) -> None:
         self.bptt = bptt
         self.cap = -(-capacity // bptt) * bptt
         self.num_envs = num_envs
@@ -35,7 +42,22 @@ class RoleBuffer:
         self.images = (tuple(cameras), tuple(image_size))
         self.device = device
         c, n, dev = self.cap, num_envs, device
-        self.obs: Obs = obs_buffers(c, n, robot_dim, num_objects, object_dim, dev, *self.images)
+        if not set(turn_cameras) <= set(cameras):
+            raise ValueError(f"turn_cameras {turn_cameras} must be among the cameras {cameras}")
+        if turn_cameras and turn_slots < 1:
+            raise ValueError(f"turn_slots must be >= 1, got {turn_slots}")
+        step_cameras = tuple(cam for cam in cameras if cam not in turn_cameras)
+        self.obs: Obs = obs_buffers(c, n, robot_dim, num_objects, object_dim, dev, step_cameras, image_size)
+        self.turn_obs = {cam: torch.zeros(turn_slots, n, *image_size, 3, dtype=torch.uint8, device=dev)
+                         for cam in turn_cameras}
+        self.turn_of = torch.zeros(c, n, dtype=torch.long, device=dev)
+        """each step's turn: its number in its env's column, counted from 1"""
+        self.slot_turn = torch.zeros(turn_slots, n, dtype=torch.long, device=dev)
+        """the turn whose images each ring slot holds (0: none)"""
+        self.turns = torch.zeros(n, dtype=torch.long, device=dev)
+        self.in_turn = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.lost_steps = 0
+        """steps of the last storage() left out because their turn's images had left the ring"""
         self.actions = torch.zeros(c, n, ACTION_DIM, dtype=torch.long, device=dev)
         self.logp = torch.zeros(c, n, device=dev)
         self.values = torch.zeros(c, n, device=dev)
@@ -67,6 +89,16 @@ class RoleBuffer:
 
         for key, buf in self.obs.items():
             put(buf, obs[key])
+        if self.turn_obs:
+            new = mask & ~self.in_turn[ids]
+            self.turns[ids] += new.long()
+            self.in_turn[ids] |= mask
+            turn = self.turns[ids]
+            slot = turn % len(self.slot_turn)
+            for key, ring in self.turn_obs.items():
+                ring[slot, ids] = torch.where(new.view(-1, 1, 1, 1), obs[key], ring[slot, ids])
+            self.slot_turn[slot, ids] = torch.where(new, turn, self.slot_turn[slot, ids])
+            put(self.turn_of, turn)
         for buf, row in ((self.actions, actions), (self.logp, logp), (self.values, values), (self.rewards, 0.0),
                          (self.dones, False), (self.starts, starts), (self.trained, False)):
             put(buf, row)
@@ -81,6 +113,7 @@ class RoleBuffer:
         """Mark the latest step of each env where mask (N,) bool as the end of its turn (no bootstrapping past it)."""
         last = (self.pos - 1).clamp(min=0)
         self.dones[last, self._cols] |= mask & (self.pos > 0)
+        self.in_turn &= ~mask
 
     def finalize_where(self, mask: Tensor) -> None:
         """Every step written so far for the envs where mask (N,) bool has its final reward: trainable."""
@@ -90,7 +123,19 @@ class RoleBuffer:
         """Obs and actions (length, len(ids), ...) of each env's steps from `start` (an ABC demonstration)."""
         rows = start.unsqueeze(0) + torch.arange(length, device=self.device).unsqueeze(1)
         cols = ids.unsqueeze(0).expand_as(rows)
-        return {k: v[rows, cols] for k, v in self.obs.items()}, self.actions[rows, cols]
+        obs, _ = self._turn_images({k: v[rows, cols] for k, v in self.obs.items()}, self.turn_of[rows, cols], cols)
+        return obs, self.actions[rows, cols]
+
+    def _turn_images(self, obs: Obs, turn: Tensor, cols: Tensor) -> tuple[Obs, Tensor | None]:
+        """obs with the turn cameras' images of steps whose turns are `turn` in env columns `cols` (same shape),
+        and which of those steps still have them (zero images where not; None without turn cameras)."""
+        if not self.turn_obs:
+            return obs, None
+        slot = turn % len(self.slot_turn)
+        kept = self.slot_turn[slot, cols] == turn
+        for key, ring in self.turn_obs.items():
+            obs[key] = ring[slot, cols] * kept.view(*kept.shape, 1, 1, 1)
+        return obs, kept
 
     def trainable(self) -> Tensor:
         """bool (cap, N): final steps not yet used by an update."""
@@ -121,12 +166,18 @@ class RoleBuffer:
             """chunked(x)[:, keep], copying only the kept chunks (the camera images are most of the buffer)."""
             return x.reshape(nc, length, self.num_envs, *x.shape[2:])[chunk, :, env].transpose(0, 1).contiguous()
 
+        obs, seen = self._turn_images({key: kept(v) for key, v in self.obs.items()}, kept(self.turn_of),
+                                      env.unsqueeze(0).expand(length, -1))
+        trains = kept(mask)
+        if seen is not None:
+            self.lost_steps = int((trains & ~seen).sum())
+            trains &= seen
         return RolloutStorage(
-            obs={key: kept(v) for key, v in self.obs.items()},
+            obs=obs,
             **{name: kept(x) for name, x in (
                 ("actions", self.actions), ("logp", self.logp), ("values", self.values), ("rewards", self.rewards),
-                ("starts", self.starts), ("mask", mask), ("advantages", adv),
-                ("returns", ret))},
+                ("starts", self.starts), ("advantages", adv), ("returns", ret))},
+            mask=trains,
             initial_state=AgentState(*(s.reshape(nc * self.num_envs, -1)[keep] for s in self.chunk_state)))
 
     def empty_storage(self, columns: int) -> RolloutStorage:
@@ -155,7 +206,7 @@ class RoleBuffer:
         cols = self._cols.unsqueeze(0).expand_as(rows)
         for key in list(self.obs):
             self.obs[key] = self.obs[key][rows, cols]
-        for name in ("actions", "logp", "values", "rewards", "dones", "starts", "trained"):
+        for name in ("actions", "logp", "values", "rewards", "dones", "starts", "trained", "turn_of"):
             setattr(self, name, getattr(self, name)[rows, cols])
         crow = (torch.arange(self.cap // self.bptt, device=self.device).unsqueeze(1)
                 + (shift // self.bptt).unsqueeze(0)).clamp(max=self.cap // self.bptt - 1)
@@ -170,3 +221,4 @@ class RoleBuffer:
         self.pos.zero_()
         self.final.zero_()
         self.trained.fill_(True)
+        self.in_turn.zero_()

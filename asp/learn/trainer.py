@@ -97,8 +97,12 @@ class Trainer:
         bob_timeout = rules.bob_steps_per_object * k
         capacity = cfg.rollout_steps + max(bob_timeout, 2 * rules.alice_steps) + 2 * cfg.bptt
         lstm = (cfg.network.lstm_size, cfg.network.lstm_size)
+        # Bob's goal image is the same for his whole turn: kept once per turn, in a ring of an eighth of the
+        # buffer's steps (turns would have to average under 8 steps to outrun it).
         self.buffers = {r: RoleBuffer(capacity, n, dims[r][0], k, dims[r][1], cfg.bptt, lstm, self.device,
-                                      self.cameras[r], cfg.image_size)
+                                      self.cameras[r], cfg.image_size,
+                                      turn_cameras=tuple(c for c in self.cameras[r] if c == "goal"),
+                                      turn_slots=max(8, capacity // 8))
                         for r in (ALICE, BOB)}
         m = int(n * cfg.opponent_share / 2)
         self.current = {r: torch.ones(n, dtype=torch.bool, device=self.device) for r in (ALICE, BOB)}
@@ -292,6 +296,8 @@ class Trainer:
             out.update({f"{name}/{k}": v for k, v in metrics.items()})
             out[f"{name}/steps"] = float(storage.mask.sum())
             out[f"{name}/reward_per_step"] = float(storage.rewards[storage.mask].mean())
+            if buf.turn_obs:
+                out[f"{name}/steps_without_goal_image"] = float(buf.lost_steps)
         if self.cfg.abc:
             out["bob/demos"] = float(sum(a.shape[1] for _, a in self._demos))
         self._demos = []

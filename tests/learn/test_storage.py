@@ -110,3 +110,90 @@ def test_split_gives_exactly_the_minibatches_asked_for(make_obs) -> None:
     """Processes under DDP must take equal optimizer steps: 5 envs into 4 is 4 minibatches (torch.chunk gave 3)."""
     _, st = _filled(make_obs, n=5)
     assert [len(mb.env_ids) for mb in st.minibatches(4)] == [2, 1, 1, 1]
+
+
+def _goal_run(make_obs, buf: RoleBuffer, turn_lengths: list[list[int]], seed: int = 0) -> dict[str, list]:
+    """Each env plays turns of the given lengths with one goal image per turn (its env, turn: a distinct value)
+    and a new front image every step; returns the images written per env, step by step."""
+    n = len(turn_lengths)
+    ids, g = torch.arange(n), torch.Generator().manual_seed(seed)
+    plan = [[(turn, k == length - 1) for turn, length in enumerate(lengths) for k in range(length)]
+            for lengths in turn_lengths]
+    written: dict[str, list] = {"front": [[] for _ in range(n)], "goal": [[] for _ in range(n)]}
+    for t in range(max(len(p) for p in plan)):
+        acting = torch.tensor([t < len(p) for p in plan])
+        obs = make_obs((n,), seed=seed * 100 + t)
+        obs["front"] = torch.randint(0, 256, (n, 4, 5, 3), dtype=torch.uint8, generator=g)
+        obs["goal"] = torch.stack([torch.full((4, 5, 3), 10 * e + (plan[e][t][0] if t < len(plan[e]) else 0),
+                                              dtype=torch.uint8) for e in range(n)])
+        buf.add_where(ids, acting, obs, torch.zeros(n, 6, dtype=torch.long), torch.zeros(n), torch.zeros(n),
+                      torch.zeros(n, dtype=torch.bool), _state(n))
+        for e in range(n):
+            if acting[e]:
+                written["front"][e].append(obs["front"][e])
+                written["goal"][e].append(obs["goal"][e])
+        buf.end_turn_where(torch.tensor([t < len(p) and p[t][1] for p in plan]))
+    buf.finalize_where(torch.ones(n, dtype=torch.bool))
+    return written
+
+
+def test_a_turn_camera_is_kept_once_per_turn_and_read_back_on_every_step(make_obs) -> None:
+    """Bob's goal image stored per turn: the storage and a demo segment give every step its turn's image, and
+    the per-step store holds no goal images at all."""
+    buf = RoleBuffer(12, 2, 5, 3, 4, 12, (3, 3), torch.device("cpu"), cameras=("front", "goal"),
+                     image_size=(4, 5), turn_cameras=("goal",), turn_slots=4)
+    assert "goal" not in buf.obs and buf.turn_obs["goal"].shape == (4, 2, 4, 5, 3)
+    written = _goal_run(make_obs, buf, [[3, 1, 4], [5, 2]])
+    st = buf.storage(0.9, 0.7)
+    assert buf.lost_steps == 0
+    for env, k in ((0, 8), (1, 7)):
+        assert st.mask[:k, env].all() and not st.mask[k:, env].any()
+        torch.testing.assert_close(st.obs["goal"][:k, env], torch.stack(written["goal"][env]))
+        torch.testing.assert_close(st.obs["front"][:k, env], torch.stack(written["front"][env]))
+    seg, _ = buf.segment(torch.tensor([0, 1]), torch.tensor([2, 4]), 3)
+    torch.testing.assert_close(seg["goal"][:, 0], torch.stack(written["goal"][0][2:5]))
+    torch.testing.assert_close(seg["goal"][:, 1], torch.stack(written["goal"][1][4:7]))
+
+
+def test_steps_whose_turn_left_the_ring_do_not_train(make_obs) -> None:
+    """Three turns in a ring of two: the first turn's steps lose their goal image and are left out of training
+    (counted); the later turns train with theirs."""
+    buf = RoleBuffer(8, 1, 5, 3, 4, 8, (3, 3), torch.device("cpu"), cameras=("goal",), image_size=(4, 5),
+                     turn_cameras=("goal",), turn_slots=2)
+    written = _goal_run(make_obs, buf, [[2, 1, 3]])
+    st = buf.storage(0.9, 0.7)
+    assert buf.lost_steps == 2
+    assert st.mask[:, 0].tolist() == [False, False, True, True, True, True, False, False]
+    torch.testing.assert_close(st.obs["goal"][2:6, 0], torch.stack(written["goal"][0][2:6]))
+    assert not st.obs["goal"][:2].any()
+
+
+def test_turn_cameras_must_be_cameras() -> None:
+    with pytest.raises(ValueError, match="turn_cameras"):
+        RoleBuffer(8, 1, 5, 3, 4, 8, (3, 3), torch.device("cpu"), cameras=("front",), turn_cameras=("goal",))
+
+
+def test_a_turn_camera_survives_the_shift_after_an_update(make_obs) -> None:
+    """A turn that straddles an update keeps its goal image after the buffer shifts its columns."""
+    buf = RoleBuffer(12, 1, 5, 3, 4, 4, (3, 3), torch.device("cpu"), cameras=("goal",), image_size=(4, 5),
+                     turn_cameras=("goal",), turn_slots=2)
+    ids, no = torch.arange(1), torch.zeros(1, dtype=torch.bool)
+
+    def play(steps: int, image: int, end: bool) -> None:
+        for k in range(steps):
+            obs = make_obs((1,), seed=k)
+            obs["goal"] = torch.full((1, 4, 5, 3), image, dtype=torch.uint8)
+            buf.add_where(ids, ~no, obs, torch.zeros(1, 6, dtype=torch.long), torch.zeros(1), torch.zeros(1), no,
+                          _state(1))
+        buf.end_turn_where(torch.tensor([end]))
+
+    play(5, 7, end=True)
+    buf.finalize_where(~no)
+    play(2, 9, end=False)
+    assert buf.storage(0.9, 0.7).mask.sum() == 5
+    assert buf.advance().tolist() == [4]
+    play(2, 9, end=True)
+    buf.finalize_where(~no)
+    st = buf.storage(0.9, 0.7)
+    assert buf.lost_steps == 0 and st.mask.sum() == 4
+    assert st.obs["goal"][st.mask].eq(9).all() and st.obs["goal"][0, 0].eq(7).all()

@@ -51,10 +51,12 @@ def test_vision_renders_into_the_buffers_and_the_demos_carry_the_goal_image(roll
     for _ in range(12):
         trainer.collect_step()
     alice, bob = trainer.buffers[ALICE], trainer.buffers[BOB]
-    for buf, cams in ((alice, ("front", "wrist")), (bob, ("front", "wrist", "goal"))):
+    # Bob's goal image is kept once per turn, the other cameras once per step
+    assert set(bob.turn_obs) == {"goal"} and not alice.turn_obs
+    for buf, cams in ((alice, ("front", "wrist")), (bob, ("front", "wrist"))):
         assert set(buf.obs) == {"robot", "objects", "obj_mask", *cams}
-        for cam in cams:
-            assert buf.obs[cam].dtype == torch.uint8 and buf.obs[cam].shape[2:] == (*SIZE, 3)
+        for images in [buf.obs[cam] for cam in cams] + list(buf.turn_obs.values()):
+            assert images.dtype == torch.uint8 and images.shape[2:] == (*SIZE, 3)
     written = alice.pos[0]
     assert written > 0 and alice.obs["front"][:written, 0].float().std() > 0
     steps = trainer.cfg.game.alice_steps
@@ -67,7 +69,7 @@ def test_vision_renders_into_the_buffers_and_the_demos_carry_the_goal_image(roll
     # the goal image is the front camera with the robot hidden: unlike Alice's own front images of that turn
     assert not torch.equal(obs["goal"][-1], obs["front"][-1])
     # and it is the image Bob saw for that goal in his turn
-    seen = bob.obs["goal"][: int(bob.pos.max())].flatten(0, 1)
+    seen = bob.turn_obs["goal"].flatten(0, 1)
     for m in range(actions.shape[1]):
         assert (seen == obs["goal"][0, m]).flatten(1).all(1).any(), f"demo {m}'s goal image is none Bob saw"
 
