@@ -147,7 +147,8 @@ def success_rate(task: NearBlockPush, agent: ActorCritic, steps: int = 60, seed:
 
 
 def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: int = 16, seed: int = 0,
-              log: bool = False, history: list[dict[str, float]] | None = None, **ppo_options: object) -> list[float]:
+              log: bool = False, history: list[dict[str, float]] | None = None, gamma: float = 0.99,
+              **ppo_options: object) -> list[float]:
     """PPO on the task through the real RoleBuffer and PPO; the success rate of each update's finished turns
     (each update's PPO metrics appended to `history`, where given)."""
     n = task.n
@@ -174,7 +175,7 @@ def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: in
             wins, turns = wins + int(success.sum()), turns + int(done.sum())
             task.reset(done)
             fresh = done
-        metrics = ppo.update(buf.storage(0.99, 0.95))
+        metrics = ppo.update(buf.storage(gamma, 0.95))
         buf.advance()
         rates.append(wins / max(turns, 1))
         if history is not None:
