@@ -123,14 +123,14 @@ class RoleBuffer:
         """Obs and actions (length, len(ids), ...) of each env's steps from `start` (an ABC demonstration)."""
         rows = start.unsqueeze(0) + torch.arange(length, device=self.device).unsqueeze(1)
         cols = ids.unsqueeze(0).expand_as(rows)
-        obs, _ = self._turn_images({k: v[rows, cols] for k, v in self.obs.items()}, self.turn_of[rows, cols], cols)
+        obs = {k: v[rows, cols] for k, v in self.obs.items()}
+        if self.turn_obs:
+            obs, _ = self._turn_images(obs, self.turn_of[rows, cols], cols)
         return obs, self.actions[rows, cols]
 
-    def _turn_images(self, obs: Obs, turn: Tensor, cols: Tensor) -> tuple[Obs, Tensor | None]:
+    def _turn_images(self, obs: Obs, turn: Tensor, cols: Tensor) -> tuple[Obs, Tensor]:
         """obs with the turn cameras' images of steps whose turns are `turn` in env columns `cols` (same shape),
-        and which of those steps still have them (zero images where not; None without turn cameras)."""
-        if not self.turn_obs:
-            return obs, None
+        and which of those steps still have them (zero images where not)."""
         slot = turn % len(self.slot_turn)
         kept = self.slot_turn[slot, cols] == turn
         for key, ring in self.turn_obs.items():
@@ -166,10 +166,9 @@ class RoleBuffer:
             """chunked(x)[:, keep], copying only the kept chunks (the camera images are most of the buffer)."""
             return x.reshape(nc, length, self.num_envs, *x.shape[2:])[chunk, :, env].transpose(0, 1).contiguous()
 
-        obs, seen = self._turn_images({key: kept(v) for key, v in self.obs.items()}, kept(self.turn_of),
-                                      env.unsqueeze(0).expand(length, -1))
-        trains = kept(mask)
-        if seen is not None:
+        obs, trains = {key: kept(v) for key, v in self.obs.items()}, kept(mask)
+        if self.turn_obs:
+            obs, seen = self._turn_images(obs, kept(self.turn_of), env.unsqueeze(0).expand(length, -1))
             self.lost_steps = int((trains & ~seen).sum())
             trains &= seen
         return RolloutStorage(
@@ -206,7 +205,8 @@ class RoleBuffer:
         cols = self._cols.unsqueeze(0).expand_as(rows)
         for key in list(self.obs):
             self.obs[key] = self.obs[key][rows, cols]
-        for name in ("actions", "logp", "values", "rewards", "dones", "starts", "trained", "turn_of"):
+        for name in ("actions", "logp", "values", "rewards", "dones", "starts", "trained",
+                     *(("turn_of",) if self.turn_obs else ())):
             setattr(self, name, getattr(self, name)[rows, cols])
         crow = (torch.arange(self.cap // self.bptt, device=self.device).unsqueeze(1)
                 + (shift // self.bptt).unsqueeze(0)).clamp(max=self.cap // self.bptt - 1)

@@ -101,7 +101,7 @@ class Trainer:
         # buffer's steps (turns would have to average under 8 steps to outrun it).
         self.buffers = {r: RoleBuffer(capacity, n, dims[r][0], k, dims[r][1], cfg.bptt, lstm, self.device,
                                       self.cameras[r], cfg.image_size,
-                                      turn_cameras=tuple(c for c in self.cameras[r] if c == "goal"),
+                                      turn_cameras=("goal",) if "goal" in self.cameras[r] else (),
                                       turn_slots=max(8, capacity // 8))
                         for r in (ALICE, BOB)}
         m = int(n * cfg.opponent_share / 2)
