@@ -39,14 +39,18 @@ class NearBlockPush:
     """N worlds of the near-block push task on mujoco; observe() gives Bob's observation."""
 
     def __init__(self, num_envs: int, seed: int = 0, time_left: bool = False, spread: float = 0.0,
-                 reach: tuple[float, float] = (GOAL_SHIFT, GOAL_SHIFT), turn: float = 0.0) -> None:
+                 reach: tuple[float, float] = (GOAL_SHIFT, GOAL_SHIFT), turn: float = 0.0, timeout: int = TIMEOUT,
+                 from_home: bool = False) -> None:
         """`spread`, `reach`, `turn` (bench/varied_goals.py) draw each goal off the push line by up to `spread` rad,
-        `reach` metres from the block, turned up to `turn` rad; the defaults are the gate's straight push."""
+        `reach` metres from the block, turned up to `turn` rad; the defaults are the gate's straight push. `timeout`:
+        steps of a turn; `from_home`: the robot starts at the home pose, gripper open, as Bob's self-play turns do."""
         self.spec = blocks(1)
         self.sim = make_backend("mujoco", self.spec, num_envs=num_envs, seed=seed)
         self.world = World(self.sim, seed)
         self.n = num_envs
         self.time_left = time_left
+        self.timeout = timeout
+        self.from_home = from_home
         self.spread, self.reach, self.turn = spread, reach, turn
         self.goal_cfg = GoalConfig(symmetric=True)
         self.g = torch.Generator().manual_seed(seed)
@@ -78,12 +82,13 @@ class NearBlockPush:
         yaw = angle / 2  # a quaternion's half-angle: the block turned to face the push
         quat = torch.stack([yaw.cos(), torch.zeros_like(yaw), torch.zeros_like(yaw), yaw.sin()], -1)
         s = self.world.sample_initial(m)
-        fingers = torch.full((m, 2), self.closed, dtype=s.finger_qpos.dtype)
-        s = dataclasses.replace(
-            s, arm_qpos=self.start_q[pick].to(s.arm_qpos.dtype), arm_target=self.start_q[pick].to(s.arm_target.dtype),
-            tcp_target_pos=tcp.to(s.tcp_target_pos.dtype), finger_qpos=fingers,
-            gripper_target=torch.full((m,), self.closed, dtype=s.gripper_target.dtype),
-            obj_pos=block.unsqueeze(1).to(s.obj_pos.dtype), obj_quat=quat.unsqueeze(1).to(s.obj_quat.dtype))
+        s = dataclasses.replace(s, obj_pos=block.unsqueeze(1).to(s.obj_pos.dtype), obj_quat=quat.unsqueeze(1).to(s.obj_quat.dtype))
+        if not self.from_home:
+            s = dataclasses.replace(
+                s, arm_qpos=self.start_q[pick].to(s.arm_qpos.dtype), arm_target=self.start_q[pick].to(s.arm_target.dtype),
+                tcp_target_pos=tcp.to(s.tcp_target_pos.dtype),
+                finger_qpos=torch.full((m, 2), self.closed, dtype=s.finger_qpos.dtype),
+                gripper_target=torch.full((m,), self.closed, dtype=s.gripper_target.dtype))
         self.sim.set_state(s, env_ids=ids)
         if (self.spread, self.reach, self.turn) == (0.0, (GOAL_SHIFT, GOAL_SHIFT), 0.0):
             self.goal_pos[ids] = (block + GOAL_SHIFT * d).unsqueeze(1)
@@ -103,7 +108,7 @@ class NearBlockPush:
 
     def observe(self) -> Obs:
         """Bob's observation of every world (robot, objects with goal features, obj_mask)."""
-        left = time_left_share(self.t, torch.full_like(self.t, TIMEOUT)) if self.time_left else None
+        left = time_left_share(self.t, torch.full_like(self.t, self.timeout)) if self.time_left else None
         _, bob = self.world.observe(self.goal_pos, self.goal_quat, torch.ones(self.n, dtype=torch.bool),
                                     symmetric=True, goal_image=None, time_left=left)
         return {k: bob[k] for k in ("robot", "objects", "obj_mask")}
@@ -118,7 +123,7 @@ class NearBlockPush:
         reward = bob_object_reward(at, self.at_goal, state.obj_mask) + bob_success_reward(success)
         self.at_goal = at
         self.t += 1
-        done = success | (self.t >= TIMEOUT) | self.sim.faults()
+        done = success | (self.t >= self.timeout) | self.sim.faults()
         return reward.float(), done, success
 
 
@@ -154,7 +159,7 @@ def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: in
     n = task.n
     ppo = PPO(agent, PPOConfig(**{"lr": 1e-3, "num_minibatches": 4, **ppo_options}, seed=seed))
     lstm = (agent.config.lstm_size, agent.config.lstm_size)
-    buf = RoleBuffer(rollout + TIMEOUT + 16, n, agent.robot_dim, 1, BOB_OBJECT_DIM, 16, lstm, torch.device("cpu"))
+    buf = RoleBuffer(rollout + task.timeout + 16, n, agent.robot_dim, 1, BOB_OBJECT_DIM, 16, lstm, torch.device("cpu"))
     ids, everyone = torch.arange(n), torch.ones(n, dtype=torch.bool)
     task.reset(torch.ones(n, dtype=torch.bool))
     state, fresh = agent.initial_state(n), torch.ones(n, dtype=torch.bool)
@@ -175,9 +180,12 @@ def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: in
             wins, turns = wins + int(success.sum()), turns + int(done.sum())
             task.reset(done)
             fresh = done
-        metrics = ppo.update(buf.storage(gamma, 0.95))
-        buf.advance()
+        storage = buf.storage(gamma, 0.95)
         rates.append(wins / max(turns, 1))
+        if storage is None:  # no turn has ended yet (turns longer than the rollout)
+            continue
+        metrics = ppo.update(storage, num_minibatches=min(ppo.config.num_minibatches, storage.num_envs))
+        buf.advance()
         if history is not None:
             history.append(metrics)
         if log:
