@@ -5,7 +5,7 @@ prints, per 20 updates, Alice's goal validity, Bob's success (over the goals he 
 explained variance (means over the updates), with --probe also Bob's sampled success on a fixed task that does not
 move with Alice (tests/learn/tasks.py's near-block row with goals like a random Alice's: 4-15 cm, up to 0.8 rad off
 the line, turned up to 0.8 rad, 64 worlds, as bench/varied_goals.py 0.8 0.04 0.15 0.8; `home`: the same with the
-robot starting at home and 50-step turns, as Bob's own), then (with --eval N) Bob's push-1 holdout success over N episodes from the holdout's own
+robot starting at home and 50-step turns, as Bob's own), then (with --eval N) Bob's nudge-1 and push-1 holdout success over N episodes from the holdout's own
 start, argmax and sampled: 64 mujoco worlds (`--worlds`), Alice and Bob 50 steps a turn, one goal an episode, ABC, no past opponents, the
 gates' small networks, lr 1e-3, 16-step rollouts. `--step` hands the trainer a game whose scene has another
 TCP position step (`ControlSpec.pos_step`, default 0.04 m); `--time-left` turns on `GameConfig.bob_time_left`,
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 
 import torch
 
@@ -75,10 +76,10 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
                   f"bob success {sums['successes'] / max(sums['goals'], 1):.3f} ({sums['goals']:.0f} goals) "
                   f"entropy {sums['entropy'] / rows:.2f} explained variance {sums['ev'] / rows:.3f}", flush=True)
             sums = dict.fromkeys(sums, 0.0)
-    for mode, deterministic in EVAL_MODES.items() if episodes else ():
-        res = evaluate_bob(trainer.agents[BOB], "push-1", "mujoco", 20, episodes, trainer.device, seed=1,
+    for (mode, deterministic), holdout in itertools.product(EVAL_MODES.items() if episodes else (), ("nudge-1", "push-1")):
+        res = evaluate_bob(trainer.agents[BOB], holdout, "mujoco", 20, episodes, trainer.device, seed=1,
                            deterministic=deterministic)
-        print(f"push-1 {mode}: {res['success_rate']:.3f} [{res['ci99_low']:.3f}, {res['ci99_high']:.3f}] "
+        print(f"{holdout} {mode}: {res['success_rate']:.3f} [{res['ci99_low']:.3f}, {res['ci99_high']:.3f}] "
               f"over {res['goals']:.0f} goals", flush=True)
 
 
@@ -91,7 +92,7 @@ if __name__ == "__main__":
     parser.add_argument("--no-abc", action="store_true", help="Bob learns by PPO alone")
     parser.add_argument("--rot-threshold", type=float, default=None, help="training's rotation threshold (rad)")
     parser.add_argument("--worlds", type=int, default=64)
-    parser.add_argument("--eval", type=int, default=0, help="push-1 holdout episodes after training (0: none)")
+    parser.add_argument("--eval", type=int, default=0, help="nudge-1 and push-1 holdout episodes after training (0: none)")
     parser.add_argument("--probe", choices=("near", "home"), default="",
                         help="Bob's success on a fixed near-block row every 20 updates, starting beside the block or at home")
     parser.add_argument("--seed", type=int, default=0)

@@ -105,6 +105,9 @@ def test_bad_holdouts_name_the_field(path: str, value: object, message: str) -> 
          "field 'goal.angles_deg' must be a non-empty list of"),
         ({"kind": "flip", "angles_deg": [90], "yaw_jitter_deg": 0.0}, {}, "field 'lettered' must be true for a flip"),
         ({"kind": "stack", "margin": 0.05}, {"num_objects": 1}, "field 'num_objects' must be >= 2 for a stack"),
+        ({"kind": "nudge", "margin": 0.05, "reach": [0.04, 0.15]}, {}, "'nudge' moves one block; num_objects must be 1"),
+        ({"kind": "nudge", "margin": 0.05, "reach": [0.2, 0.1]}, {"num_objects": 1}, r"field 'goal.reach' must lie in \[0.2"),
+        ({"kind": "nudge", "margin": 0.05, "reach": 0.1}, {"num_objects": 1}, r"field 'goal.reach' must be a list"),
     ],
 )
 def test_bad_goal_parameters_name_the_field(goal: dict, extra: dict, message: str) -> None:
@@ -162,6 +165,23 @@ def test_push_goals_lie_apart_on_the_table_inside_the_area(name: str) -> None:
     assert (pos[..., 1] >= t.area_low[1] + m).all() and (pos[..., 1] <= t.area_high[1] - m).all()
     gap = (pos[:, :, None, :2] - pos[:, None, :, :2]).norm(dim=-1) + torch.eye(spec.num_objects) * 9
     assert gap.min() >= 2 * spec.objects[0].radius
+    assert torch.allclose(quat[..., 1:3], torch.zeros_like(quat[..., 1:3])), "upright: yaw only"
+    assert all_valid(spec, start, (pos, quat), h.symmetric)
+
+
+def test_nudge_goals_lie_within_reach_of_the_block_inside_the_area() -> None:
+    h = load_holdout("nudge")
+    spec = h.scene()
+    start = current(spec, 200)
+    pos, quat = sample_goals(h, spec, rng(), *start)
+    t, m, (lo, hi) = spec.table, h.goal.margin, h.goal.reach
+    shift = (pos[:, 0, :2] - start[0][:, 0, :2]).norm(dim=-1)
+    inside = ((pos[:, 0, :2] >= torch.tensor(t.area_low[:2]) + m - 1e-9)
+              & (pos[:, 0, :2] <= torch.tensor(t.area_high[:2]) - m + 1e-9)).all(-1)
+    assert inside.all()
+    assert (shift <= hi + 1e-9).all() and (shift >= lo - 1e-9).float().mean() > 0.95, "clipped only at the edges"
+    assert shift.max() > 0.9 * hi and shift.min() < lo + 0.2 * (hi - lo), "the whole range is drawn"
+    assert torch.allclose(pos[..., 2], torch.full_like(pos[..., 2], t.height + 0.0254))
     assert torch.allclose(quat[..., 1:3], torch.zeros_like(quat[..., 1:3])), "upright: yaw only"
     assert all_valid(spec, start, (pos, quat), h.symmetric)
 

@@ -1,4 +1,4 @@
-"""Goal samplers of the holdout tasks: push, flip, pick-and-place and stack goals, and mesh layouts.
+"""Goal samplers of the holdout tasks: push, nudge, flip, pick-and-place and stack goals, and mesh layouts.
 
 Randomness comes from a numpy Generator (the game's), the maths from `asp.game.rotations`; a
 goal is (pos (n, K, 3), quat (n, K, 4)) float64 for the n envs that need one.
@@ -43,6 +43,24 @@ def push_goals(spec: SceneSpec, rng: np.random.Generator, n: int, margin: float)
         pos[i, :, :2], yaw[i] = sample_placement(area, rng)
         pos[i, :, 2] = _rest_height(spec)
     return torch.from_numpy(pos), quat_from_yaw(torch.from_numpy(yaw))
+
+
+def nudge_goals(spec: SceneSpec, rng: np.random.Generator, obj_pos: torch.Tensor, margin: float,
+                reach: tuple[float, float]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The one object `reach` metres from where it lies, in a random direction that keeps it inside the area
+    shrunk by `margin` (the farthest-in of 20 tries where none does), upright at a random yaw."""
+    t, n = _shrunk(spec, margin).table, obj_pos.shape[0]
+    low, high = np.asarray(t.area_low[:2]), np.asarray(t.area_high[:2])
+    start = obj_pos[:, 0, :2].cpu().double().numpy()
+    angle = rng.uniform(-np.pi, np.pi, size=(n, 20))
+    dist = rng.uniform(*reach, size=(n, 20, 1))
+    xy = start[:, None] + dist * np.stack([np.cos(angle), np.sin(angle)], -1)
+    outside = np.maximum(np.maximum(low - xy, xy - high), 0.0).sum(-1)
+    pick = outside.argmin(-1)
+    pos = np.zeros((n, 1, 3))
+    pos[:, 0, :2] = np.clip(xy[np.arange(n), pick], low, high)
+    pos[:, 0, 2] = _rest_height(spec)
+    return torch.from_numpy(pos), quat_from_yaw(torch.from_numpy(rng.uniform(-np.pi, np.pi, size=(n, 1))))
 
 
 def pick_and_place_goals(spec: SceneSpec, rng: np.random.Generator, n: int, margin: float,
@@ -133,6 +151,8 @@ def sample_goals(holdout: Holdout, spec: SceneSpec, rng: np.random.Generator, ob
     g, n = holdout.goal, obj_pos.shape[0]
     if g.kind == "push":
         return push_goals(spec, rng, n, g.margin)
+    if g.kind == "nudge":
+        return nudge_goals(spec, rng, obj_pos, g.margin, g.reach)
     if g.kind == "pick-and-place":
         return pick_and_place_goals(spec, rng, n, g.margin, g.air_height, g.num_in_air)
     if g.kind == "stack":

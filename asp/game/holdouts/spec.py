@@ -22,7 +22,7 @@ from typing import Any
 from asp.game.goals import GoalConfig
 from asp.scene import SceneSpec, blocks, meshes
 
-GOAL_KINDS = ("push", "flip", "pick-and-place", "stack", "layout")
+GOAL_KINDS = ("push", "nudge", "flip", "pick-and-place", "stack", "layout")
 FLIP_ANGLES = (90, 180)
 MAX_BLOCKS = 8
 MAX_MESHES = 10
@@ -34,8 +34,10 @@ class GoalSampling:
     """How a holdout draws its goals; which fields matter depends on `kind`."""
 
     kind: str
-    """push: all on the table; flip: each block turned onto another face in place; pick-and-place:
-    on the table but `num_in_air` blocks lifted; stack: one tower of all blocks in a random order"""
+    """push: all on the table; nudge: the one block moved `reach` metres from where it lies, at a random yaw (not in
+    the paper: a first rung that moves long before push's goals anywhere on the table); flip: each block turned onto
+    another face in place; pick-and-place: on the table but `num_in_air` blocks lifted; stack: one tower of all
+    blocks in a random order"""
     margin: float = 0.05
     """metres kept free along the placement area's edges for sampled positions"""
     air_height: tuple[float, float] = (0.05, 0.15)
@@ -47,6 +49,8 @@ class GoalSampling:
     yaw_jitter_deg: float = 0.0
     """flip: extra random turn about the vertical axis, up to this many degrees either way; layout: the
     whole arrangement's random turn"""
+    reach: tuple[float, float] = (0.04, 0.15)
+    """nudge: range of distances (m) from the block's start to its goal"""
     layout: tuple[tuple[float, float, float, float], ...] = ()
     """layout: per object (dx, dy, bottom height above the table, yaw in degrees) from the centre"""
 
@@ -99,6 +103,7 @@ _FIELDS: dict[str, type | tuple[type, ...]] = {
 _OPTIONAL = {"aliases": list, "objects": list, "convex": str}
 _GOAL_FIELDS: dict[str, tuple[str, ...]] = {
     "push": ("margin",),
+    "nudge": ("margin", "reach"),
     "flip": ("angles_deg", "yaw_jitter_deg"),
     "pick-and-place": ("margin", "air_height", "num_in_air"),
     "stack": ("margin",),
@@ -196,6 +201,14 @@ def _parse_goal(src: str, data: dict[str, Any], num_objects: int) -> GoalSamplin
         if lo <= 0:
             raise ValueError(f"holdout {src}: field 'goal.air_height' must be above the table (> 0), got {v}")
         args["air_height"] = (lo, hi)
+    if "reach" in data:
+        v = data["reach"]
+        if not (isinstance(v, list) and len(v) == 2):
+            raise ValueError(f"holdout {src}: field 'goal.reach' must be a list [low, high] of metres, got {v!r}")
+        lo = _number(src, "goal.reach", v[0], 0.0, 0.5)
+        args["reach"] = (lo, _number(src, "goal.reach", v[1], lo, 0.5))
+        if num_objects != 1:
+            raise ValueError(f"holdout {src}: goal kind 'nudge' moves one block; num_objects must be 1, got {num_objects}")
     if "num_in_air" in data:
         _check_type(src, "goal.num_in_air", data["num_in_air"], int)
         args["num_in_air"] = int(_number(src, "goal.num_in_air", data["num_in_air"], 1, num_objects))
