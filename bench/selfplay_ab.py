@@ -1,13 +1,13 @@
 """Short self-play runs on the CPU for issue 10's levers, in the real Trainer, one lever at a time.
 
-`PYTHONPATH=. python bench/selfplay_ab.py UPDATES [--step S] [--time-left] [--start-near] [--no-abc] [--rot-threshold R] [--worlds W] [--eval N] [--probe near|home]`
+`PYTHONPATH=. python bench/selfplay_ab.py UPDATES [--step S] [--time-left] [--start-near] [--no-abc] [--rot-threshold R] [--worlds W] [--eval N] [--probe near home] [--bob-steps B]`
 prints, per 20 updates, Alice's goal validity, Bob's success (over the goals he played), and Bob's entropy and value
 explained variance (means over the updates), with --probe also Bob's sampled success on a fixed task that does not
 move with Alice (tests/learn/tasks.py's near-block row with goals like a random Alice's: 4-15 cm, up to 0.8 rad off
 the line, turned up to 0.8 rad, 64 worlds, as bench/varied_goals.py 0.8 0.04 0.15 0.8; `home`: the same with the
 robot starting at home and 50-step turns, as Bob's own), then (with --eval N) Bob's nudge-1 and push-1 holdout success over N episodes from the holdout's own
 start, argmax and sampled: 64 mujoco worlds (`--worlds`), Alice and Bob 50 steps a turn, one goal an episode, ABC, no past opponents, the
-gates' small networks, lr 1e-3, 16-step rollouts. `--step` hands the trainer a game whose scene has another
+gates' small networks, lr 1e-3, 16-step rollouts (`--bob-steps` sets Bob's turn, the paper's 200). `--step` hands the trainer a game whose scene has another
 TCP position step (`ControlSpec.pos_step`, default 0.04 m); `--time-left` turns on `GameConfig.bob_time_left`,
 `--start-near` the training aid `GameConfig.bob_starts_near`; `--rot-threshold` loosens the success test's rotation
 threshold in training (a diagnosis: push-1 is still scored by its own test).
@@ -32,13 +32,14 @@ from tests.learn.tasks import NearBlockPush, success_rate
 
 
 def main(updates: int, step: float | None, time_left: bool, start_near: bool, abc: bool, seed: int,
-         episodes: int, rot_threshold: float | None = None, worlds: int = 64, probe: str = "") -> None:
+         episodes: int, rot_threshold: float | None = None, worlds: int = 64, probes: tuple[str, ...] = (),
+         bob_steps: int = 50) -> None:
     """Train and print one row per 20 updates."""
     torch.set_num_threads(1)
     cfg = dataclasses.replace(
         TrainConfig(), num_envs=worlds, rollout_steps=16, bptt=16, eval_every=0, progress=False, opponent_share=0.0,
         pool_every=0, seed=seed, abc=abc,
-        game=GameConfig(alice_steps=50, bob_steps_per_object=50, goals_per_episode=1, bob_time_left=time_left,
+        game=GameConfig(alice_steps=50, bob_steps_per_object=bob_steps, goals_per_episode=1, bob_time_left=time_left,
                         bob_starts_near=start_near),
         network=NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1, lstm_size=64),
         ppo=PPOConfig(lr=1e-3, num_minibatches=4))
@@ -51,10 +52,14 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
     torch.manual_seed(cfg.seed)
     sim = make_backend("mujoco", spec, num_envs=cfg.num_envs, seed=cfg.seed)
     trainer = Trainer(cfg, game=SelfPlayGame(sim, train_game(cfg, spec), seed=cfg.seed, lookahead=cfg.rollout_steps))
-    task = NearBlockPush(64, seed=seed + 7, spread=0.8, reach=(0.04, 0.15), turn=0.8, from_home=probe == "home",
-                         timeout=50 if probe == "home" else 30) if probe else None
-    if task:
-        print(f"probe before training {success_rate(task, trainer.agents[BOB], steps=2 * task.timeout):.3f}", flush=True)
+    tasks = {p: NearBlockPush(64, seed=seed + 7, spread=0.8, reach=(0.04, 0.15), turn=0.8, from_home=p == "home",
+                              timeout=50 if p == "home" else 30) for p in probes}
+
+    def probed() -> str:
+        return "".join(f" {p} probe {success_rate(t, trainer.agents[BOB], steps=2 * t.timeout):.3f}" for p, t in tasks.items())
+
+    if tasks:
+        print(f"before training:{probed()}", flush=True)
     sums = dict.fromkeys(("valid", "episodes", "successes", "goals", "entropy", "ev", "rows"), 0.0)
     for update in range(1, updates + 1):
         for _ in range(cfg.rollout_steps):
@@ -71,8 +76,7 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
             sums["rows"] += 1
         if update % 20 == 0:
             rows = max(sums["rows"], 1)
-            fixed = f" probe {success_rate(task, trainer.agents[BOB], steps=2 * task.timeout):.3f}" if task else ""
-            print(f"updates {update - 19}-{update}:{fixed} validity {sums['valid'] / max(sums['episodes'], 1):.3f} "
+            print(f"updates {update - 19}-{update}:{probed()} validity {sums['valid'] / max(sums['episodes'], 1):.3f} "
                   f"bob success {sums['successes'] / max(sums['goals'], 1):.3f} ({sums['goals']:.0f} goals) "
                   f"entropy {sums['entropy'] / rows:.2f} explained variance {sums['ev'] / rows:.3f}", flush=True)
             sums = dict.fromkeys(sums, 0.0)
@@ -93,9 +97,11 @@ if __name__ == "__main__":
     parser.add_argument("--rot-threshold", type=float, default=None, help="training's rotation threshold (rad)")
     parser.add_argument("--worlds", type=int, default=64)
     parser.add_argument("--eval", type=int, default=0, help="nudge-1 and push-1 holdout episodes after training (0: none)")
-    parser.add_argument("--probe", choices=("near", "home"), default="",
+    parser.add_argument("--probe", nargs="*", choices=("near", "home"), default=(),
                         help="Bob's success on a fixed near-block row every 20 updates, starting beside the block or at home")
+    parser.add_argument("--bob-steps", type=int, default=50, help="steps of Bob's turn (the paper: 200)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     main(args.updates, args.step, args.time_left, args.start_near, not args.no_abc, args.seed, args.eval,
-         args.rot_threshold, args.worlds, args.probe)
+         args.rot_threshold, args.worlds, tuple(args.probe),
+         args.bob_steps)
