@@ -50,9 +50,10 @@ class RoleBuffer:
         self.obs: Obs = obs_buffers(c, n, robot_dim, num_objects, object_dim, dev, step_cameras, image_size)
         self.turn_obs = {cam: torch.zeros(turn_slots, n, *image_size, 3, dtype=torch.uint8, device=dev)
                          for cam in turn_cameras}
-        self.turn_of = torch.zeros(c, n, dtype=torch.long, device=dev)
+        kept = bool(turn_cameras)  # the turn bookkeeping exists only for images kept once per turn
+        self.turn_of = torch.zeros(c * kept, n, dtype=torch.long, device=dev)
         """each step's turn: its number in its env's column, counted from 1"""
-        self.slot_turn = torch.zeros(turn_slots, n, dtype=torch.long, device=dev)
+        self.slot_turn = torch.zeros(turn_slots * kept, n, dtype=torch.long, device=dev)
         """the turn whose images each ring slot holds (0: none)"""
         self.turns = torch.zeros(n, dtype=torch.long, device=dev)
         self.in_turn = torch.zeros(n, dtype=torch.bool, device=dev)
