@@ -1,13 +1,15 @@
 """Short self-play runs on the CPU for issue 10's levers, in the real Trainer, one lever at a time.
 
-`PYTHONPATH=. python bench/selfplay_ab.py UPDATES [--step S] [--time-left] [--start-near] [--no-abc] [--rot-threshold R] [--worlds W] [--eval N] [--probe near home] [--bob-steps B]`
+`PYTHONPATH=. python bench/selfplay_ab.py UPDATES [--step S] [--time-left] [--start-near] [--no-abc] [--rot-threshold R] [--worlds W] [--eval N] [--probe near home] [--bob-steps B]
+[--abc-weight W] [--no-demo-filter]`
 prints, per 20 updates, Alice's goal validity, Bob's success (over the goals he played), and Bob's entropy and value
 explained variance (means over the updates), with --probe also Bob's sampled success on a fixed task that does not
 move with Alice (tests/learn/tasks.py's near-block row with goals like a random Alice's: 4-15 cm, up to 0.8 rad off
 the line, turned up to 0.8 rad, 64 worlds, as bench/varied_goals.py 0.8 0.04 0.15 0.8; `home`: the same with the
 robot starting at home and 50-step turns, as Bob's own), then (with --eval N) Bob's nudge-1 and push-1 holdout success over N episodes from the holdout's own
 start, argmax and sampled: 64 mujoco worlds (`--worlds`), Alice and Bob 50 steps a turn, one goal an episode, ABC, no past opponents, the
-gates' small networks, lr 1e-3, 16-step rollouts (`--bob-steps` sets Bob's turn, the paper's 200). `--step` hands the trainer a game whose scene has another
+gates' small networks, lr 1e-3, 16-step rollouts (`--bob-steps` sets Bob's turn, the paper's 200;
+`--abc-weight` the ABC loss weight, the paper's 0.5; `--no-demo-filter` clones all of Alice's goals, not only the failed). `--step` hands the trainer a game whose scene has another
 TCP position step (`ControlSpec.pos_step`, default 0.04 m); `--time-left` turns on `GameConfig.bob_time_left`,
 `--start-near` the training aid `GameConfig.bob_starts_near`; `--rot-threshold` loosens the success test's rotation
 threshold in training (a diagnosis: push-1 is still scored by its own test).
@@ -33,16 +35,16 @@ from tests.learn.tasks import NearBlockPush, success_rate
 
 def main(updates: int, step: float | None, time_left: bool, start_near: bool, abc: bool, seed: int,
          episodes: int, rot_threshold: float | None = None, worlds: int = 64, probes: tuple[str, ...] = (),
-         bob_steps: int = 50) -> None:
+         bob_steps: int = 50, abc_weight: float = 0.5, demo_filter: bool = True) -> None:
     """Train and print one row per 20 updates."""
     torch.set_num_threads(1)
     cfg = dataclasses.replace(
         TrainConfig(), num_envs=worlds, rollout_steps=16, bptt=16, eval_every=0, progress=False, opponent_share=0.0,
-        pool_every=0, seed=seed, abc=abc,
+        pool_every=0, seed=seed, abc=abc, demo_filter=demo_filter,
         game=GameConfig(alice_steps=50, bob_steps_per_object=bob_steps, goals_per_episode=1, bob_time_left=time_left,
                         bob_starts_near=start_near),
         network=NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1, lstm_size=64),
-        ppo=PPOConfig(lr=1e-3, num_minibatches=4))
+        ppo=PPOConfig(lr=1e-3, num_minibatches=4, abc_weight=abc_weight))
     if rot_threshold is not None:
         cfg = dataclasses.replace(cfg, game=dataclasses.replace(
             cfg.game, goal=dataclasses.replace(cfg.game.goal, rot_threshold=rot_threshold)))
@@ -100,8 +102,10 @@ if __name__ == "__main__":
     parser.add_argument("--probe", nargs="*", choices=("near", "home"), default=(),
                         help="Bob's success on a fixed near-block row every 20 updates, starting beside the block or at home")
     parser.add_argument("--bob-steps", type=int, default=50, help="steps of Bob's turn (the paper: 200)")
+    parser.add_argument("--abc-weight", type=float, default=0.5, help="ABC loss weight (the paper: 0.5)")
+    parser.add_argument("--no-demo-filter", action="store_true", help="clone all of Alice's goals, not only Bob's failed")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     main(args.updates, args.step, args.time_left, args.start_near, not args.no_abc, args.seed, args.eval,
          args.rot_threshold, args.worlds, tuple(args.probe),
-         args.bob_steps)
+         args.bob_steps, args.abc_weight, not args.no_demo_filter)
