@@ -1,18 +1,18 @@
 """Short self-play runs on the CPU for issue 10's levers, in the real Trainer, one lever at a time.
 
-`PYTHONPATH=. python bench/selfplay_ab.py UPDATES [--step S] [--time-left] [--start-near] [--no-abc] [--rot-threshold R] [--worlds W] [--eval N] [--probe near home] [--bob-steps B]
-[--abc-weight W] [--no-demo-filter]`
-prints, per 20 updates, Alice's goal validity, Bob's success (over the goals he played), and Bob's entropy and value
-explained variance (means over the updates), with --probe also Bob's sampled success on a fixed task that does not
-move with Alice (tests/learn/tasks.py's near-block row with goals like a random Alice's: 4-15 cm, up to 0.8 rad off
-the line, turned up to 0.8 rad, 64 worlds, as bench/varied_goals.py 0.8 0.04 0.15 0.8; `home`: the same with the
-robot starting at home and 50-step turns, as Bob's own), then (with --eval N) Bob's nudge-1 and push-1 holdout success over N episodes from the holdout's own
-start, argmax and sampled: 64 mujoco worlds (`--worlds`), Alice and Bob 50 steps a turn, one goal an episode, ABC, no past opponents, the
-gates' small networks, lr 1e-3, 16-step rollouts (`--bob-steps` sets Bob's turn, the paper's 200;
-`--abc-weight` the ABC loss weight, the paper's 0.5; `--no-demo-filter` clones all of Alice's goals, not only the failed). `--step` hands the trainer a game whose scene has another
-TCP position step (`ControlSpec.pos_step`, default 0.04 m); `--time-left` turns on `GameConfig.bob_time_left`,
-`--start-near` the training aid `GameConfig.bob_starts_near`; `--rot-threshold` loosens the success test's rotation
-threshold in training (a diagnosis: push-1 is still scored by its own test).
+`PYTHONPATH=. python bench/selfplay_ab.py UPDATES [options]` trains 64 mujoco worlds (`--worlds`): Alice and Bob 50
+steps a turn (`--bob-steps`: Bob's, the paper's 200), one goal an episode, ABC, no past opponents, the gates' small
+networks, lr 1e-3, 16-step rollouts. Per 20 updates it prints Alice's goal validity, Bob's success over the goals he
+played, and Bob's entropy and value explained variance (means over the updates). `--probe near home` adds Bob's
+sampled success on fixed tasks that do not move with Alice: tests/learn/tasks.py's near-block row with goals like a
+random Alice's (4-15 cm, up to 0.8 rad off the line, turned up to 0.8 rad; 64 worlds), the robot beside the block
+with 30-step turns (`near`), or at home with 50-step turns (`home`). `--eval N` then scores nudge-1 and push-1 over
+N episodes from the holdouts' own starts, argmax and sampled.
+
+The levers: `--step` (the scene's TCP position step, `ControlSpec.pos_step`, default 0.04 m), `--time-left`
+(`GameConfig.bob_time_left`), `--start-near` (the training aid `GameConfig.bob_starts_near`), `--no-abc`,
+`--abc-weight` (the paper's 0.5), `--no-demo-filter` (clone all of Alice's goals, not only those Bob failed), and
+`--rot-threshold` (training's rotation threshold, a diagnosis: the holdouts keep their own test).
 """
 
 from __future__ import annotations

@@ -1,0 +1,29 @@
+"""The gates' near-block task itself: where its turns start and when they time out (bench/selfplay_ab.py's probes)."""
+
+from __future__ import annotations
+
+import torch
+
+from asp.actions import ACTION_DIM, bins_to_actions
+from tests.learn.tasks import TCP_GAP, NearBlockPush
+
+
+def _tcp_to_block(task: NearBlockPush) -> torch.Tensor:
+    tcp, _ = task.sim.tcp_pose()
+    return (tcp[:, :2].double() - task.sim.get_state().obj_pos[:, 0, :2].double()).norm(dim=-1)
+
+
+def test_turns_start_beside_the_block_or_at_home() -> None:
+    beside = NearBlockPush(4, seed=3)
+    assert torch.allclose(_tcp_to_block(beside), torch.full((4,), TCP_GAP, dtype=torch.float64), atol=2e-3)
+    home = NearBlockPush(4, seed=3, from_home=True, spread=0.8, reach=(0.04, 0.15), turn=0.8)
+    assert (_tcp_to_block(home) > 0.1).all(), "the home pose is far from every start's block"
+    fingers = home.sim.get_state().finger_qpos
+    assert (fingers.abs() < beside.sim.get_state().finger_qpos.abs()).all(), "open at home, closed beside the block"
+
+
+def test_turns_end_at_their_timeout() -> None:
+    task = NearBlockPush(2, seed=0, from_home=True, timeout=3)
+    idle = bins_to_actions(torch.full((2, ACTION_DIM), 5))  # the middle bin: hold still
+    ends = [task.step(idle)[1].clone() for _ in range(3)]
+    assert not ends[0].any() and not ends[1].any() and ends[2].all()
