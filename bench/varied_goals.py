@@ -2,9 +2,10 @@
 
 `PYTHONPATH=. python bench/varied_goals.py SPREAD REACH_LOW REACH_HIGH TURN [--seed S] [--updates U] [--worlds W]
 [--ent-coef C] [--epochs E] [--gamma G] [--timeout T] [--from-home]`
-trains tests/learn/tasks.py's near-block Bob (W mujoco worlds, default 64, T-step turns, default 30, the TCP beside the block or with --from-home at the home pose, lr 1e-3, as the gate) on goals drawn
-up to SPREAD rad off the push line, REACH_LOW..REACH_HIGH m from the block, turned up to TURN rad, and prints the
-training success per 20 updates and the sampled success before and after.
+trains tests/learn/tasks.py's near-block Bob (W mujoco worlds, default 64; T-step turns, default 30; the TCP beside
+the block, or with --from-home at the home pose; lr 1e-3, as the gate) on goals drawn up to SPREAD rad off the push
+line, REACH_LOW..REACH_HIGH m from the block, turned up to TURN rad, and prints the training success per 20 updates
+and the sampled success before and after.
 """
 
 from __future__ import annotations
@@ -17,8 +18,7 @@ from tests.learn.tasks import NearBlockPush, small_bob, success_rate, train_bob
 
 
 def main(spread: float, reach: tuple[float, float], turn: float, seed: int, updates: int, worlds: int,
-         ent_coef: float, epochs: int, gamma: float, timeout: int,
-         from_home: bool) -> None:
+         ent_coef: float, epochs: int, gamma: float, timeout: int, from_home: bool) -> None:
     """One run; one line per 20 updates, then before/after."""
     torch.set_num_threads(1)
     task = NearBlockPush(worlds, seed=seed, spread=spread, reach=reach, turn=turn, timeout=timeout,
@@ -49,5 +49,5 @@ if __name__ == "__main__":
     parser.add_argument("--timeout", type=int, default=30, help="steps of Bob's turn (self-play's bench runs: 50)")
     parser.add_argument("--from-home", action="store_true", help="the robot starts at home, not beside the block")
     args = parser.parse_args()
-    main(args.spread, (args.reach_low, args.reach_high), args.turn, args.seed, args.updates, args.worlds, args.ent_coef, args.epochs, args.gamma,
-         args.timeout, args.from_home)
+    main(args.spread, (args.reach_low, args.reach_high), args.turn, args.seed, args.updates, args.worlds,
+         args.ent_coef, args.epochs, args.gamma, args.timeout, args.from_home)
