@@ -6,7 +6,8 @@ networks, lr 1e-3, 16-step rollouts. Per 20 updates it prints Alice's goal valid
 played, and Bob's entropy and value explained variance (means over the updates). `--probe near home` adds Bob's
 sampled success on fixed tasks that do not move with Alice: tests/learn/tasks.py's near-block row with goals like a
 random Alice's (4-15 cm, up to 0.8 rad off the line, turned up to 0.8 rad; 64 worlds), the robot beside the block
-with 30-step turns (`near`), or at home with 50-step turns (`home`). `--eval N` then scores nudge-1 and push-1 over
+with 30-step turns (`near`), or at home with 50-step turns (`home`), and the median over the turns of the
+TCP's closest approach to the block. `--eval N` then scores nudge-1 and push-1 over
 N episodes from the holdouts' own starts, argmax and sampled.
 
 The levers: `--step` (the scene's TCP position step, `ControlSpec.pos_step`, default 0.04 m), `--time-left`
@@ -30,7 +31,7 @@ from asp.learn.evaluate import EVAL_MODES, evaluate_bob
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
 from asp.learn.trainer import Trainer
-from tests.learn.tasks import NearBlockPush, success_rate
+from tests.learn.tasks import NearBlockPush, turn_outcomes
 
 
 def main(updates: int, step: float | None, time_left: bool, start_near: bool, abc: bool, seed: int,
@@ -58,7 +59,11 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
                               timeout=50 if p == "home" else 30) for p in probes}
 
     def probed() -> str:
-        return "".join(f" {p} probe {success_rate(t, trainer.agents[BOB], steps=2 * t.timeout):.3f}" for p, t in tasks.items())
+        out = ""
+        for name, task in tasks.items():
+            success, closest = turn_outcomes(task, trainer.agents[BOB], steps=2 * task.timeout)
+            out += f" {name} probe {success:.3f} (closest {closest:.3f} m)"
+        return out
 
     if tasks:
         print(f"before training:{probed()}", flush=True)

@@ -136,19 +136,32 @@ def small_bob(seed: int = 0, time_left: bool = False) -> ActorCritic:
 
 def success_rate(task: NearBlockPush, agent: ActorCritic, steps: int = 60, seed: int = 1) -> float:
     """Finished turns that succeeded, over `steps` steps of every world from fresh starts (sampled actions)."""
+    return turn_outcomes(task, agent, steps, seed)[0]
+
+
+def turn_outcomes(task: NearBlockPush, agent: ActorCritic, steps: int = 60, seed: int = 1) -> tuple[float, float]:
+    """(success rate, median closest approach in m of the TCP to the block) over the turns finished in `steps` steps
+    of every world from fresh starts (sampled actions): the approach tells a Bob who reaches from one who does not."""
     n = task.n
     task.reset(torch.ones(n, dtype=torch.bool))
     state, fresh = agent.initial_state(n), torch.ones(n, dtype=torch.bool)
     gen = torch.Generator().manual_seed(seed)
-    wins = turns = 0
+    closest = torch.full((n,), math.inf, dtype=torch.float64)
+    wins, approaches = 0, []
     with torch.no_grad():
         for _ in range(steps):
             a, _, _, state = agent.act(task.observe(), state, fresh, generator=gen)
             _, done, success = task.step(bins_to_actions(a))
-            wins, turns = wins + int(success.sum()), turns + int(done.sum())
+            tcp, _ = task.sim.tcp_pose()
+            gap = (tcp.double() - task.sim.get_state().obj_pos[:, 0].double()).norm(dim=-1)
+            closest = torch.minimum(closest, gap)
+            wins += int(success.sum())
+            approaches.append(closest[done])
+            closest[done] = math.inf
             task.reset(done)
             fresh = done
-    return wins / max(turns, 1)
+    ended = torch.cat(approaches)
+    return wins / max(ended.numel(), 1), float(ended.median()) if ended.numel() else math.nan
 
 
 def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: int = 16, seed: int = 0,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from asp.actions import ACTION_DIM, bins_to_actions
-from tests.learn.tasks import TCP_GAP, NearBlockPush
+from tests.learn.tasks import TCP_GAP, NearBlockPush, small_bob, turn_outcomes
 
 
 def _tcp_to_block(task: NearBlockPush) -> torch.Tensor:
@@ -27,3 +27,10 @@ def test_turns_end_at_their_timeout() -> None:
     idle = bins_to_actions(torch.full((2, ACTION_DIM), 5))  # the middle bin: hold still
     ends = [task.step(idle)[1].clone() for _ in range(3)]
     assert not ends[0].any() and not ends[1].any() and ends[2].all()
+
+
+def test_closest_approach_tells_a_start_beside_the_block_from_one_at_home() -> None:
+    bob = small_bob()
+    _, beside = turn_outcomes(NearBlockPush(4, seed=1), bob, steps=30)
+    _, home = turn_outcomes(NearBlockPush(4, seed=1, from_home=True, timeout=10), bob, steps=20)
+    assert beside <= TCP_GAP + 1e-3 < 0.1 < home
