@@ -6,8 +6,9 @@ networks, lr 1e-3, 16-step rollouts. Per 20 updates it prints Alice's goal valid
 played, and Bob's entropy and value explained variance (means over the updates). `--probe near home` adds Bob's
 sampled success on fixed tasks that do not move with Alice: tests/learn/tasks.py's near-block row with goals like a
 random Alice's (4-15 cm, up to 0.8 rad off the line, turned up to 0.8 rad; 64 worlds), the robot beside the block
-with 30-step turns (`near`), or at home with 50-step turns (`home`), and the median over the turns of the
-TCP's closest approach to the block. `--eval N` then scores nudge-1 and push-1 over
+with 30-step turns (`near`), or at home with 50-step turns (`home`), and what the turns did on the way
+(tests/learn/tasks.TurnOutcomes: the TCP's closest approach to the block, the block's progress to its goal, the
+share placed within the position threshold). `--eval N` then scores nudge-1 and push-1 over
 N episodes from the holdouts' own starts, argmax and sampled.
 
 The levers: `--step` (the scene's TCP position step, `ControlSpec.pos_step`, default 0.04 m), `--time-left`
@@ -61,8 +62,9 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
     def probed() -> str:
         out = ""
         for name, task in tasks.items():
-            success, closest = turn_outcomes(task, trainer.agents[BOB], steps=2 * task.timeout)
-            out += f" {name} probe {success:.3f} (closest {closest:.3f} m)"
+            o = turn_outcomes(task, trainer.agents[BOB], steps=2 * task.timeout)
+            out += (f" {name} probe {o.success:.3f} (closest {o.closest:.3f} m, progress {o.progress:.2f},"
+                    f" placed {o.placed:.3f})")
         return out
 
     if tasks:

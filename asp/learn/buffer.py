@@ -50,13 +50,13 @@ class RoleBuffer:
         self.obs: Obs = obs_buffers(c, n, robot_dim, num_objects, object_dim, dev, step_cameras, image_size)
         self.turn_obs = {cam: torch.zeros(turn_slots, n, *image_size, 3, dtype=torch.uint8, device=dev)
                          for cam in turn_cameras}
-        kept = bool(turn_cameras)  # the turn bookkeeping exists only for images kept once per turn
-        self.turn_of = torch.zeros(c * kept, n, dtype=torch.long, device=dev)
+        steps, slots, envs = (c, turn_slots, n) if turn_cameras else (0, 0, 0)  # turn bookkeeping: turn images only
+        self.turn_of = torch.zeros(steps, n, dtype=torch.long, device=dev)
         """each step's turn: its number in its env's column, counted from 1"""
-        self.slot_turn = torch.zeros(turn_slots * kept, n, dtype=torch.long, device=dev)
+        self.slot_turn = torch.zeros(slots, n, dtype=torch.long, device=dev)
         """the turn whose images each ring slot holds (0: none)"""
-        self.turns = torch.zeros(n, dtype=torch.long, device=dev)
-        self.in_turn = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.turns = torch.zeros(envs, dtype=torch.long, device=dev)
+        self.in_turn = torch.zeros(envs, dtype=torch.bool, device=dev)
         self.lost_steps = 0
         """steps of the last storage() left out because their turn's images had left the ring"""
         self.actions = torch.zeros(c, n, ACTION_DIM, dtype=torch.long, device=dev)
@@ -114,7 +114,8 @@ class RoleBuffer:
         """Mark the latest step of each env where mask (N,) bool as the end of its turn (no bootstrapping past it)."""
         last = (self.pos - 1).clamp(min=0)
         self.dones[last, self._cols] |= mask & (self.pos > 0)
-        self.in_turn &= ~mask
+        if self.turn_obs:
+            self.in_turn &= ~mask
 
     def finalize_where(self, mask: Tensor) -> None:
         """Every step written so far for the envs where mask (N,) bool has its final reward: trainable."""

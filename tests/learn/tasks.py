@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import NamedTuple
 
 import torch
 
@@ -65,6 +66,10 @@ class NearBlockPush:
         self.goal_quat = torch.zeros(num_envs, 1, 4, dtype=torch.float64)
         self.t = torch.zeros(num_envs, dtype=torch.long)
         self.at_goal = torch.zeros(num_envs, 1, dtype=torch.bool)
+        self.start_gap = torch.zeros(num_envs, dtype=torch.float64)
+        """metres from each world's block to its goal at the start of its turn"""
+        self.state = self.sim.get_state()
+        """the state after the last step"""
         self.reset(torch.ones(num_envs, dtype=torch.bool))
 
     def reset(self, which: torch.Tensor) -> None:
@@ -105,6 +110,7 @@ class NearBlockPush:
                                                gyaw.sin()], -1).unsqueeze(1)
         self.t[ids] = 0
         self.at_goal[ids] = False
+        self.start_gap[ids] = (self.goal_pos[ids, 0] - block).norm(dim=-1)
 
     def observe(self) -> Obs:
         """Bob's observation of every world (robot, objects with goal features, obj_mask)."""
@@ -116,7 +122,7 @@ class NearBlockPush:
     def step(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Act; return (reward, done, success), each (N,); done envs are not reset here."""
         self.sim.step(actions)
-        state = self.sim.get_state()
+        state = self.state = self.sim.get_state()
         at = objects_at_goal(state.obj_pos.double(), state.obj_quat.double(), self.goal_pos, self.goal_quat,
                              state.obj_mask, self.goal_cfg)
         success = all_at_goal(at, state.obj_mask)
@@ -136,32 +142,50 @@ def small_bob(seed: int = 0, time_left: bool = False) -> ActorCritic:
 
 def success_rate(task: NearBlockPush, agent: ActorCritic, steps: int = 60, seed: int = 1) -> float:
     """Finished turns that succeeded, over `steps` steps of every world from fresh starts (sampled actions)."""
-    return turn_outcomes(task, agent, steps, seed)[0]
+    return turn_outcomes(task, agent, steps, seed).success
 
 
-def turn_outcomes(task: NearBlockPush, agent: ActorCritic, steps: int = 60, seed: int = 1) -> tuple[float, float]:
-    """(success rate, median closest approach in m of the TCP to the block) over the turns finished in `steps` steps
-    of every world from fresh starts (sampled actions): the approach tells a Bob who reaches from one who does not."""
+class TurnOutcomes(NamedTuple):
+    """What Bob's finished turns did, stage by stage: reach the block, move it to the goal's place, match the goal."""
+
+    success: float
+    """share of the turns that ended at the goal"""
+    closest: float
+    """median over the turns of the TCP's closest approach to the block, in m"""
+    progress: float
+    """median over the turns of the share of the block's start distance to its goal that it was moved closer"""
+    placed: float
+    """share of the turns that ended with the block within the position threshold, whatever its rotation"""
+
+
+def turn_outcomes(task: NearBlockPush, agent: ActorCritic, steps: int = 60, seed: int = 1) -> TurnOutcomes:
+    """The outcomes of the turns finished in `steps` steps of every world from fresh starts (sampled actions): they
+    tell a Bob who does not reach the block from one who reaches but does not push it home."""
     n = task.n
     task.reset(torch.ones(n, dtype=torch.bool))
     state, fresh = agent.initial_state(n), torch.ones(n, dtype=torch.bool)
     gen = torch.Generator().manual_seed(seed)
     closest = torch.full((n,), math.inf, dtype=torch.float64)
-    wins, approaches = 0, []
+    wins, ends = 0, []
     with torch.no_grad():
         for _ in range(steps):
             a, _, _, state = agent.act(task.observe(), state, fresh, generator=gen)
             _, done, success = task.step(bins_to_actions(a))
             tcp, _ = task.sim.tcp_pose()
-            gap = (tcp.double() - task.sim.get_state().obj_pos[:, 0].double()).norm(dim=-1)
-            closest = torch.minimum(closest, gap)
+            block = task.state.obj_pos[:, 0].double()
+            closest = torch.minimum(closest, (tcp.double() - block).norm(dim=-1))
+            gap = (block - task.goal_pos[:, 0]).norm(dim=-1)
             wins += int(success.sum())
-            approaches.append(closest[done])
+            ends.append(torch.stack([closest, 1 - gap / task.start_gap, gap], -1)[done])
             closest[done] = math.inf
             task.reset(done)
             fresh = done
-    ended = torch.cat(approaches)
-    return wins / max(ended.numel(), 1), float(ended.median()) if ended.numel() else math.nan
+    ended = torch.cat(ends)
+    if ended.numel() == 0:
+        return TurnOutcomes(0.0, math.nan, math.nan, 0.0)
+    median = ended.median(dim=0).values
+    placed = float((ended[:, 2] < task.goal_cfg.pos_threshold).double().mean())
+    return TurnOutcomes(wins / len(ended), float(median[0]), float(median[1]), placed)
 
 
 def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: int = 16, seed: int = 0,

@@ -31,6 +31,18 @@ def test_turns_end_at_their_timeout() -> None:
 
 def test_closest_approach_tells_a_start_beside_the_block_from_one_at_home() -> None:
     bob = small_bob()
-    _, beside = turn_outcomes(NearBlockPush(4, seed=1), bob, steps=30)
-    _, home = turn_outcomes(NearBlockPush(4, seed=1, from_home=True, timeout=10), bob, steps=20)
+    beside = turn_outcomes(NearBlockPush(4, seed=1), bob, steps=30).closest
+    home = turn_outcomes(NearBlockPush(4, seed=1, from_home=True, timeout=10), bob, steps=20).closest
     assert beside <= TCP_GAP + 1e-3 < 0.1 < home
+
+
+def test_progress_and_placement_measure_the_block_against_its_goal() -> None:
+    task = NearBlockPush(2, seed=0, from_home=True, timeout=2)
+    idle = small_bob()
+    untouched = turn_outcomes(task, idle, steps=2)
+    assert untouched.placed == 0.0 and abs(untouched.progress) < 0.05, "a block nobody reached stays where it was"
+    task.goal_pos[:] = task.sim.get_state().obj_pos.double()  # goals where the blocks already lie
+    task.start_gap[:] = 1.0
+    task.reset = lambda which: None  # keep those goals for the turns that follow
+    there = turn_outcomes(task, idle, steps=2)
+    assert there.placed == 1.0 and there.progress > 0.95

@@ -45,15 +45,19 @@ def push_goals(spec: SceneSpec, rng: np.random.Generator, n: int, margin: float)
     return torch.from_numpy(pos), quat_from_yaw(torch.from_numpy(yaw))
 
 
+NUDGE_TRIES = 20
+"""directions drawn per nudge goal, the first inside the area kept"""
+
+
 def nudge_goals(spec: SceneSpec, rng: np.random.Generator, obj_pos: torch.Tensor, margin: float,
                 reach: tuple[float, float]) -> tuple[torch.Tensor, torch.Tensor]:
     """The one object `reach` metres from where it lies, in a random direction that keeps it inside the area
-    shrunk by `margin` (the farthest-in of 20 tries where none does), upright at a random yaw."""
+    shrunk by `margin` (the farthest-in of NUDGE_TRIES where none does), upright at a random yaw."""
     t, n = _shrunk(spec, margin).table, obj_pos.shape[0]
     low, high = np.asarray(t.area_low[:2]), np.asarray(t.area_high[:2])
     start = obj_pos[:, 0, :2].cpu().double().numpy()
-    angle = rng.uniform(-np.pi, np.pi, size=(n, 20))
-    dist = rng.uniform(*reach, size=(n, 20, 1))
+    angle = rng.uniform(-np.pi, np.pi, size=(n, NUDGE_TRIES))
+    dist = rng.uniform(*reach, size=(n, NUDGE_TRIES, 1))
     xy = start[:, None] + dist * np.stack([np.cos(angle), np.sin(angle)], -1)
     outside = np.maximum(np.maximum(low - xy, xy - high), 0.0).sum(-1)
     pick = outside.argmin(-1)
