@@ -36,13 +36,18 @@ def test_closest_approach_tells_a_start_beside_the_block_from_one_at_home() -> N
     assert beside <= TCP_GAP + 1e-3 < 0.1 < home
 
 
+class _GoalAtTheBlock(NearBlockPush):
+    """Goals where the blocks lie, as if a turn had started 0.1 m away: a turn that leaves the block is all done."""
+
+    def reset(self, which: torch.Tensor) -> None:
+        super().reset(which)
+        self.goal_pos[which] = self.sim.get_state().obj_pos.double()[which]
+        self.start_gap[which] = 0.1
+
+
 def test_progress_and_placement_measure_the_block_against_its_goal() -> None:
-    task = NearBlockPush(2, seed=0, from_home=True, timeout=2)
-    idle = small_bob()
-    untouched = turn_outcomes(task, idle, steps=2)
+    bob = small_bob()
+    untouched = turn_outcomes(NearBlockPush(2, seed=0, from_home=True, timeout=2), bob, steps=2)
     assert untouched.placed == 0.0 and abs(untouched.progress) < 0.05, "a block nobody reached stays where it was"
-    task.goal_pos[:] = task.sim.get_state().obj_pos.double()  # goals where the blocks already lie
-    task.start_gap[:] = 1.0
-    task.reset = lambda which: None  # keep those goals for the turns that follow
-    there = turn_outcomes(task, idle, steps=2)
+    there = turn_outcomes(_GoalAtTheBlock(2, seed=0, from_home=True, timeout=2), bob, steps=2)
     assert there.placed == 1.0 and there.progress > 0.95
