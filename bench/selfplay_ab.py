@@ -7,7 +7,8 @@ played, and Bob's entropy and value explained variance (means over the updates).
 sampled success on fixed tasks that do not move with Alice: tests/learn/tasks.py's near-block row with goals like a
 random Alice's (4-15 cm, up to 0.8 rad off the line, turned up to 0.8 rad; 64 worlds), the robot beside the block
 with 30-step turns (`near`), or at home with 50-step turns (`home`), and what the turns did on the way
-(tests/learn/tasks.TurnOutcomes: the TCP's closest approach to the block, the block's progress to its goal, the
+(tests/learn/tasks.TurnOutcomes, and split by whether the goal lies outward or inward of the block as seen from the
+placement area's centre: the TCP's closest approach to the block, the block's progress to its goal, the
 share placed within the position threshold). `--eval N` then scores nudge-1 and push-1 over
 N episodes from the holdouts' own starts, argmax and sampled.
 
@@ -26,13 +27,13 @@ import itertools
 import torch
 
 from asp.backends import make_backend
-from asp.game import BOB, GameConfig, SelfPlayGame
+from asp.game import BOB, GameConfig, SelfPlayGame, StepInfo
 from asp.learn.config import TrainConfig, train_game, train_scene
 from asp.learn.evaluate import EVAL_MODES, evaluate_bob
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
 from asp.learn.trainer import Trainer
-from tests.learn.tasks import NearBlockPush, turn_outcomes
+from tests.learn.tasks import NearBlockPush, summarize, turn_records
 
 
 def main(updates: int, step: float | None, time_left: bool, start_near: bool, abc: bool, seed: int,
@@ -62,10 +63,17 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
     def probed() -> str:
         out = ""
         for name, task in tasks.items():
-            o = turn_outcomes(task, trainer.agents[BOB], steps=2 * task.timeout)
+            rows = turn_records(task, trainer.agents[BOB], steps=2 * task.timeout)
+            o = summarize(rows, task.goal_cfg.pos_threshold)
             out += (f" {name} probe {o.success:.3f} (closest {o.closest:.3f} m, progress {o.progress:.2f},"
-                    f" placed {o.placed:.3f})")
+                    f" placed {o.placed:.3f}")
+            for way, pick in (("outward", rows[:, 4] > 0), ("inward", rows[:, 4] <= 0)):
+                w = summarize(rows[pick], task.goal_cfg.pos_threshold)
+                out += f"; {way} {w.success:.3f}, progress {w.progress:.2f}"
+            out += ")"
         return out
+
+    outward = watch_goal_directions(trainer.game)
 
     if tasks:
         print(f"before training:{probed()}", flush=True)
@@ -88,12 +96,45 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
             print(f"updates {update - 19}-{update}:{probed()} validity {sums['valid'] / max(sums['episodes'], 1):.3f} "
                   f"bob success {sums['successes'] / max(sums['goals'], 1):.3f} ({sums['goals']:.0f} goals) "
                   f"entropy {sums['entropy'] / rows:.2f} explained variance {sums['ev'] / rows:.3f}", flush=True)
+            print(f"  Alice's goals pushed outward: {outward.share():.3f} of {len(outward.cos)}", flush=True)
             sums = dict.fromkeys(sums, 0.0)
+            outward.cos.clear()
     for (mode, deterministic), holdout in itertools.product(EVAL_MODES.items() if episodes else (), ("nudge-1", "push-1")):
         res = evaluate_bob(trainer.agents[BOB], holdout, "mujoco", 20, episodes, trainer.device, seed=1,
                            deterministic=deterministic)
         print(f"{holdout} {mode}: {res['success_rate']:.3f} [{res['ci99_low']:.3f}, {res['ci99_high']:.3f}] "
               f"over {res['goals']:.0f} goals", flush=True)
+
+
+class GoalDirections:
+    """The cosines, for each goal Alice set, between the block's move and the way out from the placement area's
+    centre (under the home pose) to where the block started: the bias that Bob's home probe splits by."""
+
+    def __init__(self, centre: torch.Tensor) -> None:
+        self.centre = centre
+        self.cos: list[float] = []
+
+    def share(self) -> float:
+        """The share of the goals recorded that moved the block outward."""
+        return sum(c > 0 for c in self.cos) / max(len(self.cos), 1)
+
+
+def watch_goal_directions(game: SelfPlayGame) -> GoalDirections:
+    """Wrap `game.step` to record the direction of every goal Alice sets (one object)."""
+    t = game.sim.spec.table
+    seen = GoalDirections(torch.tensor([t.area_center_x, t.area_center_y], dtype=torch.float64))
+    step = game.step
+
+    def recording_step(action: torch.Tensor) -> StepInfo:
+        start = game.start_pos[:, 0, :2].double().clone()
+        info = step(action)
+        ids = info.goal_set.nonzero().squeeze(-1)
+        moved = info.goal_pos[ids, 0, :2].double() - start[ids]
+        seen.cos += torch.nn.functional.cosine_similarity(moved, start[ids] - seen.centre, dim=-1).tolist()
+        return info
+
+    game.step = recording_step
+    return seen
 
 
 if __name__ == "__main__":

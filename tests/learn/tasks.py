@@ -68,6 +68,9 @@ class NearBlockPush:
         self.at_goal = torch.zeros(num_envs, 1, dtype=torch.bool)
         self.start_gap = torch.zeros(num_envs, dtype=torch.float64)
         """metres from each world's block to its goal at the start of its turn"""
+        self.outward = torch.zeros(num_envs, dtype=torch.float64)
+        """cosine between each goal's push (block to goal) and the way out from the placement area's centre to the
+        block, in the table's plane: positive where the push leads away from under the robot's home pose"""
         self.state = self.sim.get_state()
         """the state after the last step"""
         self.reset(torch.ones(num_envs, dtype=torch.bool))
@@ -111,6 +114,9 @@ class NearBlockPush:
         self.t[ids] = 0
         self.at_goal[ids] = False
         self.start_gap[ids] = (self.goal_pos[ids, 0] - block).norm(dim=-1)
+        centre = torch.tensor([self.spec.table.area_center_x, self.spec.table.area_center_y], dtype=torch.float64)
+        self.outward[ids] = torch.nn.functional.cosine_similarity(self.goal_pos[ids, 0, :2] - block[:, :2],
+                                                                  block[:, :2] - centre, dim=-1)
 
     def observe(self) -> Obs:
         """Bob's observation of every world (robot, objects with goal features, obj_mask)."""
@@ -161,12 +167,22 @@ class TurnOutcomes(NamedTuple):
 def turn_outcomes(task: NearBlockPush, agent: ActorCritic, steps: int = 60, seed: int = 1) -> TurnOutcomes:
     """The outcomes of the turns finished in `steps` steps of every world from fresh starts (sampled actions): they
     tell a Bob who does not reach the block from one who reaches but does not push it home."""
+    return summarize(turn_records(task, agent, steps, seed), task.goal_cfg.pos_threshold)
+
+
+TURN_COLUMNS = ("closest", "progress", "gap", "success", "outward")
+"""the columns of turn_records: the TCP's closest approach to the block (m), the share of the block's start distance
+to its goal it was moved closer, its final distance (m), 1 at success, and the goal's NearBlockPush.outward"""
+
+
+def turn_records(task: NearBlockPush, agent: ActorCritic, steps: int = 60, seed: int = 1) -> torch.Tensor:
+    """(turns, len(TURN_COLUMNS)) one row per turn finished in `steps` steps of every world from fresh starts."""
     n = task.n
     task.reset(torch.ones(n, dtype=torch.bool))
     state, fresh = agent.initial_state(n), torch.ones(n, dtype=torch.bool)
     gen = torch.Generator().manual_seed(seed)
     closest = torch.full((n,), math.inf, dtype=torch.float64)
-    wins, ends = 0, []
+    ends = []
     with torch.no_grad():
         for _ in range(steps):
             a, _, _, state = agent.act(task.observe(), state, fresh, generator=gen)
@@ -175,17 +191,20 @@ def turn_outcomes(task: NearBlockPush, agent: ActorCritic, steps: int = 60, seed
             block = task.state.obj_pos[:, 0].double()
             closest = torch.minimum(closest, (tcp.double() - block).norm(dim=-1))
             gap = (block - task.goal_pos[:, 0]).norm(dim=-1)
-            wins += int(success.sum())
-            ends.append(torch.stack([closest, 1 - gap / task.start_gap, gap], -1)[done])
+            ends.append(torch.stack([closest, 1 - gap / task.start_gap, gap, success.double(), task.outward], -1)[done])
             closest[done] = math.inf
             task.reset(done)
             fresh = done
-    ended = torch.cat(ends)
-    if ended.numel() == 0:
+    return torch.cat(ends)
+
+
+def summarize(records: torch.Tensor, pos_threshold: float) -> TurnOutcomes:
+    """TurnOutcomes of turn_records' rows (or of a subset of them)."""
+    if records.numel() == 0:
         return TurnOutcomes(0.0, math.nan, math.nan, 0.0)
-    median = ended.median(dim=0).values
-    placed = float((ended[:, 2] < task.goal_cfg.pos_threshold).double().mean())
-    return TurnOutcomes(wins / len(ended), float(median[0]), float(median[1]), placed)
+    median = records[:, :2].median(dim=0).values
+    placed = float((records[:, 2] < pos_threshold).double().mean())
+    return TurnOutcomes(float(records[:, 3].mean()), float(median[0]), float(median[1]), placed)
 
 
 def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: int = 16, seed: int = 0,

@@ -51,3 +51,13 @@ def test_progress_and_placement_measure_the_block_against_its_goal() -> None:
     assert untouched.placed == 0.0 and abs(untouched.progress) < 0.05, "a block nobody reached stays where it was"
     there = turn_outcomes(_GoalAtTheBlock(2, seed=0, from_home=True, timeout=2), bob, steps=2)
     assert there.placed == 1.0 and there.progress > 0.95
+
+
+def test_outward_tells_pushes_away_from_the_centre_from_pushes_towards_it() -> None:
+    task = NearBlockPush(16, seed=2)
+    t = task.spec.table
+    block = task.sim.get_state().obj_pos[:, 0, :2].double()
+    from_centre = (block - torch.tensor([t.area_center_x, t.area_center_y], dtype=torch.float64)).norm(dim=-1)
+    centred = (from_centre - TCP_GAP).abs() < 1e-3  # started at the centre: the push leads straight out
+    assert centred.any() and torch.allclose(task.outward[centred], torch.ones(int(centred.sum()), dtype=torch.float64))
+    assert (task.outward[~centred] < 0).any(), "a block beside the centre pushed across it is pushed inward"
