@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from asp.files import atomic_open
 from asp.scene import MeshSpec, ObjectSpec
 
 DENSITY = 760.0
@@ -189,9 +190,8 @@ def _decompose(mesh: trimesh.Trimesh) -> list[np.ndarray]:
     parts = coacd.run_coacd(coacd.Mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces)), **COACD_PARAMS)
     verts = [np.asarray(p[0], dtype=np.float64) for p in parts]
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
-    np.savez(tmp, **{f"p{i}": v for i, v in enumerate(verts)})
-    os.replace(tmp, path)
+    with atomic_open(path) as f:
+        np.savez(f, **{f"p{i}": v for i, v in enumerate(verts)})
     return verts
 
 

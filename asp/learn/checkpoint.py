@@ -10,8 +10,9 @@ from typing import Any
 
 import torch
 
+from asp.files import atomic_open
 from asp.learn.config import TrainConfig, preset
-from asp.learn.rundir import CHECKPOINT, atomic_open
+from asp.learn.rundir import CHECKPOINT
 
 REQUIRED = ("config", "ppo", "past", "pool", "update_count", "env_steps")
 """keys every training checkpoint has (Trainer.state_dict)"""

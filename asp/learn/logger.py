@@ -9,7 +9,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from asp.learn.rundir import atomic_write_bytes
+from asp.files import atomic_write_bytes
 
 BAD_METRICS = "metrics.bad.jsonl"
 

@@ -21,6 +21,7 @@ from torch import Tensor, nn
 
 from asp.actions import ACTION_DIM, bins_to_actions
 from asp.backends import make_backend, resolve_device
+from asp.files import atomic_write_text
 from asp.game import (
     ALICE,
     BOB,
@@ -36,7 +37,7 @@ from asp.learn.evaluate import HoldoutEvaluator
 from asp.learn.logger import QuietLogger, RunLogger, truncate_metrics
 from asp.learn.networks import ActorCritic, AgentState
 from asp.learn.ppo import PPO
-from asp.learn.rundir import atomic_write_text, claim_run_dir_on_main
+from asp.learn.rundir import claim_run_dir_on_main
 from asp.learn.storage import DemoStorage
 from asp.learn.validation import validate_train_config
 

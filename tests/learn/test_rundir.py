@@ -9,9 +9,10 @@ from pathlib import Path
 
 import pytest
 
-import asp.learn.rundir as rundir
+import asp.files as files
+from asp.files import atomic_open, atomic_write_text
 from asp.learn.distributed import Context
-from asp.learn.rundir import atomic_open, atomic_write_text, claim_run_dir, claim_run_dir_on_main
+from asp.learn.rundir import claim_run_dir, claim_run_dir_on_main
 
 
 def _used(path: Path) -> Path:
@@ -124,7 +125,7 @@ def test_two_writers_use_distinct_temporaries(tmp_path: Path) -> None:
 def test_the_directory_is_fsynced_after_the_rename(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     seen = []
     target = tmp_path / "config.json"
-    monkeypatch.setattr(rundir, "fsync_dir", lambda d: seen.append((Path(d), target.read_text())))
+    monkeypatch.setattr(files, "fsync_dir", lambda d: seen.append((Path(d), target.read_text())))
     atomic_write_text(target, "new")
     assert seen == [(tmp_path, "new")]
     with pytest.raises(ValueError, match="whole files"), atomic_open(target, "a"):
