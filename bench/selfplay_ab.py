@@ -9,7 +9,8 @@ random Alice's (4-15 cm, up to 0.8 rad off the line, turned up to 0.8 rad; 64 wo
 with 30-step turns (`near`), or at home with 50-step turns (`home`), and what the turns did on the way
 (tests/learn/tasks.TurnOutcomes, and split by whether the goal lies outward or inward of the block as seen from the
 placement area's centre: the TCP's closest approach to the block, the block's progress to its goal, the
-share placed within the position threshold). `--eval N` then scores nudge-1 and push-1 over
+share placed within the position threshold), and how much his policy depends on the goal (tasks.goal_sensitivity: the
+KL between his actions for the goal and for the goal mirrored through the block). `--eval N` then scores nudge-1 and push-1 over
 N episodes from the holdouts' own starts, argmax and sampled.
 
 The levers: `--step` (the scene's TCP position step, `ControlSpec.pos_step`, default 0.04 m), `--time-left`
@@ -33,7 +34,7 @@ from asp.learn.evaluate import EVAL_MODES, evaluate_bob
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
 from asp.learn.trainer import Trainer
-from tests.learn.tasks import NearBlockPush, summarize, turn_records
+from tests.learn.tasks import NearBlockPush, goal_sensitivity, summarize, turn_records
 
 
 def main(updates: int, step: float | None, time_left: bool, start_near: bool, abc: bool, seed: int,
@@ -70,7 +71,7 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
             for way, pick in (("outward", rows[:, 4] > 0), ("inward", rows[:, 4] <= 0)):
                 w = summarize(rows[pick], task.goal_cfg.pos_threshold)
                 out += f"; {way} {w.success:.3f}, progress {w.progress:.2f}"
-            out += ")"
+            out += f"; goal KL {goal_sensitivity(task, trainer.agents[BOB], steps=task.timeout):.4f})"
         return out
 
     outward = watch_goal_directions(trainer.game)

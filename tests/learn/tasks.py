@@ -118,10 +118,12 @@ class NearBlockPush:
         self.outward[ids] = torch.nn.functional.cosine_similarity(self.goal_pos[ids, 0, :2] - block[:, :2],
                                                                   block[:, :2] - centre, dim=-1)
 
-    def observe(self) -> Obs:
-        """Bob's observation of every world (robot, objects with goal features, obj_mask)."""
+    def observe(self, goal_pos: torch.Tensor | None = None) -> Obs:
+        """Bob's observation of every world (robot, objects with goal features, obj_mask); `goal_pos` (N, 1, 3), where
+        given, stands in for the goals' positions."""
         left = time_left_share(self.t, torch.full_like(self.t, self.timeout)) if self.time_left else None
-        _, bob = self.world.observe(self.goal_pos, self.goal_quat, torch.ones(self.n, dtype=torch.bool),
+        goal_pos = self.goal_pos if goal_pos is None else goal_pos
+        _, bob = self.world.observe(goal_pos, self.goal_quat, torch.ones(self.n, dtype=torch.bool),
                                     symmetric=True, goal_image=None, time_left=left)
         return {k: bob[k] for k in ("robot", "objects", "obj_mask")}
 
@@ -205,6 +207,32 @@ def summarize(records: torch.Tensor, pos_threshold: float) -> TurnOutcomes:
     median = records[:, :2].median(dim=0).values
     placed = float((records[:, 2] < pos_threshold).double().mean())
     return TurnOutcomes(float(records[:, 3].mean()), float(median[0]), float(median[1]), placed)
+
+
+def goal_sensitivity(task: NearBlockPush, agent: ActorCritic, steps: int = 30, seed: int = 1) -> float:
+    """How much Bob's policy depends on where the goal is: the mean KL (nats, summed over the action heads) between
+    his action distribution for each world's goal and for that goal mirrored through the block, along `steps` steps
+    of his own turns from fresh starts. 0 for a Bob who ignores the goal. The task's draws are left as they were, so
+    that turn_records after it sees the same starts."""
+    n, draws = task.n, task.g.get_state()
+    task.reset(torch.ones(n, dtype=torch.bool))
+    state, fresh = agent.initial_state(n), torch.ones(n, dtype=torch.bool)
+    gen = torch.Generator().manual_seed(seed)
+    kls = []
+    with torch.no_grad():
+        for _ in range(steps):
+            obs = task.observe()
+            mirrored = task.observe(2 * task.sim.get_state().obj_pos.double() - task.goal_pos)
+            memory = (state.pi_h, state.pi_c)
+            p = torch.log_softmax(agent.policy(obs, memory, fresh)[0], -1)
+            q = torch.log_softmax(agent.policy(mirrored, memory, fresh)[0], -1)
+            kls.append((p.exp() * (p - q)).sum((-2, -1)).mean())
+            a, _, _, state = agent.act(obs, state, fresh, generator=gen)
+            _, done, _ = task.step(bins_to_actions(a))
+            task.reset(done)
+            fresh = done
+    task.g.set_state(draws)
+    return max(0.0, float(torch.stack(kls).mean()))  # a KL: below 0 only by rounding
 
 
 def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: int = 16, seed: int = 0,

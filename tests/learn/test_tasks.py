@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from asp.actions import ACTION_DIM, bins_to_actions
-from tests.learn.tasks import TCP_GAP, NearBlockPush, small_bob, turn_outcomes
+from tests.learn.tasks import TCP_GAP, NearBlockPush, goal_sensitivity, small_bob, turn_outcomes
 
 
 def _tcp_to_block(task: NearBlockPush) -> torch.Tensor:
@@ -61,3 +61,10 @@ def test_outward_tells_pushes_away_from_the_centre_from_pushes_towards_it() -> N
     centred = (from_centre - TCP_GAP).abs() < 1e-3  # started at the centre: the push leads straight out
     assert centred.any() and torch.allclose(task.outward[centred], torch.ones(int(centred.sum()), dtype=torch.float64))
     assert (task.outward[~centred] < 0).any(), "a block beside the centre pushed across it is pushed inward"
+
+
+def test_goal_sensitivity_is_zero_only_where_the_mirrored_goal_is_the_goal() -> None:
+    bob = small_bob()
+    torch.nn.init.normal_(bob.policy.head.weight)  # an untrained head is near uniform, whatever the goal
+    assert goal_sensitivity(_GoalAtTheBlock(4, seed=0), bob, steps=1) == 0.0, "a goal at the block mirrors onto itself"
+    assert goal_sensitivity(NearBlockPush(4, seed=0), bob, steps=3) > 1e-4
