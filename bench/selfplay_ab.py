@@ -71,7 +71,8 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
             for way, pick in (("outward", rows[:, 4] > 0), ("inward", rows[:, 4] <= 0)):
                 w = summarize(rows[pick], task.goal_cfg.pos_threshold)
                 out += f"; {way} {w.success:.3f}, progress {w.progress:.2f}"
-            out += f"; goal KL {goal_sensitivity(task, trainer.agents[BOB], steps=task.timeout):.4f})"
+            told = goal_sensitivity(task, trainer.agents[BOB], steps=task.timeout)
+            out += f"; goal KL {told.kl:.4f} of {told.from_uniform:.4f})"
         return out
 
     outward = watch_goal_directions(trainer.game)

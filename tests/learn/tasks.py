@@ -209,16 +209,24 @@ def summarize(records: torch.Tensor, pos_threshold: float) -> TurnOutcomes:
     return TurnOutcomes(float(records[:, 3].mean()), float(median[0]), float(median[1]), placed)
 
 
-def goal_sensitivity(task: NearBlockPush, agent: ActorCritic, steps: int = 30, seed: int = 1) -> float:
-    """How much Bob's policy depends on where the goal is: the mean KL (nats, summed over the action heads) between
-    his action distribution for each world's goal and for that goal mirrored through the block, along `steps` steps
-    of his own turns from fresh starts. 0 for a Bob who ignores the goal. The task's draws are left as they were, so
-    that turn_records after it sees the same starts."""
+class GoalSensitivity(NamedTuple):
+    """How much of what Bob's policy says depends on the goal (both in nats, summed over the action heads)."""
+
+    kl: float
+    """mean KL between his action distribution for each goal and for that goal mirrored through the block"""
+    from_uniform: float
+    """mean KL from the uniform policy to his (the entropy below its maximum): all that the policy says"""
+
+
+def goal_sensitivity(task: NearBlockPush, agent: ActorCritic, steps: int = 30, seed: int = 1) -> GoalSensitivity:
+    """How much Bob's policy depends on where the goal is, along `steps` steps of his own turns from fresh starts:
+    `kl` is 0 for a Bob who ignores the goal. The task's draws are left as they were, so that turn_records after it
+    sees the same starts."""
     n, draws = task.n, task.g.get_state()
     task.reset(torch.ones(n, dtype=torch.bool))
     state, fresh = agent.initial_state(n), torch.ones(n, dtype=torch.bool)
     gen = torch.Generator().manual_seed(seed)
-    kls = []
+    kls, informed = [], []
     with torch.no_grad():
         for _ in range(steps):
             obs = task.observe()
@@ -227,12 +235,14 @@ def goal_sensitivity(task: NearBlockPush, agent: ActorCritic, steps: int = 30, s
             p = torch.log_softmax(agent.policy(obs, memory, fresh)[0], -1)
             q = torch.log_softmax(agent.policy(mirrored, memory, fresh)[0], -1)
             kls.append((p.exp() * (p - q)).sum((-2, -1)).mean())
+            informed.append((p.exp() * (p + math.log(p.shape[-1]))).sum((-2, -1)).mean())
             a, _, _, state = agent.act(obs, state, fresh, generator=gen)
             _, done, _ = task.step(bins_to_actions(a))
             task.reset(done)
             fresh = done
     task.g.set_state(draws)
-    return max(0.0, float(torch.stack(kls).mean()))  # a KL: below 0 only by rounding
+    # KLs: below 0 only by rounding
+    return GoalSensitivity(max(0.0, float(torch.stack(kls).mean())), max(0.0, float(torch.stack(informed).mean())))
 
 
 def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: int = 16, seed: int = 0,

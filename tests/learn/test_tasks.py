@@ -66,5 +66,7 @@ def test_outward_tells_pushes_away_from_the_centre_from_pushes_towards_it() -> N
 def test_goal_sensitivity_is_zero_only_where_the_mirrored_goal_is_the_goal() -> None:
     bob = small_bob()
     torch.nn.init.normal_(bob.policy.head.weight)  # an untrained head is near uniform, whatever the goal
-    assert goal_sensitivity(_GoalAtTheBlock(4, seed=0), bob, steps=1) == 0.0, "a goal at the block mirrors onto itself"
-    assert goal_sensitivity(NearBlockPush(4, seed=0), bob, steps=3) > 1e-4
+    assert goal_sensitivity(_GoalAtTheBlock(4, seed=0), bob, steps=1).kl == 0.0, "a goal at the block mirrors onto itself"
+    told = goal_sensitivity(NearBlockPush(4, seed=0), bob, steps=3)
+    assert 1e-4 < told.kl and 0.1 < told.from_uniform
+    assert goal_sensitivity(NearBlockPush(4, seed=0), small_bob(), steps=3).from_uniform < 1e-3, "untrained: uniform"
