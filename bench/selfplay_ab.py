@@ -15,7 +15,8 @@ N episodes from the holdouts' own starts, argmax and sampled.
 
 The levers: `--step` (the scene's TCP position step, `ControlSpec.pos_step`, default 0.04 m), `--time-left`
 (`GameConfig.bob_time_left`), `--start-near` (the training aid `GameConfig.bob_starts_near`), `--no-abc`,
-`--abc-weight` (the paper's 0.5), `--no-demo-filter` (clone all of Alice's goals, not only those Bob failed), and
+`--abc-weight` (the paper's 0.5), `--no-demo-filter` (clone all of Alice's goals, not only those Bob failed),
+`--hindsight` (the training aid `TrainConfig.hindsight`: Bob also clones his own timed-out turns), and
 `--rot-threshold` (training's rotation threshold, a diagnosis: the holdouts keep their own test).
 """
 
@@ -39,12 +40,12 @@ from tests.learn.tasks import NearBlockPush, goal_sensitivity, summarize, turn_r
 
 def main(updates: int, step: float | None, time_left: bool, start_near: bool, abc: bool, seed: int,
          episodes: int, rot_threshold: float | None = None, worlds: int = 64, probes: tuple[str, ...] = (),
-         bob_steps: int = 50, abc_weight: float = 0.5, demo_filter: bool = True) -> None:
+         bob_steps: int = 50, abc_weight: float = 0.5, demo_filter: bool = True, hindsight: bool = False) -> None:
     """Train and print one row per 20 updates."""
     torch.set_num_threads(1)
     cfg = dataclasses.replace(
         TrainConfig(), num_envs=worlds, rollout_steps=16, bptt=16, eval_every=0, progress=False, opponent_share=0.0,
-        pool_every=0, seed=seed, abc=abc, demo_filter=demo_filter,
+        pool_every=0, seed=seed, abc=abc, demo_filter=demo_filter, hindsight=hindsight,
         game=GameConfig(alice_steps=50, bob_steps_per_object=bob_steps, goals_per_episode=1, bob_time_left=time_left,
                         bob_starts_near=start_near),
         network=NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1, lstm_size=64),
@@ -154,8 +155,9 @@ if __name__ == "__main__":
     parser.add_argument("--bob-steps", type=int, default=50, help="steps of Bob's turn (the paper: 200)")
     parser.add_argument("--abc-weight", type=float, default=0.5, help="ABC loss weight (the paper: 0.5)")
     parser.add_argument("--no-demo-filter", action="store_true", help="clone all of Alice's goals, not only Bob's failed")
+    parser.add_argument("--hindsight", action="store_true", help="Bob also clones his own timed-out turns (an aid)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     main(args.updates, args.step, args.time_left, args.start_near, not args.no_abc, args.seed, args.eval,
          args.rot_threshold, args.worlds, tuple(args.probe),
-         args.bob_steps, args.abc_weight, not args.no_demo_filter)
+         args.bob_steps, args.abc_weight, not args.no_demo_filter, args.hindsight)

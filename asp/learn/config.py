@@ -49,6 +49,9 @@ class TrainConfig:
     """train Bob with Alice behavioural cloning; False is the "no ABC" ablation"""
     demo_filter: bool = True
     """ABC only on goals Bob failed (paper); False is the "no demonstration filter" ablation"""
+    hindsight: bool = False
+    """a training aid, not in the paper: Bob also clones his own timed-out turns, relabelled with where he left the
+    objects as their goal (where that is a valid goal), beside Alice's demonstrations"""
     opponent_share: float = 0.2
     """share of games against a past version of the opponent (paper: 20%)"""
     pool_size: int = 8

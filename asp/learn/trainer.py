@@ -28,7 +28,8 @@ from asp.game import (
     SelfPlayGame,
     add_goal_features,
 )
-from asp.game.observations import Obs, time_left_share, with_time_left
+from asp.game.goals import validate_goal
+from asp.game.observations import OBJ_POS, OBJ_QUAT, OBJECT_DIM, Obs, time_left_share, with_time_left
 from asp.learn.buffer import RoleBuffer
 from asp.learn.checkpoint import load_checkpoint, load_run_config, resume_config, save_checkpoint
 from asp.learn.config import TrainConfig, role_cameras, role_dims, train_game, train_scene
@@ -132,14 +133,21 @@ class Trainer:
         self.alice_turn_start = torch.zeros(n, dtype=torch.long, device=dev)
         self.pending_goal = torch.zeros(n, dtype=torch.bool, device=dev)
         self._demos: list[tuple[Obs, Tensor]] = []
+        self._hindsight_demos = 0
         t = self.cfg.rollout_steps
-        self._demo_at = {"mask": torch.zeros(t, n, dtype=torch.bool, device=dev),
-                         "start": torch.zeros(t, n, dtype=torch.long, device=dev),
-                         "goal_pos": torch.zeros(t, n, k, 3, device=dev), "goal_quat": torch.zeros(t, n, k, 4, device=dev)}
+
+        def notes() -> dict[str, Tensor]:
+            return {"mask": torch.zeros(t, n, dtype=torch.bool, device=dev),
+                    "start": torch.zeros(t, n, dtype=torch.long, device=dev),
+                    "goal_pos": torch.zeros(t, n, k, 3, device=dev), "goal_quat": torch.zeros(t, n, k, 4, device=dev)}
+
+        # Demonstrations noted step by step, by whose turn they replay: Alice's (ABC) and, with --hindsight, Bob's own
+        self._demo_at = {ALICE: notes(), **({BOB: {**notes(), "length": torch.zeros(t, n, dtype=torch.long, device=dev)}}
+                                             if self.cfg.hindsight else {})}
         # A demo's goal stays the env's current goal until Alice's next turn ends, at least alice_steps later: when
         # that is after the next flush, the flush reads its image from the game (a copy per step is ~50 MB at 4096 worlds)
         if "goal" in self.cameras[BOB] and t >= self.game_config.alice_steps:
-            self._demo_at["goal_image"] = torch.zeros(t, n, *self.cfg.image_size, 3, dtype=torch.uint8, device=dev)
+            self._demo_at[ALICE]["goal_image"] = torch.zeros(t, n, *self.cfg.image_size, 3, dtype=torch.uint8, device=dev)
         self._demo_steps = 0
         self.game.prefetch()
 
@@ -213,8 +221,11 @@ class Trainer:
         alice.finalize_where(resolved)
         demo = info.bob_failed if cfg.demo_filter else (resolved & (self.pending_goal | info.goal_set))
         self.pending_goal = (self.pending_goal | info.goal_set) & ~info.alice_reward_ready
-        if cfg.abc:
-            self._note_demos(demo & self.current[ALICE] & (alice.pos >= self.game_config.alice_steps))
+        if cfg.abc or cfg.hindsight:
+            demo = demo & self.current[ALICE] & (alice.pos >= self.game_config.alice_steps) & cfg.abc
+            # --hindsight: Bob's own timed-out turns, their goal where he left the objects
+            timed_out = (info.role == BOB) & self.current[BOB] & info.turn_end & ~info.bob_success & ~info.faulted
+            self._note_demos(demo, timed_out & (bob.pos >= self.game.goals.timeout))
         over = info.episode_end  # a faulted world's episode ends too
         for role, buf in ((ALICE, alice), (BOB, bob)):
             mine = over & self.current[role]
@@ -223,48 +234,75 @@ class Trainer:
             self.fresh[role] |= over
         self.pending_goal &= ~over
 
-    def _note_demos(self, mask: Tensor) -> None:
-        """Remember which envs' latest Alice turn is a demonstration (cut out of her buffer at the update)."""
+    def _note_demos(self, alice: Tensor, bob: Tensor) -> None:
+        """Remember which envs' latest Alice turn is a demonstration (cut out of her buffer at the update) and, with
+        --hindsight, which envs' Bob turn just timed out: a demonstration of reaching where he left the objects."""
         if self._demo_steps == self.cfg.rollout_steps:
             self._flush_demos()
-        t, at = self._demo_steps, self._demo_at
-        at["mask"][t], at["start"][t] = mask, self.alice_turn_start
+        t = self._demo_steps
+        at = self._demo_at[ALICE]
+        at["mask"][t], at["start"][t] = alice, self.alice_turn_start
         at["goal_pos"][t], at["goal_quat"][t] = self.game.goals.pos, self.game.goals.quat
         if "goal_image" in at:
             at["goal_image"][t] = self.game.goals.image
+        if BOB in self._demo_at:
+            at, end = self._demo_at[BOB], self.game.bob_state
+            at["mask"][t], at["length"][t] = bob, self.game.goals.timeout
+            at["start"][t] = self.buffers[BOB].pos - self.game.goals.timeout
+            at["goal_pos"][t], at["goal_quat"][t] = end.obj_pos, end.obj_quat
         self._demo_steps += 1
 
     def _flush_demos(self) -> None:
-        """The noted demonstrations, step by step in env order, as Alice's relabelled turns (reads the device)."""
-        at = self._demo_at
-        for t in range(self._demo_steps):
-            ids = at["mask"][t].nonzero().squeeze(-1)
-            if ids.numel():
-                self._add_demos(ids, at["start"][t][ids], at["goal_pos"][t][ids], at["goal_quat"][t][ids], self._demo_image(t, ids))
+        """The noted demonstrations, step by step in env order: Alice's relabelled turns, then Bob's (reads the device)."""
+        for role, at in self._demo_at.items():
+            for t in range(self._demo_steps):
+                ids = at["mask"][t].nonzero().squeeze(-1)
+                if role == ALICE and ids.numel():
+                    self._add_demos(ALICE, ids, at["start"][t][ids], self.game_config.alice_steps,
+                                    at["goal_pos"][t][ids], at["goal_quat"][t][ids], self._demo_image(t, ids))
+                for length in at["length"][t][ids].unique().tolist() if role == BOB and ids.numel() else ():
+                    same = ids[at["length"][t][ids] == length]
+                    keep, start, pos, quat = self._valid_hindsight(same, at["start"][t][same], at["goal_pos"][t][same],
+                                                                   at["goal_quat"][t][same])
+                    self._add_demos(BOB, keep, start, length, pos, quat)
         self._demo_steps = 0
 
     def _demo_image(self, t: int, ids: Tensor) -> Tensor | None:
         """The goal images (M, H, W, 3) of the demos noted at step t in envs `ids` (None without Bob's goal camera)."""
         if "goal" not in self.cameras[BOB]:
             return None
-        return (self._demo_at["goal_image"][t] if "goal_image" in self._demo_at else self.game.goals.image)[ids]
+        at = self._demo_at[ALICE]
+        return (at["goal_image"][t] if "goal_image" in at else self.game.goals.image)[ids]
 
-    def _add_demos(self, ids: Tensor, start: Tensor, goal_pos: Tensor, goal_quat: Tensor,
+    def _add_demos(self, role: int, ids: Tensor, start: Tensor, length: int, goal_pos: Tensor, goal_quat: Tensor,
                    goal_image: Tensor | None = None) -> None:
-        """Alice's trajectories of these envs' latest goals, relabelled with the goal as Bob would see it (with the
-        hybrid policy: Alice's camera images, and the goal's image (M, H, W, 3) on every step)."""
-        length = self.game_config.alice_steps
-        obs, actions = self.buffers[ALICE].segment(ids, start, length)
-        objects = add_goal_features(obs["objects"], None, None, goal_pos, goal_quat,
+        """The `length`-step turns of `role` from `start` in these envs, relabelled with the goal as Bob would see it:
+        Alice's (ABC; with the hybrid policy her camera images and the goal's image (M, H, W, 3) on every step), or
+        Bob's own timed-out ones (hindsight)."""
+        if ids.numel() == 0:
+            return
+        obs, actions = self.buffers[role].segment(ids, start, length)
+        objects = add_goal_features(obs["objects"][..., :OBJECT_DIM], None, None, goal_pos, goal_quat,
                                     mask=obs["obj_mask"], symmetric=self.game_config.goal.symmetric)
         demo = {**obs, "objects": objects}
-        if self.game_config.bob_time_left:  # as if Bob had taken Alice's steps: his turn's time running from 1
+        if role == ALICE and self.game_config.bob_time_left:  # as if Bob had taken Alice's steps: time running from 1
             steps = torch.arange(length, device=self.device).unsqueeze(1)
             timeout = self.game.goals.timeout_of(obs["obj_mask"][0])
             demo["robot"] = with_time_left(obs["robot"], time_left_share(steps, timeout.unsqueeze(0)))
         if goal_image is not None:
             demo["goal"] = goal_image.unsqueeze(0).expand(length, *goal_image.shape)
         self._demos.append((demo, actions))
+        self._hindsight_demos += len(ids) if role == BOB else 0
+
+    def _valid_hindsight(self, ids: Tensor, start: Tensor, goal_pos: Tensor, goal_quat: Tensor
+                         ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """The hindsight demos whose end is a goal Alice could have set from their turn's start (moved, on the table)."""
+        first = self.buffers[BOB].segment(ids, start, 1)[0]
+        rows = first["objects"][0]
+        check = validate_goal(rows[..., OBJ_POS], rows[..., OBJ_QUAT], goal_pos, goal_quat, first["obj_mask"][0],
+                              self.game.sim.spec.table, self.game_config.goal)
+        keep = check.valid.nonzero().squeeze(-1)
+        return ids[keep], start[keep], goal_pos[keep], goal_quat[keep]
 
     # -- update ---------------------------------------------------------------------------
 
@@ -299,8 +337,10 @@ class Trainer:
             out[f"{name}/reward_per_step"] = float(storage.rewards[storage.mask].mean())
             if buf.turn_obs:
                 out[f"{name}/steps_without_goal_image"] = float(buf.lost_steps)
-        if self.cfg.abc:
+        if self.cfg.abc or self.cfg.hindsight:
             out["bob/demos"] = float(sum(a.shape[1] for _, a in self._demos))
+        if self.cfg.hindsight:
+            out["bob/hindsight_demos"], self._hindsight_demos = float(self._hindsight_demos), 0
         self._demos = []
         self.update_count += 1
         if self.cfg.pool_every and self.update_count % self.cfg.pool_every == 0:
@@ -311,11 +351,18 @@ class Trainer:
         return out
 
     def _demo_storage(self) -> DemoStorage | None:
+        """The demos since the last update as one padded (L, M) storage (Alice's and Bob's turns differ in length)."""
         if not self._demos:
             return None
-        obs = {k: torch.cat([o[k] for o, _ in self._demos], 1) for k in self.obs_keys[BOB]}
-        actions = torch.cat([a for _, a in self._demos], 1)
-        return DemoStorage(obs, actions, torch.ones(actions.shape[:2], dtype=torch.bool, device=self.device))
+        length = max(a.shape[0] for _, a in self._demos)
+
+        def padded(x: Tensor) -> Tensor:
+            return torch.cat([x, x.new_zeros(length - x.shape[0], *x.shape[1:])]) if x.shape[0] < length else x
+
+        obs = {k: torch.cat([padded(o[k]) for o, _ in self._demos], 1) for k in self.obs_keys[BOB]}
+        actions = torch.cat([padded(a) for _, a in self._demos], 1)
+        mask = torch.cat([padded(torch.ones(a.shape[:2], dtype=torch.bool, device=self.device)) for _, a in self._demos], 1)
+        return DemoStorage(obs, actions, mask)
 
     def _pick_opponents(self) -> None:
         """Past versions for the 20% of games against an old opponent (current weights until the pool fills)."""

@@ -92,6 +92,8 @@ def train_config_problems(cfg: TrainConfig) -> list[str]:
     if cfg.game.cameras:
         p.append("--game.cameras: the cameras follow --vision (front and wrist, Bob also the goal image); leave it unset")
     _vision(p, cfg)
+    if cfg.hindsight and cfg.vision:
+        p.append("--hindsight relabels Bob's turns by their end state, which has no goal image: not with --vision")
     p.real("--opponent-share", cfg.opponent_share, 0.0, 1.0, open_high=True)
     p.integer("--pool-every", cfg.pool_every, 0)
     p.integer("--eval-every", cfg.eval_every, 0)

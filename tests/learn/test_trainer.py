@@ -71,6 +71,53 @@ def test_abc_demos_are_alices_turns_relabelled_with_her_goals() -> None:
     assert torch.allclose(bins_to_actions(actions[:, 0]), torch.stack(first_turn))
 
 
+def teleporting_bob(trainer: Trainer) -> list[tuple[int, torch.Tensor]]:
+    """Make every Bob turn end with block 0 at SPOTS[1] (moved on his last step, away from Alice's goal); log his
+    actions."""
+    game, taken = trainer.game, []
+    step = game.step
+
+    def wrapped(action: torch.Tensor):
+        bob = (game.role == BOB).nonzero().flatten().tolist()
+        taken.extend((e, action[e].clone()) for e in bob)
+        last = ((game.role == BOB) & (game.turn_step == game.goals.timeout - 1)).nonzero().flatten()
+        place(trainer.sim, last.tolist(), 0, SPOTS[1])
+        return step(action)
+
+    game.step = wrapped
+    return taken
+
+
+def test_hindsight_demos_are_bobs_timed_out_turns_relabelled_with_where_he_left_the_block() -> None:
+    trainer = Trainer(tiny_config(hindsight=True, abc=False))
+    teleporting_alice(trainer)
+    taken = teleporting_bob(trainer)
+    for _ in range(12):
+        trainer.collect_step()
+    demos = trainer.demos
+    assert demos, "every Bob turn timed out with the block moved: each is a hindsight demo"
+    obs, actions = demos[0]
+    length = trainer.cfg.game.bob_steps_per_object  # one block
+    assert actions.shape[0] == length
+    goal = obs["objects"][..., 0, OBJECT_DIM : OBJECT_DIM + 3]
+    spot = torch.tensor(SPOTS[1], dtype=goal.dtype)
+    assert torch.allclose(goal[..., :2], spot.expand_as(goal[..., :2]), atol=2e-3)
+    env = [e for e, _ in taken][0]
+    assert torch.allclose(bins_to_actions(actions[:, 0]), torch.stack([a for e, a in taken if e == env][:length]))
+    metrics = trainer.update()
+    assert metrics["bob/hindsight_demos"] == metrics["bob/demos"] > 0
+
+
+def test_hindsight_keeps_no_turn_that_left_the_block_where_it_was() -> None:
+    trainer = Trainer(tiny_config(hindsight=True, abc=False))
+    teleporting_alice(trainer)  # Bob, random for 3 steps from home, never reaches the block Alice moved
+    for _ in range(12):
+        trainer.collect_step()
+    played = trainer.game.metrics()
+    assert played["bob_goals"] > 0 and played["success_rate"] == 0.0, "Bob timed out on goals"
+    assert trainer.demos == [], "but left the block where it was: no goal Alice could have set"
+
+
 def test_with_bob_s_time_left_the_demos_count_down_as_his_turn_would_and_the_checkpoint_evaluates(
         tmp_path: Path) -> None:
     trainer = Trainer(tiny_config(game=tiny_game(bob_time_left=True)))

@@ -32,6 +32,7 @@ BAD_TRAIN = [
     (dict(bptt=0), "--bptt"),
     (dict(game=GameConfig(goal=GoalConfig(symmetric=True))), "--game.goal.symmetric and --game.goal.axial follow"),
     (dict(game=GameConfig(cameras=("front",))), "--game.cameras"),
+    (dict(hindsight=True, vision=True), "--hindsight relabels Bob's turns by their end state"),
     (dict(opponent_share=1.0), "--opponent-share"),
     (dict(pool_size=0), "--pool-size"),
     (dict(pool_every=-1), "--pool-every"),
