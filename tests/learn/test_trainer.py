@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import signal
 import subprocess
@@ -106,6 +107,17 @@ def test_hindsight_demos_are_bobs_timed_out_turns_relabelled_with_where_he_left_
     assert torch.allclose(bins_to_actions(actions[:, 0]), torch.stack([a for e, a in taken if e == env][:length]))
     metrics = trainer.update()
     assert metrics["bob/hindsight_demos"] == metrics["bob/demos"] > 0
+
+
+def test_alice_s_and_bob_s_demos_of_unequal_length_train_together() -> None:
+    trainer = Trainer(tiny_config(hindsight=True))  # Alice's turns take 4 steps, Bob's 3
+    teleporting_alice(trainer)
+    teleporting_bob(trainer)
+    for _ in range(12):
+        trainer.collect_step()
+    assert {a.shape[0] for _, a in trainer.demos} == {4, 3}
+    metrics = trainer.update()
+    assert metrics["bob/demos"] > metrics["bob/hindsight_demos"] > 0 and math.isfinite(metrics["bob/abc_loss"])
 
 
 def test_hindsight_keeps_no_turn_that_left_the_block_where_it_was() -> None:
