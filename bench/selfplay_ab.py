@@ -16,7 +16,8 @@ N episodes from the holdouts' own starts, argmax and sampled.
 The levers: `--step` (the scene's TCP position step, `ControlSpec.pos_step`, default 0.04 m), `--time-left`
 (`GameConfig.bob_time_left`), `--start-near` (the training aid `GameConfig.bob_starts_near`), `--no-abc`,
 `--abc-weight` (the paper's 0.5), `--no-demo-filter` (clone all of Alice's goals, not only those Bob failed),
-`--hindsight` (the training aid `TrainConfig.hindsight`: Bob also clones his own timed-out turns), and
+`--hindsight` (the training aid `TrainConfig.hindsight`: Bob also clones his own timed-out turns), `--beta2` (Adam's
+second-moment decay, `PPOConfig.adam_beta2`), and
 `--rot-threshold` (training's rotation threshold, a diagnosis: the holdouts keep their own test).
 """
 
@@ -40,7 +41,8 @@ from tests.learn.tasks import NearBlockPush, goal_sensitivity, summarize, turn_r
 
 def main(updates: int, step: float | None, time_left: bool, start_near: bool, abc: bool, seed: int,
          episodes: int, rot_threshold: float | None = None, worlds: int = 64, probes: tuple[str, ...] = (),
-         bob_steps: int = 50, abc_weight: float = 0.5, demo_filter: bool = True, hindsight: bool = False) -> None:
+         bob_steps: int = 50, abc_weight: float = 0.5, demo_filter: bool = True, hindsight: bool = False,
+         beta2: float = 0.999) -> None:
     """Train and print one row per 20 updates."""
     torch.set_num_threads(1)
     cfg = dataclasses.replace(
@@ -49,7 +51,7 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
         game=GameConfig(alice_steps=50, bob_steps_per_object=bob_steps, goals_per_episode=1, bob_time_left=time_left,
                         bob_starts_near=start_near),
         network=NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1, lstm_size=64),
-        ppo=PPOConfig(lr=1e-3, num_minibatches=4, abc_weight=abc_weight))
+        ppo=PPOConfig(lr=1e-3, num_minibatches=4, abc_weight=abc_weight, adam_beta2=beta2))
     if rot_threshold is not None:
         cfg = dataclasses.replace(cfg, game=dataclasses.replace(
             cfg.game, goal=dataclasses.replace(cfg.game.goal, rot_threshold=rot_threshold)))
@@ -156,8 +158,9 @@ if __name__ == "__main__":
     parser.add_argument("--abc-weight", type=float, default=0.5, help="ABC loss weight (the paper: 0.5)")
     parser.add_argument("--no-demo-filter", action="store_true", help="clone all of Alice's goals, not only Bob's failed")
     parser.add_argument("--hindsight", action="store_true", help="Bob also clones his own timed-out turns (an aid)")
+    parser.add_argument("--beta2", type=float, default=0.999, help="Adam's second-moment decay (torch's 0.999)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     main(args.updates, args.step, args.time_left, args.start_near, not args.no_abc, args.seed, args.eval,
          args.rot_threshold, args.worlds, tuple(args.probe),
-         args.bob_steps, args.abc_weight, not args.no_demo_filter, args.hindsight)
+         args.bob_steps, args.abc_weight, not args.no_demo_filter, args.hindsight, args.beta2)

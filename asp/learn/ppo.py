@@ -35,6 +35,8 @@ class PPOConfig:
     """Adam learning rate (paper)"""
     adam_eps: float = 1e-5
     """Adam epsilon (CleanRL's choice; the paper gives none)"""
+    adam_beta2: float = 0.999
+    """Adam's second-moment decay (torch's default; the paper gives none; the BC gate fits at 0.9)"""
     update_epochs: int = 3
     """sample reuse: passes over each rollout (paper)"""
     num_minibatches: int = 4
@@ -70,7 +72,7 @@ class PPO:
         self.agent = agent
         self.config = config or PPOConfig()
         self.optimizer = torch.optim.Adam(agent.parameters(), lr=self.config.lr,
-                                          eps=self.config.adam_eps)
+                                          betas=(0.9, self.config.adam_beta2), eps=self.config.adam_eps)
         self.generator = torch.Generator()
         self.generator.manual_seed(self.config.seed)
         self.num_updates = 0

@@ -114,6 +114,7 @@ def _ppo(p: _Problems, cfg: TrainConfig) -> None:
     p.real("--ppo.gae-lambda", c.gae_lambda, 0.0, 1.0)
     p.real("--ppo.lr", c.lr, 0.0, open_low=True, open_high=True)
     p.real("--ppo.adam-eps", c.adam_eps, 0.0, open_low=True, open_high=True)
+    p.real("--ppo.adam-beta2", c.adam_beta2, 0.0, 1.0, open_high=True)
     p.integer("--ppo.update-epochs", c.update_epochs, 1)
     p.integer("--ppo.num-minibatches", c.num_minibatches, 1)
     p.real("--ppo.clip-coef", c.clip_coef, 0.0, open_low=True, open_high=True)

@@ -50,6 +50,7 @@ BAD_TRAIN = [
     (dict(ppo=PPOConfig(gae_lambda=-0.1)), "--ppo.gae-lambda"),
     (dict(ppo=PPOConfig(lr=0.0)), "--ppo.lr"),
     (dict(ppo=PPOConfig(adam_eps=0.0)), "--ppo.adam-eps"),
+    (dict(ppo=PPOConfig(adam_beta2=1.0)), "--ppo.adam-beta2"),
     (dict(ppo=PPOConfig(update_epochs=0)), "--ppo.update-epochs"),
     (dict(ppo=PPOConfig(num_minibatches=0)), "--ppo.num-minibatches"),
     (dict(ppo=PPOConfig(clip_coef=0.0)), "--ppo.clip-coef"),
