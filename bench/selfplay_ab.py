@@ -82,7 +82,7 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
 
     if tasks:
         print(f"before training:{probed()}", flush=True)
-    sums = dict.fromkeys(("valid", "episodes", "successes", "goals", "entropy", "ev", "rows"), 0.0)
+    sums = dict.fromkeys(("valid", "episodes", "successes", "goals", "entropy", "ev", "rows", "demos", "hindsight"), 0.0)
     for update in range(1, updates + 1):
         for _ in range(cfg.rollout_steps):
             trainer.collect_step()
@@ -92,6 +92,8 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
         sums["episodes"] += m["episodes"]
         sums["successes"] += m["success_rate"] * m["bob_goals"]
         sums["goals"] += m["bob_goals"]
+        sums["demos"] += row.get("bob/demos", 0.0)
+        sums["hindsight"] += row.get("bob/hindsight_demos", 0.0)
         if "bob/entropy" in row:
             sums["entropy"] += row["bob/entropy"]
             sums["ev"] += row["bob/explained_variance"]
@@ -101,7 +103,8 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
             print(f"updates {update - 19}-{update}:{probed()} validity {sums['valid'] / max(sums['episodes'], 1):.3f} "
                   f"bob success {sums['successes'] / max(sums['goals'], 1):.3f} ({sums['goals']:.0f} goals) "
                   f"entropy {sums['entropy'] / rows:.2f} explained variance {sums['ev'] / rows:.3f}", flush=True)
-            print(f"  Alice's goals pushed outward: {outward.share():.3f} of {len(outward.cos)}", flush=True)
+            print(f"  Alice's goals pushed outward: {outward.share():.3f} of {len(outward.cos)}; Bob's demos"
+                  f" {sums['demos']:.0f} ({sums['hindsight']:.0f} his own)", flush=True)
             sums = dict.fromkeys(sums, 0.0)
             outward.cos.clear()
     for (mode, deterministic), holdout in itertools.product(EVAL_MODES.items() if episodes else (), ("nudge-1", "push-1")):
