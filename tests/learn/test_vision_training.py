@@ -43,7 +43,7 @@ def _run(trainer: Trainer, updates: int) -> list[dict[str, float]]:
 def test_vision_renders_into_the_buffers_and_the_demos_carry_the_goal_image(rollout: int) -> None:
     trainer = Trainer(vision_config(rollout_steps=rollout))
     # rollouts shorter than Alice's turn (4 steps) let the demos take their goal image from the game at the flush
-    assert ("goal_image" in trainer._demo_at) == (rollout >= trainer.cfg.game.alice_steps)
+    assert ("goal_image" in trainer._demo_at[ALICE]) == (rollout >= trainer.cfg.game.alice_steps)
     assert trainer.game_config.cameras == ("front", "wrist")
     assert trainer.agents[ALICE].cameras == ("front", "wrist")
     assert trainer.agents[BOB].cameras == ("front", "wrist", "goal")
