@@ -36,7 +36,7 @@ from asp.learn.evaluate import EVAL_MODES, evaluate_bob
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
 from asp.learn.trainer import Trainer
-from tests.learn.tasks import NearBlockPush, goal_sensitivity, summarize, turn_records
+from tests.learn.tasks import TURN_COLUMNS, NearBlockPush, goal_sensitivity, summarize, turn_records
 
 
 def main(updates: int, step: float | None, time_left: bool, start_near: bool, abc: bool, seed: int,
@@ -71,7 +71,8 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
             o = summarize(rows, task.goal_cfg.pos_threshold)
             out += (f" {name} probe {o.success:.3f} (closest {o.closest:.3f} m, progress {o.progress:.2f},"
                     f" placed {o.placed:.3f}")
-            for way, pick in (("outward", rows[:, 4] > 0), ("inward", rows[:, 4] <= 0)):
+            out_of_centre = rows[:, TURN_COLUMNS.index("outward")]
+            for way, pick in (("outward", out_of_centre > 0), ("inward", out_of_centre <= 0)):
                 w = summarize(rows[pick], task.goal_cfg.pos_threshold)
                 out += f"; {way} {w.success:.3f}, progress {w.progress:.2f}"
             told = goal_sensitivity(task, trainer.agents[BOB], steps=task.timeout)
