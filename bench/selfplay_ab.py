@@ -36,7 +36,14 @@ from asp.learn.evaluate import EVAL_MODES, evaluate_bob
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
 from asp.learn.trainer import Trainer
-from tests.learn.tasks import TURN_COLUMNS, NearBlockPush, goal_sensitivity, summarize, turn_records
+from tests.learn.tasks import (
+    TURN_COLUMNS,
+    NearBlockPush,
+    goal_sensitivity,
+    outward_cosine,
+    summarize,
+    turn_records,
+)
 
 
 def main(updates: int, step: float | None, time_left: bool, start_near: bool, abc: bool, seed: int,
@@ -116,11 +123,10 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
 
 
 class GoalDirections:
-    """The cosines, for each goal Alice set, between the block's move and the way out from the placement area's
-    centre (under the home pose) to where the block started: the bias that Bob's home probe splits by."""
+    """tasks.outward_cosine of each goal Alice sets (the block's move from her turn's start): the bias that Bob's
+    home probe splits by."""
 
-    def __init__(self, centre: torch.Tensor) -> None:
-        self.centre = centre
+    def __init__(self) -> None:
         self.cos: list[float] = []
 
     def share(self) -> float:
@@ -130,16 +136,13 @@ class GoalDirections:
 
 def watch_goal_directions(game: SelfPlayGame) -> GoalDirections:
     """Wrap `game.step` to record the direction of every goal Alice sets (one object)."""
-    t = game.sim.spec.table
-    seen = GoalDirections(torch.tensor([t.area_center_x, t.area_center_y], dtype=torch.float64))
-    step = game.step
+    seen, step = GoalDirections(), game.step
 
     def recording_step(action: torch.Tensor) -> StepInfo:
         start = game.start_pos[:, 0, :2].double().clone()
         info = step(action)
         ids = info.goal_set.nonzero().squeeze(-1)
-        moved = info.goal_pos[ids, 0, :2].double() - start[ids]
-        seen.cos += torch.nn.functional.cosine_similarity(moved, start[ids] - seen.centre, dim=-1).tolist()
+        seen.cos += outward_cosine(start[ids], info.goal_pos[ids, 0, :2].double(), game.sim.spec.table).tolist()
         return info
 
     game.step = recording_step

@@ -19,6 +19,8 @@ LOCK = ".lock"
 CHECKPOINT = "checkpoint.pt"
 RUN_FILES = ("checkpoint.pt", "config.json", "metrics.jsonl", "metrics.bad.jsonl", "tb")
 """what a training run writes: what --force clears before a new run starts in a used directory"""
+
+
 def _contents(path: Path) -> list[str]:
     return sorted(p.name for p in path.iterdir() if p.name != LOCK)
 

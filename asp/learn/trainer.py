@@ -142,11 +142,14 @@ class Trainer:
                     "goal_pos": torch.zeros(t, n, k, 3, device=dev), "goal_quat": torch.zeros(t, n, k, 4, device=dev)}
 
         # Demonstrations noted step by step, by whose turn they replay: Alice's (ABC) and, with --hindsight, Bob's own
-        self._demo_at = {ALICE: notes(), **({BOB: {**notes(), "length": torch.zeros(t, n, dtype=torch.long, device=dev)}}
-                                             if self.cfg.hindsight else {})}
+        self._demo_at: dict[int, dict[str, Tensor]] = {}
+        if self.cfg.abc:
+            self._demo_at[ALICE] = notes()
+        if self.cfg.hindsight:
+            self._demo_at[BOB] = {**notes(), "length": torch.zeros(t, n, dtype=torch.long, device=dev)}
         # A demo's goal stays the env's current goal until Alice's next turn ends, at least alice_steps later: when
         # that is after the next flush, the flush reads its image from the game (a copy per step is ~50 MB at 4096 worlds)
-        if "goal" in self.cameras[BOB] and t >= self.game_config.alice_steps:
+        if self.cfg.abc and "goal" in self.cameras[BOB] and t >= self.game_config.alice_steps:
             self._demo_at[ALICE]["goal_image"] = torch.zeros(t, n, *self.cfg.image_size, 3, dtype=torch.uint8, device=dev)
         self._demo_steps = 0
         self.game.prefetch()
@@ -221,11 +224,12 @@ class Trainer:
         alice.finalize_where(resolved)
         demo = info.bob_failed if cfg.demo_filter else (resolved & (self.pending_goal | info.goal_set))
         self.pending_goal = (self.pending_goal | info.goal_set) & ~info.alice_reward_ready
-        if cfg.abc or cfg.hindsight:
-            demo = demo & self.current[ALICE] & (alice.pos >= self.game_config.alice_steps) & cfg.abc
-            # --hindsight: Bob's own timed-out turns, their goal where he left the objects
-            timed_out = (info.role == BOB) & self.current[BOB] & info.turn_end & ~info.bob_success & ~info.faulted
-            self._note_demos(demo, timed_out & (bob.pos >= self.game.goals.timeout))
+        if self._demo_at:
+            self._note_demos(
+                demo & self.current[ALICE] & (alice.pos >= self.game_config.alice_steps),
+                # --hindsight: Bob's own timed-out turns, their goal where he left the objects
+                (info.role == BOB) & self.current[BOB] & info.turn_end & ~info.bob_success & ~info.faulted
+                & (bob.pos >= self.game.goals.timeout) if cfg.hindsight else None)
         over = info.episode_end  # a faulted world's episode ends too
         for role, buf in ((ALICE, alice), (BOB, bob)):
             mine = over & self.current[role]
@@ -234,37 +238,38 @@ class Trainer:
             self.fresh[role] |= over
         self.pending_goal &= ~over
 
-    def _note_demos(self, alice: Tensor, bob: Tensor) -> None:
+    def _note_demos(self, alice: Tensor, bob: Tensor | None) -> None:
         """Remember which envs' latest Alice turn is a demonstration (cut out of her buffer at the update) and, with
         --hindsight, which envs' Bob turn just timed out: a demonstration of reaching where he left the objects."""
         if self._demo_steps == self.cfg.rollout_steps:
             self._flush_demos()
         t = self._demo_steps
-        at = self._demo_at[ALICE]
-        at["mask"][t], at["start"][t] = alice, self.alice_turn_start
-        at["goal_pos"][t], at["goal_quat"][t] = self.game.goals.pos, self.game.goals.quat
-        if "goal_image" in at:
-            at["goal_image"][t] = self.game.goals.image
-        if BOB in self._demo_at:
-            at, end = self._demo_at[BOB], self.game.bob_state
-            at["mask"][t], at["length"][t] = bob, self.game.goals.timeout
-            at["start"][t] = self.buffers[BOB].pos - self.game.goals.timeout
+        if ALICE in self._demo_at:
+            at = self._demo_at[ALICE]
+            at["mask"][t], at["start"][t] = alice, self.alice_turn_start
+            at["goal_pos"][t], at["goal_quat"][t] = self.game.goals.pos, self.game.goals.quat
+            if "goal_image" in at:
+                at["goal_image"][t] = self.game.goals.image
+        if bob is not None:
+            at, end, timeout = self._demo_at[BOB], self.game.bob_state, self.game.goals.timeout
+            at["mask"][t], at["length"][t], at["start"][t] = bob, timeout, self.buffers[BOB].pos - timeout
             at["goal_pos"][t], at["goal_quat"][t] = end.obj_pos, end.obj_quat
         self._demo_steps += 1
 
     def _flush_demos(self) -> None:
         """The noted demonstrations, step by step in env order: Alice's relabelled turns, then Bob's (reads the device)."""
-        for role, at in self._demo_at.items():
-            for t in range(self._demo_steps):
-                ids = at["mask"][t].nonzero().squeeze(-1)
-                if role == ALICE and ids.numel():
-                    self._add_demos(ALICE, ids, at["start"][t][ids], self.game_config.alice_steps,
-                                    at["goal_pos"][t][ids], at["goal_quat"][t][ids], self._demo_image(t, ids))
-                for length in at["length"][t][ids].unique().tolist() if role == BOB and ids.numel() else ():
-                    same = ids[at["length"][t][ids] == length]
-                    keep, start, pos, quat = self._valid_hindsight(same, at["start"][t][same], at["goal_pos"][t][same],
-                                                                   at["goal_quat"][t][same])
-                    self._add_demos(BOB, keep, start, length, pos, quat)
+        for t in range(self._demo_steps) if ALICE in self._demo_at else ():
+            at = self._demo_at[ALICE]
+            ids = at["mask"][t].nonzero().squeeze(-1)
+            self._add_demos(ALICE, ids, at["start"][t][ids], self.game_config.alice_steps, at["goal_pos"][t][ids],
+                            at["goal_quat"][t][ids], self._demo_image(t, ids) if ids.numel() else None)
+        for t in range(self._demo_steps) if BOB in self._demo_at else ():
+            at = self._demo_at[BOB]
+            ids = at["mask"][t].nonzero().squeeze(-1)
+            for length in at["length"][t][ids].unique().tolist():
+                same = ids[at["length"][t][ids] == length]
+                self._add_demos(BOB, *self._valid_hindsight(same, at["start"][t][same], length, at["goal_pos"][t][same],
+                                                            at["goal_quat"][t][same]))
         self._demo_steps = 0
 
     def _demo_image(self, t: int, ids: Tensor) -> Tensor | None:
@@ -294,15 +299,16 @@ class Trainer:
         self._demos.append((demo, actions))
         self._hindsight_demos += len(ids) if role == BOB else 0
 
-    def _valid_hindsight(self, ids: Tensor, start: Tensor, goal_pos: Tensor, goal_quat: Tensor
-                         ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """The hindsight demos whose end is a goal Alice could have set from their turn's start (moved, on the table)."""
-        first = self.buffers[BOB].segment(ids, start, 1)[0]
-        rows = first["objects"][0]
-        check = validate_goal(rows[..., OBJ_POS], rows[..., OBJ_QUAT], goal_pos, goal_quat, first["obj_mask"][0],
+    def _valid_hindsight(self, ids: Tensor, start: Tensor, length: int, goal_pos: Tensor, goal_quat: Tensor
+                         ) -> tuple[Tensor, Tensor, int, Tensor, Tensor]:
+        """_add_demos' arguments for the hindsight demos whose end is a goal Alice could have set from their turn's
+        start (moved, on the table)."""
+        buf = self.buffers[BOB]
+        rows, mask = buf.obs["objects"][start, ids], buf.obs["obj_mask"][start, ids]
+        check = validate_goal(rows[..., OBJ_POS], rows[..., OBJ_QUAT], goal_pos, goal_quat, mask,
                               self.game.sim.spec.table, self.game_config.goal)
         keep = check.valid.nonzero().squeeze(-1)
-        return ids[keep], start[keep], goal_pos[keep], goal_quat[keep]
+        return ids[keep], start[keep], length, goal_pos[keep], goal_quat[keep]
 
     # -- update ---------------------------------------------------------------------------
 

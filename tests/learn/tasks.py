@@ -25,7 +25,7 @@ from asp.learn.buffer import RoleBuffer
 from asp.learn.networks import ActorCritic, NetworkConfig
 from asp.learn.ppo import PPO, PPOConfig
 from asp.robot.ik import home_qpos
-from asp.scene import blocks
+from asp.scene import TableSpec, blocks
 
 TIMEOUT = 30
 GOAL_SHIFT = 0.08
@@ -34,6 +34,13 @@ TCP_GAP = 0.06
 """metres from the TCP to the block's centre at the start"""
 START_OFFSETS = ((0.0, 0.0), (0.1, 0.1), (-0.1, 0.1), (0.1, -0.1), (-0.1, -0.1))
 """TCP start points relative to the placement area's centre"""
+
+
+def outward_cosine(start_xy: torch.Tensor, goal_xy: torch.Tensor, table: TableSpec) -> torch.Tensor:
+    """(M,) cosine between each move (start to goal, in the table's plane) and the way out from the placement area's
+    centre, under the robot's home pose, to its start: positive for a move that leads away from under the robot."""
+    centre = torch.tensor([table.area_center_x, table.area_center_y], dtype=start_xy.dtype)
+    return torch.nn.functional.cosine_similarity(goal_xy - start_xy, start_xy - centre, dim=-1)
 
 
 class NearBlockPush:
@@ -69,8 +76,7 @@ class NearBlockPush:
         self.start_gap = torch.zeros(num_envs, dtype=torch.float64)
         """metres from each world's block to its goal at the start of its turn"""
         self.outward = torch.zeros(num_envs, dtype=torch.float64)
-        """cosine between each goal's push (block to goal) and the way out from the placement area's centre to the
-        block, in the table's plane: positive where the push leads away from under the robot's home pose"""
+        """outward_cosine of each goal's push: positive where it leads away from under the robot's home pose"""
         self.state = self.sim.get_state()
         """the state after the last step"""
         self.reset(torch.ones(num_envs, dtype=torch.bool))
@@ -114,9 +120,7 @@ class NearBlockPush:
         self.t[ids] = 0
         self.at_goal[ids] = False
         self.start_gap[ids] = (self.goal_pos[ids, 0] - block).norm(dim=-1)
-        centre = torch.tensor([self.spec.table.area_center_x, self.spec.table.area_center_y], dtype=torch.float64)
-        self.outward[ids] = torch.nn.functional.cosine_similarity(self.goal_pos[ids, 0, :2] - block[:, :2],
-                                                                  block[:, :2] - centre, dim=-1)
+        self.outward[ids] = outward_cosine(block[:, :2], self.goal_pos[ids, 0, :2], self.spec.table)
 
     def observe(self, goal_pos: torch.Tensor | None = None) -> Obs:
         """Bob's observation of every world (robot, objects with goal features, obj_mask); `goal_pos` (N, 1, 3), where
