@@ -1,7 +1,7 @@
 """Short self-play runs on the CPU for issue 10's levers, in the real Trainer, one lever at a time.
 
 `PYTHONPATH=. python bench/selfplay_ab.py UPDATES [options]` trains 64 mujoco worlds (`--worlds`): Alice and Bob 50
-steps a turn (`--bob-steps`: Bob's, the paper's 200), one goal an episode, ABC, no past opponents, the gates' small
+steps a turn (`--bob-steps`: Bob's, the paper's 200), one goal an episode (`--goals`: the paper's 5), ABC, no past opponents, the gates' small
 networks, lr 1e-3, 16-step rollouts. Per 20 updates it prints Alice's goal validity, Bob's success over the goals he
 played, and Bob's entropy and value explained variance (means over the updates). `--probe near home` adds Bob's
 sampled success on fixed tasks that do not move with Alice: tests/learn/tasks.py's near-block row with goals like a
@@ -18,7 +18,10 @@ The levers: `--step` (the scene's TCP position step, `ControlSpec.pos_step`, def
 `--abc-weight` (the paper's 0.5), `--no-demo-filter` (clone all of Alice's goals, not only those Bob failed),
 `--hindsight` (the training aid `TrainConfig.hindsight`: Bob also clones his own timed-out turns), `--beta2` (Adam's
 second-moment decay, `PPOConfig.adam_beta2`), and
-`--rot-threshold` (training's rotation threshold, a diagnosis: the holdouts keep their own test).
+`--rot-threshold` (training's rotation threshold, a diagnosis: the holdouts keep their own test). With several goals an
+episode it also prints how many of Bob's demos start from his memory of the episode's earlier goals (a later goal's
+demo starts from his policy's LSTM state as his turn on it began) and what that memory changes: his demo
+log-likelihood per step from that memory against from a fresh state, before each update.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from asp.learn.config import TrainConfig, train_game, train_scene
 from asp.learn.evaluate import EVAL_MODES, evaluate_bob
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
+from asp.learn.storage import DemoStorage
 from asp.learn.trainer import Trainer
 from tests.learn.tasks import (
     TURN_COLUMNS,
@@ -49,13 +53,13 @@ from tests.learn.tasks import (
 def main(updates: int, step: float | None, time_left: bool, start_near: bool, abc: bool, seed: int,
          episodes: int, rot_threshold: float | None = None, worlds: int = 64, probes: tuple[str, ...] = (),
          bob_steps: int = 50, abc_weight: float = 0.5, demo_filter: bool = True, hindsight: bool = False,
-         beta2: float = 0.999) -> None:
+         beta2: float = 0.999, goals: int = 1) -> None:
     """Train and print one row per 20 updates."""
     torch.set_num_threads(1)
     cfg = dataclasses.replace(
         TrainConfig(), num_envs=worlds, rollout_steps=16, bptt=16, eval_every=0, progress=False, opponent_share=0.0,
         pool_every=0, seed=seed, abc=abc, demo_filter=demo_filter, hindsight=hindsight,
-        game=GameConfig(alice_steps=50, bob_steps_per_object=bob_steps, goals_per_episode=1, bob_time_left=time_left,
+        game=GameConfig(alice_steps=50, bob_steps_per_object=bob_steps, goals_per_episode=goals, bob_time_left=time_left,
                         bob_starts_near=start_near),
         network=NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1, lstm_size=64),
         ppo=PPOConfig(lr=1e-3, num_minibatches=4, abc_weight=abc_weight, adam_beta2=beta2))
@@ -87,6 +91,7 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
         return out
 
     outward = watch_goal_directions(trainer.game)
+    memory = watch_demo_memory(trainer)
 
     if tasks:
         print(f"before training:{probed()}", flush=True)
@@ -113,7 +118,10 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
                   f"entropy {sums['entropy'] / rows:.2f} explained variance {sums['ev'] / rows:.3f}", flush=True)
             print(f"  Alice's goals pushed outward: {outward.share():.3f} of {len(outward.cos)}; Bob's demos"
                   f" {sums['demos']:.0f} ({sums['hindsight']:.0f} his own)", flush=True)
+            if goals > 1:
+                print(f"  {memory.line()}", flush=True)
             sums = dict.fromkeys(sums, 0.0)
+            memory.clear()
             outward.cos.clear()
     for (mode, deterministic), holdout in itertools.product(EVAL_MODES.items() if episodes else (), ("nudge-1", "push-1")):
         res = evaluate_bob(trainer.agents[BOB], holdout, "mujoco", 20, episodes, trainer.device, seed=1,
@@ -149,6 +157,49 @@ def watch_goal_directions(game: SelfPlayGame) -> GoalDirections:
     return seen
 
 
+class DemoMemory:
+    """Bob's demos that start from his memory of the episode's earlier goals, and their demo log-likelihood (summed
+    over the steps) from that memory and from a fresh state."""
+
+    def __init__(self) -> None:
+        self.clear()
+
+    def clear(self) -> None:
+        """Start the next reading."""
+        self.demos, self.remembered, self.steps, self.logp, self.logp_fresh = 0, 0, 0, 0.0, 0.0
+
+    def line(self) -> str:
+        """One printed reading."""
+        steps = max(self.steps, 1)
+        return (f"demos from memory: {self.remembered} of {self.demos}; their demo logp per step from it "
+                f"{self.logp / steps:.3f}, from a fresh state {self.logp_fresh / steps:.3f}")
+
+
+def watch_demo_memory(trainer: Trainer) -> DemoMemory:
+    """Wrap `trainer._demo_storage` to read, before each update, the demos that start from a remembered state."""
+    seen, make, bob = DemoMemory(), trainer._demo_storage, trainer.agents[BOB]
+
+    @torch.no_grad()
+    def reading() -> DemoStorage | None:
+        demos = make()
+        if demos is None:
+            return None
+        seen.demos += demos.num_demos
+        ids = (demos.memory[0].abs().sum(-1) > 0).nonzero().squeeze(-1)
+        if ids.numel():
+            obs, actions, mask = {k: v[:, ids] for k, v in demos.obs.items()}, demos.actions[:, ids], demos.mask[:, ids]
+            starts = torch.zeros_like(mask)
+            for memory, total in (((demos.memory[0][ids], demos.memory[1][ids]), "logp"), (None, "logp_fresh")):
+                logp, _ = bob.policy_sequence(obs, bob.demo_state(len(ids), memory, mask.device), starts, actions, mask)
+                setattr(seen, total, getattr(seen, total) + float(logp[mask].sum()))
+            seen.remembered += len(ids)
+            seen.steps += int(mask.sum())
+        return demos
+
+    trainer._demo_storage = reading
+    return seen
+
+
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("updates", type=int)
@@ -166,8 +217,9 @@ if __name__ == "__main__":
     parser.add_argument("--no-demo-filter", action="store_true", help="clone all of Alice's goals, not only Bob's failed")
     parser.add_argument("--hindsight", action="store_true", help="Bob also clones his own timed-out turns (an aid)")
     parser.add_argument("--beta2", type=float, default=0.999, help="Adam's second-moment decay (torch's 0.999)")
+    parser.add_argument("--goals", type=int, default=1, help="goals an episode (the paper: 5)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     main(args.updates, args.step, args.time_left, args.start_near, not args.no_abc, args.seed, args.eval,
          args.rot_threshold, args.worlds, tuple(args.probe),
-         args.bob_steps, args.abc_weight, not args.no_demo_filter, args.hindsight, args.beta2)
+         args.bob_steps, args.abc_weight, not args.no_demo_filter, args.hindsight, args.beta2, args.goals)

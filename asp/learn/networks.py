@@ -38,8 +38,9 @@ from asp.learn.vision import CameraFusion, VisionConfig
 LSTMState = tuple[Tensor, Tensor]
 """An LSTM state ``(h, c)``, each (B, H) (batch first, no layer axis)."""
 
-Demos = tuple[Obs, Tensor, Tensor, Tensor]
-"""Demonstrations for ABC: obs (L, M, ...), starts (L, M), actions (L, M, D), mask (L, M)."""
+Demos = tuple[Obs, Tensor, Tensor, Tensor, "LSTMState | None"]
+"""Demonstrations for ABC: obs (L, M, ...), starts (L, M), actions (L, M, D), mask (L, M), and the policy memory
+(h, c) each starts from (None: fresh)."""
 
 
 class MultiCategorical:
@@ -414,10 +415,15 @@ class ActorCritic(nn.Module):
         logp, entropy, value = self.evaluate_sequence(obs_seq, state0, dones_seq, actions, mask)
         if demos is None:
             return logp, entropy, value, None
-        demo_obs, demo_starts, demo_actions, demo_mask = demos
-        fresh = self.initial_state(demo_mask.shape[1], demo_mask.device)
-        demo_logp, _ = self.policy_sequence(demo_obs, fresh, demo_starts, demo_actions, demo_mask)
+        demo_obs, demo_starts, demo_actions, demo_mask, memory = demos
+        state = self.demo_state(demo_mask.shape[1], memory, demo_mask.device)
+        demo_logp, _ = self.policy_sequence(demo_obs, state, demo_starts, demo_actions, demo_mask)
         return logp, entropy, value, demo_logp
+
+    def demo_state(self, batch: int, memory: LSTMState | None, device: torch.device | str) -> AgentState:
+        """The state `batch` demonstrations start from: their policy memory (h, c), or fresh where None."""
+        fresh = self.initial_state(batch, device)
+        return fresh if memory is None else fresh._replace(pi_h=memory[0], pi_c=memory[1])
 
     @torch.no_grad()
     def update_normalizers(self, obs: Obs, mask: Tensor | None = None, reduce: Reduce | None = None) -> None:

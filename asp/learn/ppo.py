@@ -82,7 +82,7 @@ class PPO:
     @torch.no_grad()
     def behaviour_logp(self, demos: DemoStorage) -> Tensor:
         """Record and return the current policy's log-likelihood (L, M) of the demo actions."""
-        state = self.agent.initial_state(demos.num_demos, demos.mask.device)
+        state = self.agent.demo_state(demos.num_demos, demos.memory, demos.mask.device)
         logp, _ = self.agent.policy_sequence(demos.obs, state, demos.starts, demos.actions,
                                              demos.mask)
         demos.logp = torch.where(demos.mask, logp, torch.zeros_like(logp))
@@ -110,7 +110,7 @@ class PPO:
                 db = demo_batches[i % len(demo_batches)] if demo_batches else None
                 logp, entropy, value, demo_logp = self.model(
                     mb.obs, mb.initial_state, mb.starts, mb.actions, None,
-                    None if db is None else (db.obs, db.starts, db.actions, db.mask))
+                    None if db is None else (db.obs, db.starts, db.actions, db.mask, db.memory))
                 adv = mb.advantages
                 if cfg.normalize_advantages:
                     mean = masked_mean(adv, mb.mask)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from asp.learn.networks import AgentState, Obs
+from asp.learn.networks import AgentState, LSTMState, Obs
 
 
 @dataclass
@@ -103,7 +103,7 @@ class RolloutStorage:
 
 @dataclass
 class DemoBatch:
-    """Whole demonstrations (L, m) for the ABC loss; each starts from a fresh LSTM state."""
+    """Whole demonstrations (L, m) for the ABC loss, each from its policy memory (fresh where None)."""
 
     demo_ids: Tensor
     obs: Obs
@@ -111,6 +111,7 @@ class DemoBatch:
     logp: Tensor
     starts: Tensor
     mask: Tensor
+    memory: LSTMState | None = None
 
 
 class DemoStorage:
@@ -120,12 +121,13 @@ class DemoStorage:
     (not padded) steps, and ``logp`` is Bob's behaviour policy's log-likelihood of the
     actions. ``logp`` may be left None: ``PPO.update`` then records it with the current
     parameters before the first gradient step, which is Bob's behaviour policy when the demos
-    come from the rollout just collected.
+    come from the rollout just collected. ``memory`` is the policy LSTM state (h, c), each
+    (M, H), each demo starts from (None: a fresh one).
     """
 
     def __init__(self, obs: Obs, actions: Tensor, mask: Tensor, logp: Tensor | None = None,
-                 starts: Tensor | None = None) -> None:
-        """Wrap padded demo tensors; ``starts`` defaults to a reset at step 0 of each demo."""
+                 starts: Tensor | None = None, memory: LSTMState | None = None) -> None:
+        """Wrap padded demo tensors; ``starts`` defaults to a reset at step 0 of each demo without ``memory``."""
         length, num = mask.shape
         if actions.shape[:2] != (length, num) or obs["robot"].shape[:2] != (length, num):
             raise ValueError(f"demo tensors must share (L, M) = {(length, num)}")
@@ -133,9 +135,12 @@ class DemoStorage:
         self.actions = actions.to(torch.long)
         self.mask = mask.to(torch.bool)
         self.logp = logp
+        if memory is not None and any(m.shape[0] != num for m in memory):
+            raise ValueError(f"demo memory must have {num} rows, got {[tuple(m.shape) for m in memory]}")
+        self.memory = memory
         if starts is None:
             starts = torch.zeros_like(self.mask)
-            starts[0] = True
+            starts[0] = memory is None
         self.starts = starts.to(torch.bool)
 
     @property
@@ -190,4 +195,5 @@ class DemoStorage:
                 logp=self.logp[:, ids],
                 starts=self.starts[:, ids],
                 mask=self.mask[:, ids],
+                memory=None if self.memory is None else (self.memory[0][ids], self.memory[1][ids]),
             )

@@ -14,6 +14,7 @@ import json
 import signal
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -36,13 +37,22 @@ from asp.learn.config import TrainConfig, role_cameras, role_dims, train_game, t
 from asp.learn.distributed import Context, probe, processes
 from asp.learn.evaluate import HoldoutEvaluator
 from asp.learn.logger import QuietLogger, RunLogger, truncate_metrics
-from asp.learn.networks import ActorCritic, AgentState
+from asp.learn.networks import ActorCritic, AgentState, LSTMState
 from asp.learn.ppo import PPO
 from asp.learn.rundir import claim_run_dir_on_main
 from asp.learn.storage import DemoStorage
 from asp.learn.validation import validate_train_config
 
 OBS_KEYS = ("robot", "objects", "obj_mask")
+
+
+class Demo(NamedTuple):
+    """One batch of ABC demonstrations (L, M) as Bob sees them, and the policy memory (h, c), each (M, H), they start
+    from: Bob's as his turn on their goal began (zeros on an episode's first goal)."""
+
+    obs: Obs
+    actions: Tensor
+    memory: LSTMState
 
 
 def build_game(cfg: TrainConfig, device: torch.device, seed: int) -> SelfPlayGame:
@@ -132,14 +142,22 @@ class Trainer:
         self.fresh = {r: torch.ones(n, dtype=torch.bool, device=dev) for r in (ALICE, BOB)}
         self.alice_turn_start = torch.zeros(n, dtype=torch.long, device=dev)
         self.pending_goal = torch.zeros(n, dtype=torch.bool, device=dev)
-        self._demos: list[tuple[Obs, Tensor]] = []
+        self._demos: list[Demo] = []
         self._hindsight_demos = 0
+        self.bob_memory = self.agents[BOB].policy.initial_state(n, dev)
         t = self.cfg.rollout_steps
+        # A demo's goal, and Bob's memory as his turn on it began, stay the env's until Alice's next turn ends, at least
+        # alice_steps later: when that is after the next flush, the flush reads them from the game and bob_memory (a
+        # copy per step is ~50 MB (image) and 8 MB per 256 LSTM units at 4096 worlds)
+        stored = t >= self.game_config.alice_steps
 
         def notes() -> dict[str, Tensor]:
+            memory = {f"memory_{x}": torch.zeros(t, *m.shape, device=dev) for x, m in zip("hc", self.bob_memory,
+                                                                                          strict=True)}
             return {"mask": torch.zeros(t, n, dtype=torch.bool, device=dev),
                     "start": torch.zeros(t, n, dtype=torch.long, device=dev),
-                    "goal_pos": torch.zeros(t, n, k, 3, device=dev), "goal_quat": torch.zeros(t, n, k, 4, device=dev)}
+                    "goal_pos": torch.zeros(t, n, k, 3, device=dev), "goal_quat": torch.zeros(t, n, k, 4, device=dev),
+                    **(memory if stored else {})}
 
         # Demonstrations noted step by step, by whose turn they replay: Alice's (ABC) and, with --hindsight, Bob's own
         self._demo_at: dict[int, dict[str, Tensor]] = {}
@@ -147,16 +165,14 @@ class Trainer:
             self._demo_at[ALICE] = notes()
         if self.cfg.hindsight:
             self._demo_at[BOB] = {**notes(), "length": torch.zeros(t, n, dtype=torch.long, device=dev)}
-        # A demo's goal stays the env's current goal until Alice's next turn ends, at least alice_steps later: when
-        # that is after the next flush, the flush reads its image from the game (a copy per step is ~50 MB at 4096 worlds)
-        if self.cfg.abc and "goal" in self.cameras[BOB] and t >= self.game_config.alice_steps:
+        if self.cfg.abc and "goal" in self.cameras[BOB] and stored:
             self._demo_at[ALICE]["goal_image"] = torch.zeros(t, n, *self.cfg.image_size, 3, dtype=torch.uint8, device=dev)
         self._demo_steps = 0
         self.game.prefetch()
 
     @property
-    def demos(self) -> list[tuple[Obs, Tensor]]:
-        """ABC demonstrations collected since the last update: Alice's relabelled turns (obs, actions)."""
+    def demos(self) -> list[Demo]:
+        """ABC demonstrations collected since the last update: Alice's relabelled turns (and Bob's, --hindsight)."""
         self._flush_demos()
         return self._demos
 
@@ -180,6 +196,8 @@ class Trainer:
                 o, before, starts, mine = (_rows(role_obs, ids, self.obs_keys[role]), states.index(ids),
                                            self.fresh[role][ids], acting[ids])
                 a, logp, value, after = self._infer(agent, o, before, starts, noise[ids])
+                if role == BOB and current:
+                    self._note_memory(ids, mine & (self.game.turn_step[ids] == 0), starts, before)
                 _set_rows(states, ids, AgentState(*(torch.where(mine.unsqueeze(-1), x, y) for x, y in zip(after, before,
                                                                                                         strict=True))))
                 bins[ids] = torch.where(mine.unsqueeze(-1), a, bins[ids])
@@ -189,6 +207,13 @@ class Trainer:
         info = self.game.step(bins_to_actions(bins))
         self.env_steps += self.cfg.num_envs * self.ctx.world_size
         self._record(info)
+
+    def _note_memory(self, ids: Tensor, first: Tensor, fresh: Tensor, before: AgentState) -> None:
+        """Bob's policy memory in envs `ids` where his turn starts (`first`; zeros on a `fresh` episode): what the
+        demos of this turn's goal start from, as he did."""
+        turn, kept = first.unsqueeze(-1), (first & ~fresh).unsqueeze(-1)
+        for memory, now in zip(self.bob_memory, (before.pi_h, before.pi_c), strict=True):
+            memory[ids] = torch.where(turn, torch.where(kept, now, 0.0), memory[ids])
 
     def _noise(self, role: Tensor) -> Tensor:
         """(N, D, bins) uniform draws, one per env, in the order of the groups (Alice current, Alice past,
@@ -244,6 +269,9 @@ class Trainer:
         if self._demo_steps == self.cfg.rollout_steps:
             self._flush_demos()
         t = self._demo_steps
+        for at in self._demo_at.values():
+            if "memory_h" in at:
+                at["memory_h"][t], at["memory_c"][t] = self.bob_memory
         if ALICE in self._demo_at:
             at = self._demo_at[ALICE]
             at["mask"][t], at["start"][t] = alice, self.alice_turn_start
@@ -261,15 +289,15 @@ class Trainer:
         for t in range(self._demo_steps) if ALICE in self._demo_at else ():
             at = self._demo_at[ALICE]
             ids = at["mask"][t].nonzero().squeeze(-1)
-            self._add_demos(ALICE, ids, at["start"][t][ids], self.game_config.alice_steps, at["goal_pos"][t][ids],
+            self._add_demos(ALICE, t, ids, at["start"][t][ids], self.game_config.alice_steps, at["goal_pos"][t][ids],
                             at["goal_quat"][t][ids], self._demo_image(t, ids) if ids.numel() else None)
         for t in range(self._demo_steps) if BOB in self._demo_at else ():
             at = self._demo_at[BOB]
             ids = at["mask"][t].nonzero().squeeze(-1)
             for length in at["length"][t][ids].unique().tolist():
                 same = ids[at["length"][t][ids] == length]
-                self._add_demos(BOB, *self._valid_hindsight(same, at["start"][t][same], length, at["goal_pos"][t][same],
-                                                            at["goal_quat"][t][same]))
+                self._add_demos(BOB, t, *self._valid_hindsight(same, at["start"][t][same], length,
+                                                               at["goal_pos"][t][same], at["goal_quat"][t][same]))
         self._demo_steps = 0
 
     def _demo_image(self, t: int, ids: Tensor) -> Tensor | None:
@@ -279,13 +307,15 @@ class Trainer:
         at = self._demo_at[ALICE]
         return (at["goal_image"][t] if "goal_image" in at else self.game.goals.image)[ids]
 
-    def _add_demos(self, role: int, ids: Tensor, start: Tensor, length: int, goal_pos: Tensor, goal_quat: Tensor,
-                   goal_image: Tensor | None = None) -> None:
-        """The `length`-step turns of `role` from `start` in these envs, relabelled with the goal as Bob would see it:
-        Alice's (ABC; with the hybrid policy her camera images and the goal's image (M, H, W, 3) on every step), or
-        Bob's own timed-out ones (hindsight)."""
+    def _add_demos(self, role: int, t: int, ids: Tensor, start: Tensor, length: int, goal_pos: Tensor,
+                   goal_quat: Tensor, goal_image: Tensor | None = None) -> None:
+        """The `length`-step turns of `role` from `start` in these envs, noted at step t, relabelled with the goal as
+        Bob would see it: Alice's (ABC; with the hybrid policy her camera images and the goal's image (M, H, W, 3) on
+        every step), or Bob's own timed-out ones (hindsight)."""
         if ids.numel() == 0:
             return
+        at = self._demo_at[role]
+        memory = (at["memory_h"][t], at["memory_c"][t]) if "memory_h" in at else self.bob_memory
         obs, actions = self.buffers[role].segment(ids, start, length)
         objects = add_goal_features(obs["objects"][..., :OBJECT_DIM], None, None, goal_pos, goal_quat,
                                     mask=obs["obj_mask"], symmetric=self.game_config.goal.symmetric)
@@ -296,7 +326,7 @@ class Trainer:
             demo["robot"] = with_time_left(obs["robot"], time_left_share(steps, timeout.unsqueeze(0)))
         if goal_image is not None:
             demo["goal"] = goal_image.unsqueeze(0).expand(length, *goal_image.shape)
-        self._demos.append((demo, actions))
+        self._demos.append(Demo(demo, actions, (memory[0][ids], memory[1][ids])))
         self._hindsight_demos += len(ids) if role == BOB else 0
 
     def _valid_hindsight(self, ids: Tensor, start: Tensor, length: int, goal_pos: Tensor, goal_quat: Tensor
@@ -344,7 +374,7 @@ class Trainer:
             if buf.turn_obs:
                 out[f"{name}/steps_without_goal_image"] = float(buf.lost_steps)
         if self.cfg.abc or self.cfg.hindsight:
-            out["bob/demos"] = float(sum(a.shape[1] for _, a in self._demos))
+            out["bob/demos"] = float(sum(d.actions.shape[1] for d in self._demos))
         if self.cfg.hindsight:
             out["bob/hindsight_demos"], self._hindsight_demos = float(self._hindsight_demos), 0
         self._demos = []
@@ -360,15 +390,17 @@ class Trainer:
         """The demos since the last update as one padded (L, M) storage (Alice's and Bob's turns differ in length)."""
         if not self._demos:
             return None
-        length = max(a.shape[0] for _, a in self._demos)
+        length = max(d.actions.shape[0] for d in self._demos)
 
         def padded(x: Tensor) -> Tensor:
             return torch.cat([x, x.new_zeros(length - x.shape[0], *x.shape[1:])]) if x.shape[0] < length else x
 
-        obs = {k: torch.cat([padded(o[k]) for o, _ in self._demos], 1) for k in self.obs_keys[BOB]}
-        actions = torch.cat([padded(a) for _, a in self._demos], 1)
-        mask = torch.cat([padded(torch.ones(a.shape[:2], dtype=torch.bool, device=self.device)) for _, a in self._demos], 1)
-        return DemoStorage(obs, actions, mask)
+        obs = {k: torch.cat([padded(d.obs[k]) for d in self._demos], 1) for k in self.obs_keys[BOB]}
+        actions = torch.cat([padded(d.actions) for d in self._demos], 1)
+        mask = torch.cat([padded(torch.ones(d.actions.shape[:2], dtype=torch.bool, device=self.device))
+                          for d in self._demos], 1)
+        memory = tuple(torch.cat([d.memory[i] for d in self._demos]) for i in range(2))
+        return DemoStorage(obs, actions, mask, memory=memory)
 
     def _pick_opponents(self) -> None:
         """Past versions for the 20% of games against an old opponent (current weights until the pool fills)."""

@@ -125,6 +125,25 @@ def test_abc_pulls_policy_towards_demonstrations(make_obs, tiny: NetworkConfig) 
     assert results["abc"] > results["rl"] + 0.3
 
 
+def test_demos_start_from_their_policy_memory(make_obs, tiny: NetworkConfig) -> None:
+    agent, ppo, storage = _setup(make_obs, tiny, PPOConfig(update_normalizers=False))
+    fresh = _demos(make_obs)
+    g = torch.Generator().manual_seed(5)
+    memory = tuple(torch.randn(fresh.num_demos, tiny.lstm_size, generator=g) for _ in range(2))
+    demos = DemoStorage(fresh.obs, fresh.actions, fresh.mask, memory=memory)
+    state = agent.initial_state(fresh.num_demos)._replace(pi_h=memory[0], pi_c=memory[1])
+    with torch.no_grad():
+        want, _ = agent.policy_sequence(fresh.obs, state, torch.zeros_like(fresh.mask), fresh.actions, fresh.mask)
+    got = ppo.behaviour_logp(demos)
+    torch.testing.assert_close(got[demos.mask], want[demos.mask])
+    assert not torch.allclose(got, ppo.behaviour_logp(fresh)), "the memory changes what the policy says"
+    mb, db = next(storage.minibatches(1)), next(demos.minibatches(1))
+    with torch.no_grad():  # the ABC loss's forward, as in PPO.update
+        *_, demo_logp = agent(mb.obs, mb.initial_state, mb.starts, mb.actions, None,
+                              (db.obs, db.starts, db.actions, db.mask, db.memory))
+    torch.testing.assert_close(demo_logp[db.mask], want[:, db.demo_ids][db.mask])
+
+
 def test_abc_clipping_limits_the_pull(make_obs, tiny: NetworkConfig) -> None:
     gains = {}
     for clipped in (True, False):

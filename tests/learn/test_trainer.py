@@ -62,7 +62,7 @@ def test_abc_demos_are_alices_turns_relabelled_with_her_goals() -> None:
     for _ in range(12):
         trainer.collect_step()
     assert trainer.demos, "Bob (random, 3 steps) failed goals, so there must be demonstrations"
-    obs, actions = trainer.demos[0]
+    obs, actions, _ = trainer.demos[0]
     length = trainer.cfg.game.alice_steps
     assert actions.shape[0] == length and obs["objects"].shape[-1] > OBJECT_DIM
     goal = obs["objects"][..., OBJECT_DIM : OBJECT_DIM + 3]
@@ -97,7 +97,7 @@ def test_hindsight_demos_are_bobs_timed_out_turns_relabelled_with_where_he_left_
         trainer.collect_step()
     demos = trainer.demos
     assert demos, "every Bob turn timed out with the block moved: each is a hindsight demo"
-    obs, actions = demos[0]
+    obs, actions, _ = demos[0]
     length = trainer.cfg.game.bob_steps_per_object  # one block
     assert actions.shape[0] == length
     goal = obs["objects"][..., 0, OBJECT_DIM : OBJECT_DIM + 3]
@@ -115,9 +115,51 @@ def test_alice_s_and_bob_s_demos_of_unequal_length_train_together() -> None:
     teleporting_bob(trainer)
     for _ in range(12):
         trainer.collect_step()
-    assert {a.shape[0] for _, a in trainer.demos} == {4, 3}
+    assert {d.actions.shape[0] for d in trainer.demos} == {4, 3}
     metrics = trainer.update()
     assert metrics["bob/demos"] > metrics["bob/hindsight_demos"] > 0 and math.isfinite(metrics["bob/abc_loss"])
+
+
+def solving_bob_then_failing(trainer: Trainer) -> list[torch.Tensor]:
+    """Alice moves block 0 to SPOTS[0] for her first goal and SPOTS[1] for her second; Bob solves the first (block
+    teleported to it on his first step) and times out on the second. Returns the policy h Bob's second turns start
+    from, as they start."""
+    game, step, infer, memory = trainer.game, trainer.game.step, trainer._infer, []
+
+    def wrapped(action: torch.Tensor):
+        for e in ((game.role == ALICE) & (game.turn_step == trainer.cfg.game.alice_steps - 1)).nonzero().flatten():
+            place(trainer.sim, [int(e)], 0, SPOTS[int(game.goals_set[e]) % 2])
+        place(trainer.sim, ((game.role == BOB) & (game.turn_step == 0) & (game.goals_set == 1)).nonzero().flatten()
+              .tolist(), 0, SPOTS[0])
+        return step(action)
+
+    def noting(agent, obs, state, starts, noise):
+        for e in ((game.role == BOB) & (game.turn_step == 0) & (game.goals_set == 2)).nonzero().flatten().tolist():
+            memory.append(state.pi_h[e].clone())
+        return infer(agent, obs, state, starts, noise)
+
+    game.step, trainer._infer = wrapped, noting
+    return memory
+
+
+@pytest.mark.parametrize("rollout_steps", [12, 3])  # the notes keep Bob's memory per step, or the flush reads it live
+def test_a_later_goal_s_demo_starts_from_bob_s_memory_as_his_turn_on_it_began(rollout_steps: int) -> None:
+    trainer = Trainer(tiny_config(rollout_steps=rollout_steps, bptt=3))
+    memory = solving_bob_then_failing(trainer)
+    demos = []
+    for _ in range(2 * (12 // rollout_steps)):
+        for _ in range(rollout_steps):
+            trainer.collect_step()
+        demos += trainer.demos
+        trainer.update()
+    assert trainer.game.metrics()["success_rate"] > 0 and memory, "Bob solved first goals and played second ones"
+    assert demos, "and failed the second goals"
+    for demo in demos:
+        goal = demo.obs["objects"][0, :, 0, OBJECT_DIM : OBJECT_DIM + 2]
+        torch.testing.assert_close(goal, torch.tensor(SPOTS[1]).expand_as(goal), atol=2e-3, rtol=0)
+        assert demo.memory[0].abs().sum() > 0
+    for row in (row for d in demos for row in d.memory[0]):
+        assert any(torch.equal(row, m) for m in memory), "each demo starts from the memory of a second turn's start"
 
 
 def test_hindsight_keeps_no_turn_that_left_the_block_where_it_was() -> None:
@@ -137,7 +179,7 @@ def test_with_bob_s_time_left_the_demos_count_down_as_his_turn_would_and_the_che
     for _ in range(12):
         trainer.collect_step()
     assert trainer.buffers[BOB].obs["robot"].shape[-1] == BOB_ROBOT_DIM
-    obs, _ = trainer.demos[0]
+    obs = trainer.demos[0].obs
     length, timeout = trainer.cfg.game.alice_steps, trainer.cfg.game.bob_steps_per_object  # one block
     assert obs["robot"].shape[-1] == BOB_ROBOT_DIM
     want = torch.tensor([1 - i / timeout for i in range(length)]).unsqueeze(1).expand(length, obs["robot"].shape[1])

@@ -62,7 +62,7 @@ def test_vision_renders_into_the_buffers_and_the_demos_carry_the_goal_image(roll
     steps = trainer.cfg.game.alice_steps
     demos = trainer.demos
     assert demos, "teleporting Alice sets goals Bob fails: there must be demonstrations"
-    obs, actions = demos[0]
+    obs, actions, _ = demos[0]
     assert set(obs) == {"robot", "objects", "obj_mask", "front", "wrist", "goal"}
     assert obs["goal"].shape == (steps, actions.shape[1], *SIZE, 3) and obs["goal"].dtype == torch.uint8
     assert torch.equal(obs["goal"][0], obs["goal"][-1]) and obs["goal"].float().std() > 0
