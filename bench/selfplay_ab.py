@@ -21,7 +21,9 @@ second-moment decay, `PPOConfig.adam_beta2`), and
 `--rot-threshold` (training's rotation threshold, a diagnosis: the holdouts keep their own test). With several goals an
 episode it also prints how many of Bob's demos start from his memory of the episode's earlier goals (a later goal's
 demo starts from his policy's LSTM state as his turn on it began) and what that memory changes: his demo
-log-likelihood per step from that memory against from a fresh state, before each update.
+log-likelihood per step from that memory against from a fresh state, before each update. `--save PATH` writes the
+trainer's checkpoint at every printed row; `--resume PATH` continues from one to UPDATES in all (with the same options:
+fresh episodes at the resume, as at any checkpoint of `asp train`).
 """
 
 from __future__ import annotations
@@ -29,11 +31,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
+from pathlib import Path
 
 import torch
 
 from asp.backends import make_backend
 from asp.game import BOB, GameConfig, SelfPlayGame, StepInfo
+from asp.learn.checkpoint import load_checkpoint, save_checkpoint
 from asp.learn.config import TrainConfig, train_game, train_scene
 from asp.learn.evaluate import EVAL_MODES, evaluate_bob
 from asp.learn.networks import NetworkConfig
@@ -53,7 +57,7 @@ from tests.learn.tasks import (
 def main(updates: int, step: float | None, time_left: bool, start_near: bool, abc: bool, seed: int,
          episodes: int, rot_threshold: float | None = None, worlds: int = 64, probes: tuple[str, ...] = (),
          bob_steps: int = 50, abc_weight: float = 0.5, demo_filter: bool = True, hindsight: bool = False,
-         beta2: float = 0.999, goals: int = 1) -> None:
+         beta2: float = 0.999, goals: int = 1, save: str = "", resume: str = "") -> None:
     """Train and print one row per 20 updates."""
     torch.set_num_threads(1)
     cfg = dataclasses.replace(
@@ -90,13 +94,15 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
             out += f"; goal KL {told.kl:.4f} of {told.from_uniform:.4f})"
         return out
 
+    if resume:
+        trainer.load_state_dict(load_checkpoint(Path(resume)))
     outward = watch_goal_directions(trainer.game)
     memory = watch_demo_memory(trainer)
 
-    if tasks:
+    if tasks and not resume:
         print(f"before training:{probed()}", flush=True)
     sums = dict.fromkeys(("valid", "episodes", "successes", "goals", "entropy", "ev", "rows", "demos", "hindsight"), 0.0)
-    for update in range(1, updates + 1):
+    for update in range(trainer.update_count + 1, updates + 1):
         for _ in range(cfg.rollout_steps):
             trainer.collect_step()
         row = trainer.update()
@@ -120,6 +126,8 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
                   f" {sums['demos']:.0f} ({sums['hindsight']:.0f} his own)", flush=True)
             if goals > 1:
                 print(f"  {memory.line()}", flush=True)
+            if save:
+                save_checkpoint(Path(save), trainer.state_dict())
             sums = dict.fromkeys(sums, 0.0)
             memory.clear()
             outward.cos.clear()
@@ -219,7 +227,10 @@ if __name__ == "__main__":
     parser.add_argument("--beta2", type=float, default=0.999, help="Adam's second-moment decay (torch's 0.999)")
     parser.add_argument("--goals", type=int, default=1, help="goals an episode (the paper: 5)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--save", default="", help="write the trainer's checkpoint here at every printed row")
+    parser.add_argument("--resume", default="", help="continue from this checkpoint (the same options)")
     args = parser.parse_args()
     main(args.updates, args.step, args.time_left, args.start_near, not args.no_abc, args.seed, args.eval,
          args.rot_threshold, args.worlds, tuple(args.probe),
-         args.bob_steps, args.abc_weight, not args.no_demo_filter, args.hindsight, args.beta2, args.goals)
+         args.bob_steps, args.abc_weight, not args.no_demo_filter, args.hindsight, args.beta2, args.goals, args.save,
+         args.resume)
