@@ -196,7 +196,7 @@ class Trainer:
                 o, before, starts, mine = (_rows(role_obs, ids, self.obs_keys[role]), states.index(ids),
                                            self.fresh[role][ids], acting[ids])
                 a, logp, value, after = self._infer(agent, o, before, starts, noise[ids])
-                if role == BOB and current:
+                if role == BOB and current and self._demo_at:
                     self._note_memory(ids, mine & (self.game.turn_step[ids] == 0), starts, before)
                 _set_rows(states, ids, AgentState(*(torch.where(mine.unsqueeze(-1), x, y) for x, y in zip(after, before,
                                                                                                         strict=True))))
@@ -210,7 +210,7 @@ class Trainer:
 
     def _note_memory(self, ids: Tensor, first: Tensor, fresh: Tensor, before: AgentState) -> None:
         """Bob's policy memory in envs `ids` where his turn starts (`first`; zeros on a `fresh` episode): what the
-        demos of this turn's goal start from, as he did."""
+        demos of this turn's goal start from, as he did (zeros where a past Bob plays: only the current one's is kept)."""
         turn, kept = first.unsqueeze(-1), (first & ~fresh).unsqueeze(-1)
         for memory, now in zip(self.bob_memory, (before.pi_h, before.pi_c), strict=True):
             memory[ids] = torch.where(turn, torch.where(kept, now, 0.0), memory[ids])
