@@ -9,6 +9,9 @@ OUT=${OUT:-/tmp/out}; RUN=/tmp/runs/$NAME; DEST=$OUT/$NAME
 mkdir -p "$DEST" /tmp/runs
 export MUJOCO_GL=disable
 if [ -f ".gpu/run/$NAME/checkpoint.pt" ] && [ ! -d "$RUN" ]; then cp -r ".gpu/run/$NAME" "$RUN"; fi
+if [ -d "$RUN" ] && [ ! -f "$RUN/checkpoint.pt" ]; then  # a run killed before its first checkpoint: start over
+  mv "$RUN" "$RUN.killed.$(date +%s)"
+fi
 if [ -f "$RUN/checkpoint.pt" ]; then
   python -m asp train --resume "$RUN" --time-limit "$LIMIT" --no-progress 2>&1 | grep -v "^Module\|^Warp\|^   " > "$DEST/train.log"
 else

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One device call for issues 10 and 11: bench/gpu_session.sh LIMIT_S
 #   TEST_S: seconds for the CUDA-only tests first (0: skip); BENCH_S: seconds for the self-play bench
-#   (0: skip) at BENCH_ENVS worlds; MJ_BENCH=1: the mujoco backend on 1 and 16 threads; SOLO=1: the ABC run alone; SNAP=old: train from the old snapshot.
+#   (0: skip) at BENCH_ENVS worlds; TAIL_S: seconds kept for the runs' final evaluation and export (170); MJ_BENCH=1: the mujoco backend on 1 and 16 threads; SOLO=1: the ABC run alone; SNAP=old: train from the old snapshot.
 # Trains blocks1 with ABC and without, concurrently on the one GPU (the same budget for both), from the
 # source snapshot .gpu/src/$SNAP.tar (a later call on the same machine resumes both runs from /tmp/runs);
 # if a new run dies within its first 150 s it falls back to .gpu/src/old.tar (the last snapshot that
@@ -23,7 +23,9 @@ if [ -n "${MJ_BENCH:-}" ]; then  # issue 12: the mujoco backend on this host's 1
   ( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site" MUJOCO_GL=disable timeout 90 python -m asp bench \
     --backend mujoco --num-envs 1024 --threads 1,16 --steps 10 ) > "$OUT/bench_mujoco.txt" 2>&1
 fi
-LIMIT=$((LIMIT - (SECONDS - T0)))
+# After its time limit a run still evaluates, reports and exports: about 160 s at blocks1's 100 episodes of three
+# holdouts with two runs on one H100 (2026-12-21), so TAIL_S is kept back for it.
+LIMIT=$((LIMIT - (SECONDS - T0) - ${TAIL_S:-170}))
 pair() {  # pair SNAPSHOT LIMIT: start both runs, wait for both
   ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "abc-$1" "$2" ) > "$OUT/abc-$1.txt" 2>&1 &
   local a=$!
