@@ -98,18 +98,24 @@ PRESETS: dict[str, dict[str, object]] = {
     "smoke": dict(num_envs=4, total_env_steps=6_000, rollout_steps=64,
                   game=GameConfig(alice_steps=20, bob_steps_per_object=40, goals_per_episode=2), eval_every=4, eval_episodes=4, checkpoint_every=4, pool_every=3,
                   network=NetworkConfig(embed_size=64, hidden_size=64, lstm_size=64)),
-    # GPU presets: short rollouts and more minibatches give several Adam steps a second (docs/results.md);
-    # nudge-1 (goals 4-15 cm away, where a random Alice's lie) moves long before push-1 does.
-    "blocks1": dict(num_envs=4096, num_objects=1, total_env_steps=200_000_000, rollout_steps=32, eval_every=25,
+    # GPU presets: short rollouts and more minibatches give several Adam steps a second (docs/results.md: at 32 steps
+    # collection took 4.1 of the 5.3 s an update on the H100, 4.5 Adam steps a second; 16 halves it);
+    # nudge-1 (goals 4-15 cm away, where a random Alice's lie) moves long before push-1 does. An evaluation of three
+    # holdouts took ~160 s there, so one every 100 updates (~5 min) leaves most of the time to training; a checkpoint
+    # every 100 (1,600 steps, as before) keeps the fresh episodes it starts from cutting five-goal episodes short.
+    "blocks1": dict(num_envs=4096, num_objects=1, total_env_steps=200_000_000, rollout_steps=16, bptt=16, eval_every=100,
+                    checkpoint_every=100,
                     eval_episodes=100, eval_envs=100,
                     eval_holdouts=("nudge-1", "push-1", "flip", "pick-and-place"),
                     ppo=PPOConfig(lr=1e-3, num_minibatches=8)),
-    "blocks2": dict(num_envs=4096, num_objects=2, total_env_steps=500_000_000, rollout_steps=32, eval_every=25,
+    "blocks2": dict(num_envs=4096, num_objects=2, total_env_steps=500_000_000, rollout_steps=16, bptt=16, eval_every=100,
+                    checkpoint_every=100,
                     eval_episodes=100, eval_envs=100, eval_holdouts=("push-2", "stack-2"),
                     ppo=PPOConfig(lr=1e-3, num_minibatches=8)),
     # The paper's main run, with pybullet_data's random meshes standing in for ShapeNet's.
     "shapenet": dict(num_envs=4096, objects="meshes", mesh_source="random", num_objects=8,
-                     total_env_steps=1_000_000_000, rollout_steps=32, eval_every=25, eval_episodes=100, eval_envs=100,
+                     total_env_steps=1_000_000_000, rollout_steps=16, bptt=16, eval_every=100,
+                     checkpoint_every=100, eval_episodes=100, eval_envs=100,
                      eval_holdouts=("pick-and-place-ycb", "table-setting", "domino"),
                      ppo=PPOConfig(lr=1e-3, num_minibatches=8)),
 }
