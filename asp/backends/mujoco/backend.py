@@ -42,16 +42,17 @@ def quat_conj(q: np.ndarray) -> np.ndarray:
     return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
-def take_warnings(d: mujoco.MjData) -> bool:
-    """Whether MuJoCo raised any warning in `d` since the last call, and zero the counters.
+def take_warnings(counts: np.ndarray) -> bool:
+    """Whether MuJoCo raised any warning in a world since the last call (`counts`: its MjData's `warning.number`),
+    and zero the counters.
 
     MuJoCo answers a bad position, velocity or acceleration by resetting the world to the
     model's default pose and counting a warning: without this, that world teleports unseen.
     """
-    counts = d.warning.number  # a view of every mjWARN_* counter (iterating d.warning cost 100 us a world)
-    warned = bool(counts.any())
+    if counts.tobytes() == bytes(counts.nbytes):  # a tenth of counts.any()'s time on 7 counters
+        return False
     counts[:] = 0
-    return warned
+    return True
 
 
 class MujocoBackend(BackendBase):
@@ -64,6 +65,13 @@ class MujocoBackend(BackendBase):
         self.idx = model_index(self.model, spec.num_objects)
         self.cols = state_columns(self.idx)
         self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
+        # Views into every MjData, made once: the per-world Python of a step holds the GIL, and an attribute read
+        # of an MjData array costs about as much as writing it (iterating d.warning cost 100 us a world).
+        self._ctrl = [d.ctrl for d in self.datas]
+        self._warnings = [d.warning.number for d in self.datas]
+        self._qpos, self._qvel = [d.qpos for d in self.datas], [d.qvel for d in self.datas]
+        cols = np.concatenate([self.idx.arm_ctrl, self.idx.finger_ctrl])
+        self._ctrl_cols = slice(cols[0], cols[-1] + 1) if (np.diff(cols) == 1).all() else cols
         # A world's control step holds the GIL only to enter mj_step, so every core helps from 2 worlds.
         threads = num_threads or min(os.cpu_count() or 1, num_envs)
         self.num_threads = max(1, min(threads, num_envs))
@@ -83,19 +91,20 @@ class MujocoBackend(BackendBase):
     def _advance(self, targets: ControlTargets) -> None:
         """`substeps` physics steps of every world, the gripper law inside them, chunks of worlds on threads."""
         t = host_arrays(targets, ("arm_target", "gripper_target"))
-        arm_target, grip = t["arm_target"], t["gripper_target"]
+        fingers = len(self.idx.finger_ctrl)
+        grip = np.broadcast_to(t["gripper_target"].reshape(self.num_envs, -1), (self.num_envs, fingers))
+        controls = np.concatenate([t["arm_target"], grip], 1)
         if self._pool is None:
-            self._step_chunk(self._chunks[0], arm_target, grip)
+            self._step_chunk(self._chunks[0], controls)
         else:
-            list(self._pool.map(self._step_chunk, self._chunks, [arm_target] * len(self._chunks),
-                                [grip] * len(self._chunks)))
+            list(self._pool.map(self._step_chunk, self._chunks, [controls] * len(self._chunks)))
         qpos, qvel = self._stacked()
         if not self._plainly_sound(qpos, qvel):
             self.fault_log.add(state_fault_kinds(self._engine_fields(qpos, qvel)))
 
     def _stacked(self) -> tuple[np.ndarray, np.ndarray]:
         """(N, nq) qpos and (N, nv) qvel of every world, copied once for the checks and reads of one call."""
-        return np.stack([d.qpos for d in self.datas]), np.stack([d.qvel for d in self.datas])
+        return np.stack(self._qpos), np.stack(self._qvel)
 
     def _plainly_sound(self, qpos: np.ndarray, qvel: np.ndarray) -> bool:
         """Whether no world can break `unsimulable`, from a few whole-batch bounds (a tenth of its cost).
@@ -108,16 +117,15 @@ class MujocoBackend(BackendBase):
                     and np.abs(qpos[:, self._obj_pos_cols]).max(initial=0.0) <= WORLD_EXTENT
                     and ((quat * quat).sum(-1) >= MIN_QUAT_NORM**2).all())
 
-    def _step_chunk(self, envs: np.ndarray, arm_target: np.ndarray, grip: np.ndarray) -> None:
-        """One control step of each world in envs: its controls, then one GIL-free mj_step call (on the worker
-        thread, so one chunk's writes overlap the others' stepping)."""
-        m, n, ix = self.model, self.spec.timing.substeps, self.idx
+    def _step_chunk(self, envs: np.ndarray, controls: np.ndarray) -> None:
+        """One control step of each world in envs: its controls (N, arm + fingers), then one GIL-free mj_step call
+        (on the worker thread, so one chunk's writes overlap the others' stepping)."""
+        m, n, cols, datas, ctrl, warnings = (self.model, self.spec.timing.substeps, self._ctrl_cols, self.datas,
+                                             self._ctrl, self._warnings)
         for e in envs.tolist():
-            d = self.datas[e]
-            d.ctrl[ix.arm_ctrl] = arm_target[e]
-            d.ctrl[ix.finger_ctrl] = grip[e]
-            mujoco.mj_step(m, d, n)
-            if take_warnings(d):
+            ctrl[e][cols] = controls[e]
+            mujoco.mj_step(m, datas[e], n)
+            if take_warnings(warnings[e]):
                 self.fault_log.flags["engine"][e] = True  # MuJoCo warned about (and maybe reset) this world
 
     # -- state ----------------------------------------------------------------------------
@@ -156,7 +164,7 @@ class MujocoBackend(BackendBase):
             d.ctrl[ix.finger_ctrl] = s["gripper_target"][j]
             d.act[ix.finger_act] = s["pid_integral"][j]
             d.time = 0.0
-            take_warnings(d)
+            take_warnings(self._warnings[e])
             mujoco.mj_forward(self.model, d)
 
     # -- sensing --------------------------------------------------------------------------
