@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One device call for issues 10 and 11: bench/gpu_session.sh LIMIT_S
 #   TEST_S: seconds for the CUDA-only tests first (0: skip); BENCH_S: seconds for the self-play bench
-#   (0: skip) at BENCH_ENVS worlds; TAIL_S: seconds kept for the runs' final evaluation and export (170); MJ_BENCH=1: the mujoco backend on 1 and 16 threads; SOLO=1: the ABC run alone; SNAP=old: train from the old snapshot.
+#   (0: skip) at BENCH_ENVS worlds; TAIL_S: seconds kept for the runs' final evaluation and export (170); MJ_BENCH=1: the mujoco backend on 1 and 16 threads; SOLO=1: the ABC run alone; SNAP=old: train from the old snapshot; TRAIN_ARGS: overrides for new runs (e.g. --eval-every 0).
 # Trains blocks1 with ABC and without, concurrently on the one GPU (the same budget for both), from the
 # source snapshot .gpu/src/$SNAP.tar (a later call on the same machine resumes both runs from /tmp/runs);
 # if a new run dies within its first 150 s it falls back to .gpu/src/old.tar (the last snapshot that
@@ -27,15 +27,15 @@ fi
 # holdouts with two runs on one H100 (2026-12-21), so TAIL_S is kept back for it.
 LIMIT=$((LIMIT - (SECONDS - T0) - ${TAIL_S:-170}))
 pair() {  # pair SNAPSHOT LIMIT: start both runs, wait for both
-  ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "abc-$1" "$2" ) > "$OUT/abc-$1.txt" 2>&1 &
+  ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "abc-$1" "$2" ${TRAIN_ARGS:-} ) > "$OUT/abc-$1.txt" 2>&1 &
   local a=$!
   if [ -n "${SOLO:-}" ]; then wait $a; return; fi
-  ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "noabc-$1" "$2" --no-abc ) > "$OUT/noabc-$1.txt" 2>&1 &
+  ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "noabc-$1" "$2" --no-abc ${TRAIN_ARGS:-} ) > "$OUT/noabc-$1.txt" 2>&1 &
   local b=$!
   wait $a $b
 }
 pair "$SNAP" "$LIMIT"
-if [ "$SNAP" = new ] && [ ! -s "$OUT/abc-new/bob.pt" ] && [ $((SECONDS - T0)) -lt 150 ]; then
+if [ "$SNAP" = new ] && ! ls "$OUT"/abc-new/bob-u*.pt > /dev/null 2>&1 && [ $((SECONDS - T0)) -lt 150 ]; then
   echo "new snapshot died early; falling back to the old one" | tee "$OUT/fallback.txt"
   pair old $((LIMIT - (SECONDS - T0) - 20))
 fi
