@@ -136,3 +136,28 @@ def test_set_state_where_on_cuda_writes_what_set_state_writes() -> None:
         assert torch.equal(g[~ok], getattr(before, f.name)[~ok]), f.name
     assert sim.faults().nonzero().flatten().tolist() == [3]
     assert sim.fault_kinds()["bad_quat"][3].item()
+
+
+def test_the_graph_of_a_write_s_refresh_matches_its_plain_launches_on_cuda() -> None:
+    """After every write the captured kinematics and collision leave tcp_pose and contacts as plain launches do."""
+    skip_unless_backend("warp")
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA device: CUDA graphs exist only there (the CPU device launches plainly)")
+    n = 64
+    sims = [asp.make_backend("warp", asp.scene.blocks(2), num_envs=n, device="cuda", use_graph=g) for g in (True, False)]
+    first = sims[0].get_state()
+    for _ in range(5):
+        sims[0].step(torch.rand(n, 6, device="cuda") * 2 - 1)
+    starts = first, sims[0].get_state()
+    for sim in sims:
+        sim.set_state(first)
+    mask = torch.arange(n, device="cuda") % 2 == 0
+    for i in range(4):  # set_state ran the plain refresh: the first write here captures, the later ones replay
+        for sim in sims:
+            sim.set_state_where(starts[i % 2], mask)
+        (pos, quat), (pos_b, quat_b) = (s.tcp_pose() for s in sims)
+        assert torch.equal(pos, pos_b) and torch.equal(quat, quat_b), i
+        c, c_b = (s.contacts() for s in sims)
+        assert torch.equal(c.obj_gripper, c_b.obj_gripper) and torch.equal(c.obj_table, c_b.obj_table), i
+        for sim in sims:
+            sim.step(torch.zeros(n, 6, device="cuda"))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import torch
 
@@ -57,12 +58,12 @@ def place(sim, env_ids: list[int], obj: int, xy: tuple[float, float], z: float |
     if not env_ids:
         return
     state = sim.get_state()
-    ids = torch.tensor(env_ids)
     pos, quat = state.obj_pos.clone(), state.obj_quat.clone()
+    ids = torch.tensor(env_ids, device=pos.device)
     rest = sim.spec.table.height + sim.spec.objects[obj].half_size[2]
-    pos[ids, obj] = torch.tensor([xy[0], xy[1], rest if z is None else z], dtype=pos.dtype)
-    quat[ids, obj] = torch.tensor([torch.cos(torch.tensor(yaw / 2)), 0.0, 0.0, torch.sin(torch.tensor(yaw / 2))],
-                                  dtype=quat.dtype)
+    pos[ids, obj] = torch.tensor([xy[0], xy[1], rest if z is None else z], dtype=pos.dtype, device=pos.device)
+    quat[ids, obj] = torch.tensor([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)], dtype=quat.dtype,
+                                  device=quat.device)
     lin, ang = state.obj_linvel.clone(), state.obj_angvel.clone()
     lin[ids, obj] = 0.0
     ang[ids, obj] = 0.0

@@ -108,6 +108,8 @@ class WarpBackend(BackendBase):
         self._lookups()
         self.use_graph = self.device.type == "cuda" if use_graph is None else use_graph
         self._graph = None
+        self._refresh_graph = None
+        self._refreshed = False
         self._render_ctx: dict[str, object] = {}
 
     def _lookups(self) -> None:
@@ -233,8 +235,22 @@ class WarpBackend(BackendBase):
         self.pid_integral.copy_(torch.where(rows, s.pid_integral.to(f32), self.pid_integral))
         self.overflow.copy_(torch.where(ok, 0, self.overflow))
         self.solver_limited &= ~ok
+        self._refresh()
+
+    def _refresh(self) -> None:
+        """Kinematics and collision over every world, as one CUDA graph after a first plain run (which compiles
+        their kernels): launched one by one they cost 12 ms of host time a write at 4096 worlds on an H200."""
+        if self._refresh_graph is None and self.use_graph and self._refreshed:
+            with wp.ScopedCapture() as cap:
+                mjw.kinematics(self.m, self.d)
+                mjw.collision(self.m, self.d)
+            self._refresh_graph = cap.graph
+        if self._refresh_graph is not None:
+            wp.capture_launch(self._refresh_graph)
+            return
         mjw.kinematics(self.m, self.d)
         mjw.collision(self.m, self.d)
+        self._refreshed = True
 
     # -- sensing --------------------------------------------------------------------------
 
@@ -245,16 +261,18 @@ class WarpBackend(BackendBase):
         geom = wp.to_torch(self.d.contact.geom).long()
         world = wp.to_torch(self.d.contact.worldid).long().clamp(0, n - 1)
         valid = torch.arange(geom.shape[0], device=dev) < wp.to_torch(self.d.nacon)[0]
-        grip = torch.zeros(n, k, 2, device=dev)
-        table = torch.zeros(n, k, device=dev)
+        # index_add_ (atomic adds) rather than index_put_(accumulate=True), which sorts the whole pool on CUDA:
+        # 21 ms a call at 4096 worlds on an H200, 87 of a game step's 142 ms (docs/benchmarks.md).
+        grip = torch.zeros(n * k * 2, device=dev)
+        table = torch.zeros(n * k, device=dev)
         for a, b in ((geom[:, 0], geom[:, 1]), (geom[:, 1], geom[:, 0])):
             obj = self._owner[a.clamp(0, top)]
             side = self._side[b.clamp(0, top)]
             hit = valid & (a >= 0) & (obj >= 0)
-            obj = obj.clamp_min(0)
-            grip.index_put_((world, obj, side.clamp_min(0)), (hit & (side >= 0)).to(grip.dtype), accumulate=True)
-            table.index_put_((world, obj), (hit & (b == self.idx.table_geom)).to(table.dtype), accumulate=True)
-        return Contacts(grip > 0, table > 0)
+            row = world * k + obj.clamp_min(0)
+            grip.index_add_(0, row * 2 + side.clamp_min(0), (hit & (side >= 0)).to(grip.dtype))
+            table.index_add_(0, row, (hit & (b == self.idx.table_geom)).to(table.dtype))
+        return Contacts(grip.view(n, k, 2) > 0, table.view(n, k) > 0)
 
     def tcp_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
         """TCP position (N, 3) and quaternion (N, 4, wxyz) from the TCP site."""
@@ -329,6 +347,6 @@ class WarpBackend(BackendBase):
             return steps * substeps * self.num_envs / (time.perf_counter() - t0)
 
     def close(self) -> None:
-        """Drop the captured graph and the render contexts (the device arrays go with the backend)."""
-        self._graph = None
+        """Drop the captured graphs and the render contexts (the device arrays go with the backend)."""
+        self._graph = self._refresh_graph = None
         self._render_ctx.clear()
