@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One device call for issues 10 and 11: bench/gpu_session.sh LIMIT_S
 #   TEST_S: seconds for the CUDA-only tests first (0: skip); BENCH_S: seconds for the self-play bench
-#   (0: skip) at BENCH_ENVS worlds; TAIL_S: seconds kept for the runs' final evaluation and export (170); MJ_BENCH=1: the mujoco backend on 1 and 16 threads; SOLO=1: the ABC run alone; SNAP=old: train from the old snapshot; TRAIN_ARGS: overrides for new runs (e.g. --eval-every 0).
+#   (0: skip) at BENCH_ENVS worlds (4096,16384; 16-step rollouts as the presets); TAIL_S: seconds kept for the runs' final evaluation and export (170); MJ_BENCH=1: the mujoco backend on 1 and 16 threads; CALLS=1: bench/selfplay_calls.py at 4096 worlds; SOLO=1: the ABC run alone; SNAP=old: train from the old snapshot; TRAIN_ARGS: overrides for new runs (e.g. --eval-every 0).
 # Trains blocks1 with ABC and without, concurrently on the one GPU (the same budget for both), from the
 # source snapshot .gpu/src/$SNAP.tar (a later call on the same machine resumes both runs from /tmp/runs);
 # if a new run dies within its first 150 s it falls back to .gpu/src/old.tar (the last snapshot that
@@ -16,8 +16,12 @@ if [ "${TEST_S:-0}" -gt 0 ]; then
 fi
 if [ "${BENCH_S:-100}" -gt 0 ]; then
   ( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site" MUJOCO_GL=disable timeout "$BENCH_S" python -m asp bench \
-    --selfplay --backend warp --num-objects 1 --num-envs "${BENCH_ENVS:-4096}" --steps 32 --updates 3 ) \
+    --selfplay --backend warp --num-objects 1 --num-envs "${BENCH_ENVS:-4096,16384}" --steps 16 --updates 3 ) \
     > "$OUT/bench_selfplay.txt" 2>&1
+fi
+if [ -n "${CALLS:-}" ]; then  # issue 11: each backend call of a game step, timed alone, and the top kernels
+  ( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site" MUJOCO_GL=disable timeout 240 python bench/selfplay_calls.py \
+    --num-envs 4096 ) 2>&1 | grep -v "^Module" > "$OUT/selfplay_calls.txt"
 fi
 if [ -n "${MJ_BENCH:-}" ]; then  # issue 12: the mujoco backend on this host's 16 cores
   ( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site" MUJOCO_GL=disable timeout 90 python -m asp bench \
