@@ -342,7 +342,8 @@ class SelfPlayGame:
         success_rate = Bob's successes / goals Bob played (the paper's total_successes /
         total_goals: skipped goals are not played); goal_validity = valid goals / Alice's turns;
         out_of_zone_rate = out-of-zone goals / valid goals; goals_per_episode over episodes that
-        ended without a fault; bob_reward_mean is per Bob turn, alice_reward_mean per decided goal.
+        ended without a fault; bob_reward_mean is per Bob turn, alice_reward_mean per decided goal; bob_goals and
+        alice_goals are the counts under success_rate and goal_validity (what `asp report` pools them by).
         fault_rate = faulted / (faulted + completed) episodes; faults_<kind> counts each kind apart (a world
         can show several). With ``reduce`` (a sum over training processes) the counts, hence the rates,
         cover all of them.
@@ -362,6 +363,7 @@ class SelfPlayGame:
             "bob_reward_mean": rate(c["bob_return_sum"], c["bob_turns"]),
             "bob_turn_length": rate(c["bob_turn_steps"], c["bob_turns"]),
             "bob_goals": c["bob_turns"],
+            "alice_goals": c["alice_turns"],
             "skipped_goals": c["skipped"],
             "faults": c["faults"],
             "fault_rate": rate(c["faults"], c["faults"] + c["episodes"]),

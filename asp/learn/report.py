@@ -24,6 +24,18 @@ PLOTS = {
     "explained_variance.png": ("Value explained variance", lambda k: k.endswith("/explained_variance")),
 }
 
+POOLED = {"game/success_rate": "game/bob_goals", "game/bob_reward_mean": "game/bob_goals",
+          "game/goal_validity": "game/alice_goals"}
+"""game rates plotted as ratios of sums over a trailing window, weighted by the count each update's rate is over:
+4096 worlds start their episodes together, so turns end in waves a few updates apart, and between the waves an
+update counts a few early finishers (Bob's successes: rate 1) or nothing (rate 0)"""
+POINTS = 30
+"""about how many pooled points a curve gets (the window is the run's updates over this, so that it spans
+several waves once a run is long)"""
+MIN_COUNT = 200
+"""a pooled point also reaches back until its window counted this many (goals or turns): the updates after a
+checkpoint, which starts fresh episodes everywhere, count only early finishers until the next wave"""
+
 
 @dataclass
 class ReportConfig:
@@ -78,9 +90,33 @@ def write_report(cfg: ReportConfig) -> list[Path]:
     return written
 
 
+def pooled(rows: list[dict[str, float]], key: str, weight: str, window: int,
+           min_count: float = MIN_COUNT) -> list[tuple[float, float]]:
+    """(env steps, rate) with the rate over the trailing `window` updates, and further back until they counted
+    `min_count`, as sum(rate x count) / sum(count): updates that counted nothing add nothing."""
+    pts, sums = [], []
+    for r in rows:
+        if key in r and weight in r:
+            sums.append((r[key] * r[weight], r[weight]))
+            top = bottom = 0.0
+            for back, (a, b) in enumerate(reversed(sums)):
+                if back >= window and bottom >= min_count:
+                    break
+                top, bottom = top + a, bottom + b
+            if bottom > 0:
+                pts.append((r["env_steps"], top / bottom))
+    return pts
+
+
 def _plot_series(ax: object, rows: list[dict[str, float]], key: str, label: str) -> None:
-    """One metric against env steps; holdout success rates get their 99% band."""
-    pts = [(r["env_steps"], r[key]) for r in rows if key in r]
+    """One metric against env steps; game rates pooled by their counts; holdout success rates get their 99% band."""
+    weight = POOLED.get(key)
+    if weight and any(weight in r for r in rows):
+        window = max(1, len(rows) // POINTS)
+        pts = pooled(rows, key, weight, window)
+        label = f"{label} (pooled over {window} updates)" if window > 1 else label
+    else:
+        pts = [(r["env_steps"], r[key]) for r in rows if key in r]
     line = ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o" if len(pts) < 30 else None, label=label)
     if key.startswith("eval/") and key.endswith("/success_rate"):
         base = key[: -len("success_rate")]

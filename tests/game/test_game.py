@@ -196,6 +196,7 @@ def test_after_bob_fails_his_turns_are_skipped_and_alice_goes_on() -> None:
     m = game.metrics()
     assert m["bob_goals"] == 1 and m["skipped_goals"] == 2 and m["success_rate"] == 0
     assert m["episodes"] == 1 and m["goals_per_episode"] == 3
+    assert m["alice_goals"] == 3 and m["goal_validity"] == 1.0, "three turns of Alice's, each setting a valid goal"
 
 
 def test_out_of_zone_goals_cost_alice_three() -> None:
