@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from dataclasses import dataclass
+from itertools import accumulate
 from pathlib import Path
 
 import tyro
@@ -94,17 +96,14 @@ def pooled(rows: list[dict[str, float]], key: str, weight: str, window: int,
            min_count: float = MIN_COUNT) -> list[tuple[float, float]]:
     """(env steps, rate) with the rate over the trailing `window` updates, and further back until they counted
     `min_count`, as sum(rate x count) / sum(count): updates that counted nothing add nothing."""
-    pts, sums = [], []
-    for r in rows:
-        if key in r and weight in r:
-            sums.append((r[key] * r[weight], r[weight]))
-            top = bottom = 0.0
-            for back, (a, b) in enumerate(reversed(sums)):
-                if back >= window and bottom >= min_count:
-                    break
-                top, bottom = top + a, bottom + b
-            if bottom > 0:
-                pts.append((r["env_steps"], top / bottom))
+    kept = [r for r in rows if key in r and weight in r]
+    counts = list(accumulate((r[weight] for r in kept), initial=0.0))
+    totals = list(accumulate((r[key] * r[weight] for r in kept), initial=0.0))
+    pts = []
+    for i, r in enumerate(kept, 1):
+        start = max(0, min(i - window, bisect_right(counts, counts[i] - min_count) - 1))
+        if counts[i] > counts[start]:
+            pts.append((r["env_steps"], (totals[i] - totals[start]) / (counts[i] - counts[start])))
     return pts
 
 
@@ -114,7 +113,7 @@ def _plot_series(ax: object, rows: list[dict[str, float]], key: str, label: str)
     if weight and any(weight in r for r in rows):
         window = max(1, len(rows) // POINTS)
         pts = pooled(rows, key, weight, window)
-        label = f"{label} (pooled over {window} updates)" if window > 1 else label
+        label = f"{label} (pooled: {window}+ updates, {MIN_COUNT}+ counted)"
     else:
         pts = [(r["env_steps"], r[key]) for r in rows if key in r]
     line = ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o" if len(pts) < 30 else None, label=label)

@@ -29,9 +29,10 @@ RUNS = {
                                 checkpoint_every=10, total_env_steps=3 * 12 * 4),
 }
 VOLATILE = ("time", "_per_s")
-NEW = {"game/fault_rate", *(f"game/faults_{k}" for k in ("nonfinite", "speed", "outside_world", "bad_quat", "engine"))}
-"""metrics added since the fixture was recorded (issue 11: each fault kind apart)"""
 """metric names that measure the machine, not the run"""
+NEW = {"game/fault_rate", "game/alice_goals",
+       *(f"game/faults_{k}" for k in ("nonfinite", "speed", "outside_world", "bad_quat", "engine"))}
+"""metrics added since the fixture was recorded (issue 11: each fault kind apart; the count under goal_validity)"""
 
 
 EXACT = ("game/", "update", "env_steps", "/steps", "/adam_steps", "bob/demos")
