@@ -9,6 +9,9 @@
 set -uo pipefail
 LIMIT=$1; T0=$SECONDS; SNAP=${SNAP:-new}
 for v in new old; do mkdir -p "/tmp/src_$v" && tar -xf ".gpu/src/$v.tar" -C "/tmp/src_$v"; done
+# A kernel cache brought back by an earlier session (bench/gpu_cache.sh save $OUT/cache, in a call of its own, then
+# copied to .gpu/cache and carried): a fresh machine loads MuJoCo Warp's kernels instead of compiling them.
+if [ -d .gpu/cache ] && [ ! -d "$HOME/.cache/warp" ]; then bash bench/gpu_cache.sh load .gpu/cache; fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
 if [ "${TEST_S:-0}" -gt 0 ]; then
   ( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site" MUJOCO_GL=disable timeout "$TEST_S" python -m pytest -q -rs \
