@@ -41,6 +41,11 @@ class PPOConfig:
     """sample reuse: passes over each rollout (paper)"""
     num_minibatches: int = 4
     """minibatches per epoch, split over envs so that whole sequences stay together"""
+    minibatch_steps: int = 0
+    """finished steps an Adam step takes (0: num_minibatches an epoch, whatever the update's data): an update then
+    splits into ceil(its steps / this) minibatches (at most one per sequence), so the Adam steps follow the data as
+    the paper's fixed batch size does; with turns ending in waves, 79% of Bob's Adam steps in the H200 run took
+    updates of under 1,000 steps (docs/results.md, session 11)"""
     vf_coef: float = 1.0
     """value loss weight (paper)"""
     clip_value_loss: bool = False

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import math
 import signal
 import time
 from pathlib import Path
@@ -40,7 +41,7 @@ from asp.learn.logger import QuietLogger, RunLogger, truncate_metrics
 from asp.learn.networks import ActorCritic, AgentState, LSTMState
 from asp.learn.ppo import PPO
 from asp.learn.rundir import claim_run_dir_on_main
-from asp.learn.storage import DemoStorage
+from asp.learn.storage import DemoStorage, RolloutStorage
 from asp.learn.validation import validate_train_config
 
 OBS_KEYS = ("robot", "objects", "obj_mask")
@@ -357,7 +358,7 @@ class Trainer:
             columns = self.ctx.min(None if storage is None else storage.num_envs)
             if columns is None:
                 continue
-            batches = max(1, min(self.cfg.ppo.num_minibatches, columns))
+            batches = max(1, min(self._minibatches(storage), columns))
             demos = self._demo_storage() if role == BOB else None
             abc_scale = self.ctx.world_size / max(1, self.ctx.count(demos is not None)) if role == BOB else 1.0
             trained = storage if storage is not None else buf.empty_storage(batches)
@@ -401,6 +402,15 @@ class Trainer:
                           for d in self._demos], 1)
         memory = tuple(torch.cat([d.memory[i] for d in self._demos]) for i in range(2))
         return DemoStorage(obs, actions, mask, memory=memory)
+
+    def _minibatches(self, storage: RolloutStorage | None) -> int:
+        """Minibatches an epoch: the config's count, or with minibatch_steps the most that any process's finished
+        steps ask for (all processes take the same number of Adam steps)."""
+        cfg = self.cfg.ppo
+        if not cfg.minibatch_steps:
+            return cfg.num_minibatches
+        steps = 0 if storage is None else int(storage.mask.sum())
+        return -self.ctx.min(-math.ceil(steps / cfg.minibatch_steps))
 
     def _pick_opponents(self) -> None:
         """Past versions for the 20% of games against an old opponent (current weights until the pool fills)."""

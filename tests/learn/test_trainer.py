@@ -22,6 +22,7 @@ from asp.learn.checkpoint import load_checkpoint, save_checkpoint
 from asp.learn.config import TrainConfig, preset
 from asp.learn.evaluate import evaluate_bob, load_bob, observes_time_left
 from asp.learn.networks import NetworkConfig
+from asp.learn.ppo import PPOConfig
 from asp.learn.trainer import Trainer, build_game
 from tests.game.helpers import SPOTS, place
 
@@ -290,3 +291,21 @@ def test_ctrl_c_stops_at_an_update_boundary_with_a_consistent_checkpoint_and_exi
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert rows[-1]["update"] == state["update_count"], "the checkpoint is the last logged update"
     assert rows[-1]["env_steps"] == state["env_steps"] == state["update_count"] * 2 * 16, "saved at a boundary"
+
+
+def test_minibatch_steps_make_the_adam_steps_follow_the_data() -> None:
+    """With --ppo.minibatch-steps an update splits into ceil(finished steps / it) minibatches, at most one a sequence."""
+    def first_update(**ppo: object) -> dict[str, float]:
+        trainer = Trainer(tiny_config(num_envs=4, ppo=PPOConfig(num_minibatches=4, **ppo)))
+        for _ in range(trainer.cfg.rollout_steps):
+            trainer.collect_step()
+        return trainer.update()
+
+    fixed = first_update()
+    epochs = PPOConfig().update_epochs
+    assert fixed["alice/adam_steps"] == 4 * epochs, "the count of minibatches whatever the data"
+    steps = fixed["alice/steps"]
+    assert first_update(minibatch_steps=10**6)["alice/adam_steps"] == epochs, "one minibatch holds it all"
+    assert first_update(minibatch_steps=math.ceil(steps / 2))["alice/adam_steps"] == 2 * epochs
+    one_each = first_update(minibatch_steps=1)["alice/adam_steps"]
+    assert 4 * epochs < one_each < steps * epochs, "one step a minibatch, but at most one minibatch a sequence"
