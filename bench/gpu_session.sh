@@ -9,26 +9,27 @@
 set -uo pipefail
 LIMIT=$1; T0=$SECONDS; SNAP=${SNAP:-new}
 for v in new old; do mkdir -p "/tmp/src_$v" && tar -xf ".gpu/src/$v.tar" -C "/tmp/src_$v"; done
+new_src() {  # new_src SECONDS CMD...: CMD in the new snapshot, on its own modules, for at most SECONDS
+  local limit=$1; shift
+  ( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site" MUJOCO_GL=disable timeout "$limit" "$@" )
+}
 # A kernel cache brought back by an earlier session (bench/gpu_cache.sh save $OUT/cache, in a call of its own, then
 # copied to .gpu/cache and carried): a fresh machine loads MuJoCo Warp's kernels instead of compiling them.
 if [ -d .gpu/cache ] && [ ! -d "$HOME/.cache/warp" ]; then bash bench/gpu_cache.sh load .gpu/cache; fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
 if [ "${TEST_S:-0}" -gt 0 ]; then
-  ( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site" MUJOCO_GL=disable timeout "$TEST_S" python -m pytest -q -rs \
-    tests/backends/test_warp.py tests/learn/test_no_sync.py -k cuda ) > "$OUT/tests_cuda.txt" 2>&1
+  new_src "$TEST_S" python -m pytest -q -rs tests/backends/test_warp.py tests/learn/test_no_sync.py -k cuda \
+    > "$OUT/tests_cuda.txt" 2>&1
 fi
 if [ "${BENCH_S:-100}" -gt 0 ]; then
-  ( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site" MUJOCO_GL=disable timeout "$BENCH_S" python -m asp bench \
-    --selfplay --backend warp --num-objects 1 --num-envs "${BENCH_ENVS:-4096,16384}" --steps 16 --updates 3 ) \
-    > "$OUT/bench_selfplay.txt" 2>&1
+  new_src "$BENCH_S" python -m asp bench --selfplay --backend warp --num-objects 1 \
+    --num-envs "${BENCH_ENVS:-4096,16384}" --steps 16 --updates 3 > "$OUT/bench_selfplay.txt" 2>&1
 fi
 if [ -n "${CALLS:-}" ]; then  # issue 11: each backend call of a game step, timed alone, and the top kernels
-  ( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site" MUJOCO_GL=disable timeout 240 python bench/selfplay_calls.py \
-    --num-envs 4096 ) 2>&1 | grep -v "^Module" > "$OUT/selfplay_calls.txt"
+  new_src 240 python bench/selfplay_calls.py --num-envs 4096 2>&1 | grep -v "^Module" > "$OUT/selfplay_calls.txt"
 fi
 if [ -n "${MJ_BENCH:-}" ]; then  # issue 12: the mujoco backend on this host's 16 cores
-  ( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site" MUJOCO_GL=disable timeout 90 python -m asp bench \
-    --backend mujoco --num-envs 1024 --threads 1,16 --steps 10 ) > "$OUT/bench_mujoco.txt" 2>&1
+  new_src 90 python -m asp bench --backend mujoco --num-envs 1024 --threads 1,16 --steps 10 > "$OUT/bench_mujoco.txt" 2>&1
 fi
 # After its time limit a run still evaluates, reports and exports: about 160 s at blocks1's 100 episodes of three
 # holdouts with two runs on one H100 (2026-12-21), so TAIL_S is kept back for it.

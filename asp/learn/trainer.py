@@ -41,7 +41,7 @@ from asp.learn.logger import QuietLogger, RunLogger, truncate_metrics
 from asp.learn.networks import ActorCritic, AgentState, LSTMState
 from asp.learn.ppo import PPO
 from asp.learn.rundir import claim_run_dir_on_main
-from asp.learn.storage import DemoStorage, RolloutStorage
+from asp.learn.storage import DemoStorage
 from asp.learn.validation import validate_train_config
 
 OBS_KEYS = ("robot", "objects", "obj_mask")
@@ -358,7 +358,8 @@ class Trainer:
             columns = self.ctx.min(None if storage is None else storage.num_envs)
             if columns is None:
                 continue
-            batches = max(1, min(self._minibatches(storage), columns))
+            steps = 0 if storage is None else int(storage.mask.sum())
+            batches = max(1, min(self._minibatches(steps), columns))
             demos = self._demo_storage() if role == BOB else None
             abc_scale = self.ctx.world_size / max(1, self.ctx.count(demos is not None)) if role == BOB else 1.0
             trained = storage if storage is not None else buf.empty_storage(batches)
@@ -370,7 +371,7 @@ class Trainer:
                 self.alice_turn_start -= shift
             self.adam_steps[name] += int(metrics["adam_steps"])
             out.update({f"{name}/{k}": v for k, v in metrics.items()})
-            out[f"{name}/steps"] = float(storage.mask.sum())
+            out[f"{name}/steps"] = float(steps)
             out[f"{name}/reward_per_step"] = float(storage.rewards[storage.mask].mean())
             if buf.turn_obs:
                 out[f"{name}/steps_without_goal_image"] = float(buf.lost_steps)
@@ -403,13 +404,12 @@ class Trainer:
         memory = tuple(torch.cat([d.memory[i] for d in self._demos]) for i in range(2))
         return DemoStorage(obs, actions, mask, memory=memory)
 
-    def _minibatches(self, storage: RolloutStorage | None) -> int:
-        """Minibatches an epoch: the config's count, or with minibatch_steps the most that any process's finished
-        steps ask for (all processes take the same number of Adam steps)."""
+    def _minibatches(self, steps: int) -> int:
+        """Minibatches an epoch: the config's count, or with minibatch_steps the most that any process's `steps`
+        (its finished steps) ask for (all processes take the same number of Adam steps)."""
         cfg = self.cfg.ppo
         if not cfg.minibatch_steps:
             return cfg.num_minibatches
-        steps = 0 if storage is None else int(storage.mask.sum())
         return -self.ctx.min(-math.ceil(steps / cfg.minibatch_steps))
 
     def _pick_opponents(self) -> None:
