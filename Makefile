@@ -20,7 +20,7 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/activate
 install: $(VENV)/.installed
 
 DEMO_DIR := runs/demo
-SHIPPED_BOB := docs/results/cpu-2026-12-16/bob.pt
+SHIPPED_BOB := docs/results/h200-2026-12-22/bob.pt
 
 demo: install
 	rm -rf $(DEMO_DIR)

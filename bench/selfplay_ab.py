@@ -44,14 +44,8 @@ from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
 from asp.learn.storage import DemoStorage
 from asp.learn.trainer import Trainer
-from tests.learn.tasks import (
-    TURN_COLUMNS,
-    NearBlockPush,
-    goal_sensitivity,
-    outward_cosine,
-    summarize,
-    turn_records,
-)
+from bench.probe_bob import probe_line, probe_tasks
+from tests.learn.tasks import outward_cosine
 
 
 def main(updates: int, step: float | None, time_left: bool, start_near: bool, abc: bool, seed: int,
@@ -76,23 +70,10 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
     torch.manual_seed(cfg.seed)
     sim = make_backend("mujoco", spec, num_envs=cfg.num_envs, seed=cfg.seed)
     trainer = Trainer(cfg, game=SelfPlayGame(sim, train_game(cfg, spec), seed=cfg.seed, lookahead=cfg.rollout_steps))
-    tasks = {p: NearBlockPush(64, seed=seed + 7, spread=0.8, reach=(0.04, 0.15), turn=0.8, from_home=p == "home",
-                              timeout=50 if p == "home" else 30) for p in probes}
+    tasks = probe_tasks(probes, seed)
 
     def probed() -> str:
-        out = ""
-        for name, task in tasks.items():
-            rows = turn_records(task, trainer.agents[BOB], steps=2 * task.timeout)
-            o = summarize(rows, task.goal_cfg.pos_threshold)
-            out += (f" {name} probe {o.success:.3f} (closest {o.closest:.3f} m, progress {o.progress:.2f},"
-                    f" placed {o.placed:.3f}")
-            out_of_centre = rows[:, TURN_COLUMNS.index("outward")]
-            for way, pick in (("outward", out_of_centre > 0), ("inward", out_of_centre <= 0)):
-                w = summarize(rows[pick], task.goal_cfg.pos_threshold)
-                out += f"; {way} {w.success:.3f}, progress {w.progress:.2f}"
-            told = goal_sensitivity(task, trainer.agents[BOB], steps=task.timeout)
-            out += f"; goal KL {told.kl:.4f} of {told.from_uniform:.4f})"
-        return out
+        return probe_line(tasks, trainer.agents[BOB])
 
     if resume:
         trainer.load_state_dict(load_checkpoint(Path(resume)))

@@ -98,16 +98,18 @@ PRESETS: dict[str, dict[str, object]] = {
     "smoke": dict(num_envs=4, total_env_steps=6_000, rollout_steps=64,
                   game=GameConfig(alice_steps=20, bob_steps_per_object=40, goals_per_episode=2), eval_every=4, eval_episodes=4, checkpoint_every=4, pool_every=3,
                   network=NetworkConfig(embed_size=64, hidden_size=64, lstm_size=64)),
-    # GPU presets: short rollouts and more minibatches give several Adam steps a second (docs/results.md: at 32 steps
-    # collection took 4.1 of the 5.3 s an update on the H100, 4.5 Adam steps a second; 16 halves it);
-    # nudge-1 (goals 4-15 cm away, where a random Alice's lie) moves long before push-1 does. An evaluation of three
-    # holdouts took ~160 s there, so one every 100 updates (~5 min) leaves most of the time to training; a checkpoint
-    # every 100 (1,600 steps, as before) keeps the fresh episodes it starts from cutting five-goal episodes short.
-    "blocks1": dict(num_envs=4096, num_objects=1, total_env_steps=200_000_000, rollout_steps=16, bptt=16, eval_every=100,
-                    checkpoint_every=100,
-                    eval_episodes=100, eval_envs=100,
+    # GPU presets: short rollouts give several Adam steps a second (docs/results.md: at 32 steps collection took 4.1
+    # of the 5.3 s an update on the H100, 16 halves it). blocks1 also plays the turns and the single goal that made
+    # Bob learn on an H200 (session 12): Alice and Bob 50 steps, one goal an episode, Adam steps that follow the data
+    # (--ppo.minibatch-steps 4096); the paper's 100/200-step turns and five goals (the flags' defaults) left his
+    # policy near uniform over as many updates. nudge-1 (goals 4-15 cm away, where a random Alice's lie) moves before
+    # push-1 does. An evaluation of the four holdouts takes ~160 s on the GPU, so one every 200 updates (~8 min)
+    # leaves most of the time to training.
+    "blocks1": dict(num_envs=4096, num_objects=1, total_env_steps=200_000_000, rollout_steps=16, bptt=16, eval_every=200,
+                    checkpoint_every=100, eval_episodes=100, eval_envs=100,
                     eval_holdouts=("nudge-1", "push-1", "flip", "pick-and-place"),
-                    ppo=PPOConfig(lr=1e-3, num_minibatches=8)),
+                    game=GameConfig(alice_steps=50, bob_steps_per_object=50, goals_per_episode=1),
+                    ppo=PPOConfig(lr=1e-3, minibatch_steps=4096)),
     "blocks2": dict(num_envs=4096, num_objects=2, total_env_steps=500_000_000, rollout_steps=16, bptt=16, eval_every=100,
                     checkpoint_every=100,
                     eval_episodes=100, eval_envs=100, eval_holdouts=("push-2", "stack-2"),
