@@ -1,11 +1,14 @@
-"""Evaluation repeats: a sampled evaluation draws from its own seeded generator, not torch's global one."""
+"""Evaluation: a sampled evaluation repeats (its own seeded generator, not torch's global one); the shipped Bob
+still scores."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import torch
 
 from asp.game.holdouts.game import HoldoutGame, make_holdout_backend
-from asp.learn.evaluate import bob_policy
+from asp.learn.evaluate import bob_policy, evaluate_bob, load_bob
 from tests.learn.tasks import small_bob
 
 
@@ -22,3 +25,15 @@ def test_sampled_bob_policy_repeats_with_its_seed_whatever_the_global_rng() -> N
     torch.testing.assert_close(played[0], played[1])
     other = bob_policy(bob, 4, torch.device("cpu"), deterministic=False, seed=6)
     assert not torch.equal(played[0][0], other(obs, start))
+
+
+SHIPPED_BOB = Path(__file__).parents[2] / "docs/results/h200-2026-12-22/bob.pt"
+
+
+def test_the_shipped_bob_still_solves_push_1_goals_on_mujoco() -> None:
+    """The Bob that make demo renders (trained on warp, push-1 0.153 over 100 episodes) keeps his skill: a change to
+    the observations, the normalizers or the networks that he no longer fits drops him to a random Bob's 0.000."""
+    res = evaluate_bob(load_bob(str(SHIPPED_BOB), torch.device("cpu")), "push-1", "mujoco", num_envs=50,
+                       episodes=100, device=torch.device("cpu"), seed=0)
+    print(f"shipped Bob, push-1 on mujoco: {res['success_rate']:.3f} over {res['goals']:.0f} goals")
+    assert res["success_rate"] >= 0.04  # 99% interval of his 100-episode score: [0.086, 0.256]
