@@ -38,7 +38,7 @@ class RunLogger:
         self.last = clean
         self.bar.update(env_steps - self.steps)
         self.steps = env_steps
-        shown = {"sps": clean.get("time/steps_per_s"), "adam/s": clean.get("bob/adam_steps_per_s"),
+        shown = {"sps": clean.get("time/steps_per_s"), "adam/s": clean.get("bob/mean_adam_steps_per_s"),
                  "succ": clean.get("game/success_rate"), "valid": clean.get("game/goal_validity"),
                  "H_bob": clean.get("bob/entropy")}
         self.bar.set_postfix({k: f"{v:.3g}" for k, v in shown.items() if v is not None})

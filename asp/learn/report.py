@@ -22,7 +22,8 @@ PLOTS = {
     "entropy.png": ("Policy entropy (max 6 ln 11 = 14.39)", lambda k: k in ("alice/entropy", "bob/entropy")),
     "kl.png": ("Approx KL per update and clip fraction", lambda k: k in ("alice/approx_kl", "bob/approx_kl",
                                                                         "alice/clip_fraction", "bob/clip_fraction")),
-    "update_rate.png": ("Adam steps per second", lambda k: k in ("alice/adam_steps_per_s", "bob/adam_steps_per_s")),
+    "update_rate.png": ("Adam steps per second (each update's, and the mean since the command started)",
+                        lambda k: k.split("/")[0] in ("alice", "bob") and k.endswith("adam_steps_per_s")),
     "explained_variance.png": ("Value explained variance", lambda k: k.endswith("/explained_variance")),
 }
 

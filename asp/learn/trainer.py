@@ -548,6 +548,7 @@ def _run(cfg: TrainConfig, ctx: Context, run_dir: Path, entry: float) -> Path:
     stop = _StopSignals()
     start = time.perf_counter()
     saved_at = trainer.update_count if cfg.resume else -1
+    adam_at_start = dict(trainer.adam_steps)
     finished = False
     try:
         while trainer.env_steps < cfg.total_env_steps:
@@ -567,6 +568,8 @@ def _run(cfg: TrainConfig, ctx: Context, run_dir: Path, entry: float) -> Path:
                 if f"{name}/adam_steps" in row:
                     row[f"{name}/adam_steps_per_s"] = row[f"{name}/adam_steps"] / (t2 - t0)
                 row[f"{name}/adam_steps_total"] = float(trainer.adam_steps[name])
+                # the steady rate: one update's own rate swings with the waves in which turns end
+                row[f"{name}/mean_adam_steps_per_s"] = (trainer.adam_steps[name] - adam_at_start[name]) / (t2 - start)
             if evaluator and trainer.update_count % cfg.eval_every == 0:
                 row.update(evaluator.run(trainer.agents[BOB], trainer.update_count))
             logger.log(trainer.update_count, trainer.env_steps, row)

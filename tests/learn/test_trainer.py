@@ -238,9 +238,15 @@ def test_a_run_killed_with_sigkill_resumes_from_its_last_checkpoint(tmp_path: Pa
     assert done.returncode == 0, done.stderr
     final = load_checkpoint(run / "checkpoint.pt")
     assert final["env_steps"] >= 192 and final["update_count"] > killed_at
-    updates = [json.loads(line)["update"] for line in (run / "metrics.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    updates = [r["update"] for r in rows]
     assert updates[-1] == final["update_count"] and killed_at + 1 in updates
     assert updates == sorted(set(updates)), "a resumed run must not repeat the killed run's rows"
+    at_kill, last = rows[updates.index(killed_at)], rows[-1]
+    ran = {name: last[f"{name}/adam_steps_total"] - at_kill[f"{name}/adam_steps_total"] for name in ("alice", "bob")}
+    assert any(ran.values())
+    for name, steps in ran.items():  # the mean Adam rate counts the resumed command's steps over its own time
+        assert steps <= last[f"{name}/mean_adam_steps_per_s"] * last["time/wall_s"] <= 1.05 * steps
 
 
 def test_the_trainer_runs_the_game_it_is_given() -> None:
