@@ -27,6 +27,9 @@ class RenderConfig:
     """physics engine"""
     episodes: int = 1
     """episodes recorded one after the other"""
+    until_success: bool = False
+    """play episodes until one in which Bob solves a goal (within --max-steps) and keep only that one: what he can do,
+    next to the printed count of episodes it took (his success rate says how often)"""
     image_size: int = 128
     """square resolution of each camera"""
     fps: int = 25
@@ -52,20 +55,30 @@ def render_video(cfg: RenderConfig) -> Path:
     sim = make_holdout_backend(cfg.holdout, cfg.backend, num_envs=1, device=device, seed=cfg.seed, image_size=size)
     game = HoldoutGame(sim, cfg.holdout, seed=cfg.seed, cameras=("front", "wrist"), time_left=observes_time_left(bob))
     policy = bob_policy(bob, 1, device)
-    frames, start, episodes = [], torch.ones(1, dtype=torch.bool, device=device), 0
+    frames, last, start, episode, solved = [], [], torch.ones(1, dtype=torch.bool, device=device), 1, False
     with torch.no_grad():
         for _ in range(cfg.max_steps):
             obs = game.observe().bob
             frames.append(np.concatenate([obs[c][0].cpu().numpy() for c in ("front", "wrist", "goal")], 1))
             info = game.step(policy(obs, start))
             start = info.episode_end
-            episodes += int(info.episode_end[0])
-            if episodes >= cfg.episodes:
+            solved |= bool(info.bob_success[0])
+            if not info.episode_end[0]:
+                continue
+            if solved if cfg.until_success else episode >= cfg.episodes:
                 break
+            episode += 1
+            if cfg.until_success:  # this episode solved nothing: the next one replaces it
+                last, frames = frames, []
+    if cfg.until_success and not solved and last:
+        frames = last
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.suffix == ".gif":
         imageio.mimsave(out, frames, duration=1000 / cfg.fps, loop=0)
     else:
         imageio.mimsave(out, frames, fps=cfg.fps)
-    print(f"wrote {out} ({len(frames)} frames, {game.metrics()['success_rate']:.2f} success)")
+    tried = ""
+    if cfg.until_success:
+        tried = f"; episode {episode}, the first that solved a goal" if solved else f"; none solved in {cfg.max_steps} steps"
+    print(f"wrote {out} ({len(frames)} frames, {game.metrics()['success_rate']:.2f} success{tried})")
     return out
