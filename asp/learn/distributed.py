@@ -69,27 +69,34 @@ class Context:
             dist.all_reduce(t)
         return t
 
+    def _reduced(self, values: list[int], op: dist.ReduceOp) -> list[int]:
+        """`values` reduced by `op` over all processes (an active context only)."""
+        t = torch.tensor(values, dtype=torch.int64, device=self.device)
+        dist.all_reduce(t, op=op)
+        return t.tolist()
+
     def agree(self, *flags: bool) -> tuple[bool, ...]:
         """Each flag True where any process has it True, so that all ranks take the same branch."""
         if not self.active:
             return tuple(flags)
-        t = torch.tensor([int(f) for f in flags], dtype=torch.int64, device=self.device)
-        dist.all_reduce(t, op=dist.ReduceOp.MAX)
-        return tuple(bool(v) for v in t.tolist())
+        return tuple(bool(v) for v in self._reduced([int(f) for f in flags], dist.ReduceOp.MAX))
 
     def count(self, flag: bool) -> int:
         """How many processes have ``flag`` True."""
         if not self.active:
             return int(flag)
-        return int(self.sum(torch.tensor([int(flag)], dtype=torch.int64, device=self.device)).item())
+        return self._reduced([int(flag)], dist.ReduceOp.SUM)[0]
 
     def min(self, value: int | None) -> int | None:
         """The least value over processes, a process with None offering none (None if no process has one)."""
         if not self.active:
             return value
-        t = torch.tensor([_NO_VALUE if value is None else value], dtype=torch.int64, device=self.device)
-        dist.all_reduce(t, op=dist.ReduceOp.MIN)
-        return None if int(t.item()) == _NO_VALUE else int(t.item())
+        least = self._reduced([_NO_VALUE if value is None else value], dist.ReduceOp.MIN)[0]
+        return None if least == _NO_VALUE else least
+
+    def max(self, value: int) -> int:
+        """The greatest value over processes."""
+        return self._reduced([value], dist.ReduceOp.MAX)[0] if self.active else value
 
     def gather(self, obj: Any) -> list[Any] | None:
         """Every rank's ``obj`` in rank order on rank 0 (None on the others)."""

@@ -410,7 +410,7 @@ class Trainer:
         cfg = self.cfg.ppo
         if not cfg.minibatch_steps:
             return cfg.num_minibatches
-        return -self.ctx.min(-math.ceil(steps / cfg.minibatch_steps))
+        return self.ctx.max(math.ceil(steps / cfg.minibatch_steps))
 
     def _pick_opponents(self) -> None:
         """Past versions for the 20% of games against an old opponent (current weights until the pool fills)."""
