@@ -77,15 +77,20 @@ def test_a_dead_rank_ends_the_job_and_the_run_resumes_exactly(tmp_path: Path, re
     assert _digests(run, 0) == _digests(run, 1) == _digests(reference, 0)
 
 
-def test_ranks_stay_in_step_when_only_rank_0_has_bob_steps_and_demos(tmp_path: Path) -> None:
+@pytest.mark.parametrize("minibatch_steps", [0, 4])
+def test_ranks_stay_in_step_when_only_rank_0_has_bob_steps_and_demos(tmp_path: Path, minibatch_steps: int) -> None:
+    """With minibatch_steps, rank 0's Bob steps ask for several Adam steps and rank 1's none: both take rank 0's."""
     out = tmp_path / "log.json"
-    done = _torchrun("-m", "tests.learn.dist_worker", str(out), "3")
+    done = _torchrun("-m", "tests.learn.dist_worker", str(out), "3", str(minibatch_steps))
     assert done.returncode == 0, done.stderr
     for update in json.loads(out.read_text()):
         rank0, rank1 = update
         assert rank0["digest"] == rank1["digest"]
         assert rank0["row"]["bob/steps"] > 0 and rank0["row"]["bob/demos"] > 0 and "bob/abc_loss" in rank0["row"]
         assert "bob/steps" not in rank1["row"] and rank1["row"]["bob/demos"] == 0
+        if minibatch_steps:
+            expected = 3 * -(-int(rank0["row"]["bob/steps"]) // minibatch_steps)  # epochs x ceil(steps / minibatch)
+            assert rank0["row"]["bob/adam_steps"] == expected > 3
 
 
 def test_distributed_outside_torchrun_says_how_to_launch(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
