@@ -72,15 +72,18 @@ def _export(argv: list[str]) -> None:
 
     @dataclass
     class ExportConfig:
-        """Bob's weights and the run's config from a training checkpoint, as one small file for `asp eval`."""
+        """Bob's weights (--with-alice: Alice's too) and the run's config from a training checkpoint, as one small
+        file for `asp eval` (and with Alice for `asp train --init-from`)."""
 
         checkpoint: str
         """checkpoint.pt of a run (or the run directory)"""
         out: str
         """the policy file to write (e.g. docs/results/bob.pt)"""
+        with_alice: bool = False
+        """also Alice's weights, so that the file can start a new run (asp train --init-from FILE)"""
 
     cfg = tyro.cli(ExportConfig, args=argv, prog="asp export")
-    print(f"wrote {export_bob(Path(cfg.checkpoint), Path(cfg.out))}")
+    print(f"wrote {export_bob(Path(cfg.checkpoint), Path(cfg.out), cfg.with_alice)}")
 
 
 def _consistency(argv: list[str]) -> None:

@@ -20,7 +20,8 @@ RESUME_FROM_CLI = ("time_limit", "progress", "distributed", "dist_timeout", "for
 """options of the command, not of the run: a resumed run always takes them from its command line"""
 RESUME_OPTIONS = ("total_env_steps", "eval_every", "eval_episodes", "eval_envs", "checkpoint_every")
 """options a resume may change where given; any other that differs from the run's own is refused"""
-RESUME_IGNORED = ("resume", "run_dir", "preset")
+RESUME_IGNORED = ("resume", "run_dir", "preset", "init_from")
+"""options that say where a run came from, not how it trains: kept as saved (train refuses --init-from with --resume)"""
 
 
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
@@ -153,13 +154,16 @@ def resume_config(saved: TrainConfig, cli: TrainConfig, run_dir: Path) -> TrainC
 POLICY_KIND = "asp-bob-policy"
 
 
-def export_bob(checkpoint: Path, out: Path) -> Path:
-    """Bob's weights and the run's config from a training checkpoint: a small file for `asp eval` and sharing."""
+def export_bob(checkpoint: Path, out: Path, with_alice: bool = False) -> Path:
+    """Bob's weights and the run's config from a training checkpoint: a small file for `asp eval` and sharing;
+    `with_alice` adds Alice's weights, so that `asp train --init-from` can start a run from the file."""
     state = load_checkpoint(checkpoint)
-    from asp.game import BOB
+    from asp.game import ALICE, BOB
 
     policy = {"kind": POLICY_KIND, "config": state["config"], "bob": state["ppo"][BOB]["agent"],
               "update_count": state["update_count"], "env_steps": state["env_steps"]}
+    if with_alice:
+        policy["alice"] = state["ppo"][ALICE]["agent"]
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     save_checkpoint(out, policy)
@@ -175,3 +179,52 @@ def load_bob_state(path: Path, device: torch.device | str = "cpu") -> tuple[Trai
 
     state = _training_state(path, state)
     return config_from_dict(state["config"]), state["ppo"][BOB]["agent"]
+
+
+def load_agents(path: Path, device: torch.device | str = "cpu") -> tuple[TrainConfig, dict[int, dict[str, Any]], int]:
+    """The run's config, Alice's and Bob's weights (by role) and the update they are from, out of an `asp export
+    --with-alice` file or a training checkpoint (file or run dir): what --init-from starts a run from."""
+    from asp.game import ALICE, BOB
+
+    path, state = _read(path, device)
+    if state.get("kind") == POLICY_KIND:
+        if "alice" not in state:
+            raise ValueError(f"{path} holds Bob's weights only: export it with asp export --with-alice "
+                             "(or give the run's checkpoint.pt)")
+        weights = {ALICE: state["alice"], BOB: state["bob"]}
+    else:
+        state = _training_state(path, state)
+        weights = {role: state["ppo"][role]["agent"] for role in (ALICE, BOB)}
+    return config_from_dict(state["config"]), weights, int(state.get("update_count", 0))
+
+
+def _leaves(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            out.update(_leaves(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = tuple(value) if isinstance(value, list) else value
+    return out
+
+
+def _architecture(cfg: TrainConfig) -> dict[str, Any]:
+    """The options that set the agents' parameter shapes: network sizes, cameras (and their image size), Bob's
+    time-left feature; the object count does not (objects are pooled)."""
+    shapes = {**_leaves(dataclasses.asdict(cfg.network), "network."), "vision": cfg.vision,
+              "game.bob_time_left": cfg.game.bob_time_left}
+    if cfg.vision:
+        shapes["image_size"] = tuple(cfg.image_size)
+    return shapes
+
+
+def load_init_weights(path: Path, cfg: TrainConfig, device: torch.device | str = "cpu"
+                      ) -> tuple[dict[int, dict[str, Any]], int]:
+    """Both roles' weights for `cfg.init_from` = `path` and the update of its run they are from; a ValueError naming
+    the file where they are missing or were built for other networks than cfg's."""
+    source, weights, update = load_agents(path, device)
+    theirs, ours = _architecture(source), _architecture(cfg)
+    differ = [f"{_flag(k)} {theirs[k]!r} (this run has {v!r})" for k, v in ours.items() if k in theirs and theirs[k] != v]
+    if differ:
+        raise ValueError(f"--init-from {path}: its weights are for other networks than this run's: {'; '.join(differ)}")
+    return weights, update

@@ -33,7 +33,13 @@ from asp.game import (
 from asp.game.goals import validate_goal
 from asp.game.observations import OBJ_POS, OBJ_QUAT, OBJECT_DIM, Obs, time_left_share, with_time_left
 from asp.learn.buffer import RoleBuffer
-from asp.learn.checkpoint import load_checkpoint, load_run_config, resume_config, save_checkpoint
+from asp.learn.checkpoint import (
+    load_checkpoint,
+    load_init_weights,
+    load_run_config,
+    resume_config,
+    save_checkpoint,
+)
 from asp.learn.config import TrainConfig, role_cameras, role_dims, train_game, train_scene
 from asp.learn.distributed import Context, probe, processes
 from asp.learn.evaluate import HoldoutEvaluator
@@ -42,7 +48,7 @@ from asp.learn.networks import ActorCritic, AgentState, LSTMState
 from asp.learn.ppo import PPO
 from asp.learn.rundir import claim_run_dir_on_main
 from asp.learn.storage import DemoStorage
-from asp.learn.validation import validate_train_config
+from asp.learn.validation import validate_run_start, validate_train_config
 
 OBS_KEYS = ("robot", "objects", "obj_mask")
 
@@ -98,6 +104,7 @@ class Trainer:
         dims = {r: role_dims(cfg, r) for r in (ALICE, BOB)}  # (robot, object) features
         self.agents = {r: ActorCritic(*dims[r], cfg.network, self.cameras[r], cfg.image_size).to(self.device)
                        for r in (ALICE, BOB)}
+        self.init_update = self._init_from(cfg.init_from) if cfg.init_from and not cfg.resume else None
         shuffle = cfg.seed + 2 * self.ctx.rank
         self.ppo = {role: PPO(agent, dataclasses.replace(cfg.ppo, seed=shuffle + role), self.ctx.wrap(agent), self.ctx.reduce)
                     for role, agent in self.agents.items()}
@@ -129,6 +136,19 @@ class Trainer:
         self.env_steps = 0
         self.adam_steps = {"alice": 0, "bob": 0}
         self.start_episodes()
+
+    def _init_from(self, path: str) -> int:
+        """Load --init-from's Alice and Bob into the agents before their optimizers, DDP wrappers and past copies
+        exist (so all start from them); returns the update of its run the weights are from."""
+        weights, update = load_init_weights(Path(path), self.cfg)
+        for role, agent in self.agents.items():
+            try:
+                agent.load_state_dict(weights[role])
+            except RuntimeError as e:
+                detail = " ".join(str(e).split())[:300]
+                raise ValueError(f"--init-from {path}: {('Alice', 'Bob')[role]}'s weights do not fit this run's "
+                                 f"networks ({detail})") from e
+        return update
 
     # -- episodes and bookkeeping ---------------------------------------------------------
 
@@ -518,6 +538,7 @@ def _save(trainer: Trainer, run_dir: Path) -> None:
 
 def train(cfg: TrainConfig) -> Path:
     """Run (or resume) a training; returns the run directory with logs, metrics and checkpoint.pt."""
+    validate_run_start(cfg)
     if cfg.resume:
         run_dir = Path(cfg.resume)
         if not (run_dir / "checkpoint.pt").exists():
@@ -544,6 +565,8 @@ def _run(cfg: TrainConfig, ctx: Context, run_dir: Path, entry: float) -> Path:
             truncate_metrics(run_dir, trainer.update_count)
     logger = RunLogger(run_dir, cfg.total_env_steps, trainer.env_steps, cfg.progress) if ctx.is_main \
         else QuietLogger()
+    if trainer.init_update is not None:
+        logger.note(f"initialised Alice and Bob from {cfg.init_from} (update {trainer.init_update} of its run)")
     evaluator = HoldoutEvaluator(cfg, trainer.device) if cfg.eval_every and ctx.is_main else None
     stop = _StopSignals()
     start = time.perf_counter()

@@ -103,6 +103,8 @@ def train_config_problems(cfg: TrainConfig) -> list[str]:
         _holdouts(p, "--eval-holdouts", cfg.eval_holdouts)
     p.real("--dist-timeout", cfg.dist_timeout, 0.0, open_low=True, open_high=True)
     p.choice("--preset", cfg.preset, ("custom", *PRESETS))
+    if cfg.init_from and not cfg.resume:
+        _init_from(p, cfg)
     _ppo(p, cfg)
     _network(p, cfg)
     return list(p)
@@ -138,6 +140,16 @@ def _network(p: _Problems, cfg: TrainConfig) -> None:
                  f"got {n.action_dims!r}")
 
 
+def _init_from(p: _Problems, cfg: TrainConfig) -> None:
+    from asp.learn.checkpoint import load_init_weights
+
+    try:
+        load_init_weights(Path(cfg.init_from), cfg)
+    except ValueError as e:
+        message = str(e)
+        p.append(message if message.startswith("--init-from") else f"--init-from: {message}")
+
+
 def _vision(p: _Problems, cfg: TrainConfig) -> None:
     size = cfg.image_size
     if isinstance(size, str) or not isinstance(size, (tuple, list)) or len(size) != 2:
@@ -153,6 +165,13 @@ def _vision(p: _Problems, cfg: TrainConfig) -> None:
             p.integer("--network.vision.channels", value, 1)
     p.integer("--network.vision.blocks-per-stage", v.blocks_per_stage, 0)
     p.integer("--network.vision.embed-size", v.embed_size, 1)
+
+
+def validate_run_start(cfg: TrainConfig) -> None:
+    """Refuse a command that both continues a run (--resume) and starts one from weights (--init-from)."""
+    if cfg.resume and cfg.init_from:
+        raise ValueError(f"--init-from {cfg.init_from} and --resume {cfg.resume} exclude each other: --resume continues "
+                         "a run from its own checkpoint, --init-from starts a new run from another's weights")
 
 
 def validate_train_config(cfg: TrainConfig) -> None:
