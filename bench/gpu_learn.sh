@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Issue 10's H100 learning runs: bench/gpu_learn.sh NAME TIME_LIMIT_S [train overrides...]
 # Trains preset blocks1 on warp for TIME_LIMIT_S (resuming .gpu/run/NAME when it holds a checkpoint),
-# then leaves metrics.jsonl, config.json, train.log and Bob's exported weights (bob-uUPDATE.pt) under $OUT/NAME
+# then leaves metrics.jsonl, config.json, train.log and Bob's and Alice's exported weights (bob-uUPDATE.pt) under $OUT/NAME
 # (at most 8 files come back from a call, so the report's PNGs stay in the run directory). The full checkpoint stays in /tmp/runs (its opponent pool is larger than what comes back).
 set -uo pipefail
 NAME=$1; LIMIT=$2; shift 2
@@ -20,6 +20,8 @@ else
 fi
 python -m asp report "$RUN" --out "$RUN/report" > /dev/null 2>&1
 UPDATE=$(tail -1 "$RUN/metrics.jsonl" | python -c 'import json, sys; print(json.load(sys.stdin)["update"])')
-python -m asp export --checkpoint "$RUN" --out "$DEST/bob-u$UPDATE.pt"
+# With Alice (11.5 MB) the file can start the next session's run (asp train --init-from); older snapshots lack the flag.
+python -m asp export --checkpoint "$RUN" --out "$DEST/bob-u$UPDATE.pt" --with-alice \
+  || python -m asp export --checkpoint "$RUN" --out "$DEST/bob-u$UPDATE.pt"
 cp "$RUN/metrics.jsonl" "$RUN/config.json" "$DEST/"
 tail -3 "$DEST/train.log"
