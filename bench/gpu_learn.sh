@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Issue 10's H100 learning runs: bench/gpu_learn.sh NAME TIME_LIMIT_S [train overrides...]
-# Trains preset blocks1 on warp for TIME_LIMIT_S (resuming .gpu/run/NAME when it holds a checkpoint),
+# Trains preset blocks1 on warp for TIME_LIMIT_S (resuming .gpu/run/NAME when it holds a checkpoint; a new run
+# starts from INIT's weights where set: an export of an earlier session's run made with --with-alice),
 # then leaves metrics.jsonl, config.json, train.log and Bob's and Alice's exported weights (bob-uUPDATE.pt) under $OUT/NAME
 # (at most 8 files come back from a call, so the report's PNGs stay in the run directory). The full checkpoint stays in /tmp/runs (its opponent pool is larger than what comes back).
 set -uo pipefail
@@ -15,7 +16,8 @@ fi
 if [ -f "$RUN/checkpoint.pt" ]; then
   python -m asp train --resume "$RUN" --time-limit "$LIMIT" --no-progress 2>&1 | grep -v "^Module\|^Warp\|^   " > "$DEST/train.log"
 else
-  python -m asp train --backend warp --preset blocks1 --run-dir "$RUN" --time-limit "$LIMIT" --no-progress "$@" \
+  python -m asp train --backend warp --preset blocks1 --run-dir "$RUN" --time-limit "$LIMIT" --no-progress \
+    ${INIT:+--init-from "$INIT"} "$@" \
     2>&1 | grep -v "^Module\|^Warp\|^   " > "$DEST/train.log"
 fi
 python -m asp report "$RUN" --out "$RUN/report" > /dev/null 2>&1
