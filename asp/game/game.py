@@ -148,6 +148,13 @@ class SelfPlayGame:
         """envs whose new episode's snapshots wait for the next get_state (taken right after their set_state)"""
         self._fresh_pending = False
 
+    def stagger(self, offsets: torch.Tensor) -> None:
+        """Count each env's current Alice turn as `offsets` (N,) steps in (after reset): its first goal comes
+        sooner, so that the envs' turns stop ending all at once."""
+        if not bool(((offsets >= 0) & (offsets < self.config.alice_steps)).all()):
+            raise ValueError(f"stagger offsets must lie in [0, {self.config.alice_steps})")
+        self.turn_step = torch.where(self.role == ALICE, offsets.to(self.turn_step), self.turn_step)
+
     def prefetch(self) -> None:
         """Sample initial states ahead now (one device read), so that the next `lookahead` steps need none."""
         self.initial.fill()

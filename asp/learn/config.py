@@ -49,6 +49,10 @@ class TrainConfig:
     """train Bob with Alice behavioural cloning; False is the "no ABC" ablation"""
     demo_filter: bool = True
     """ABC only on goals Bob failed (paper); False is the "no demonstration filter" ablation"""
+    stagger_starts: bool = False
+    """a collection aid, not in the paper: after every fresh start (the run's, and each checkpoint's) each env's first
+    Alice turn is cut to a random 1..T steps, so that turns end spread over the rollouts instead of in waves of
+    every world at once (the paper's asynchronous workers never start together)"""
     hindsight: bool = False
     """a training aid, not in the paper: Bob also clones his own timed-out turns, relabelled with where he left the
     objects as their goal (where that is a valid goal), beside Alice's demonstrations"""

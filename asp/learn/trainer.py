@@ -156,6 +156,8 @@ class Trainer:
         """Fresh episodes everywhere and empty buffers (at start, and at every checkpoint)."""
         n, dev, k = self.cfg.num_envs, self.device, self.cfg.num_objects
         self.game.reset()
+        if self.cfg.stagger_starts:  # from the saved generator, so that a resumed run staggers as the saving run did
+            self.game.stagger(torch.randint(0, self.game_config.alice_steps, (n,), generator=self.generator, device=dev))
         for buf in self.buffers.values():
             buf.clear()
         self.state = {r: a.initial_state(n, dev) for r, a in self.agents.items()}

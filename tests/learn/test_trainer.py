@@ -193,8 +193,9 @@ def test_with_bob_s_time_left_the_demos_count_down_as_his_turn_would_and_the_che
     assert res["goals"] >= 1
 
 
-def test_checkpoint_resume_gives_identical_next_update(tmp_path: Path) -> None:
-    cfg = tiny_config()
+@pytest.mark.parametrize("stagger", [False, True])
+def test_checkpoint_resume_gives_identical_next_update(tmp_path: Path, stagger: bool) -> None:
+    cfg = tiny_config(stagger_starts=stagger)
     a = Trainer(cfg)
     for _ in range(2):
         for _ in range(cfg.rollout_steps):
@@ -204,6 +205,7 @@ def test_checkpoint_resume_gives_identical_next_update(tmp_path: Path) -> None:
     a.start_episodes()
     b = Trainer(cfg)
     b.load_state_dict(load_checkpoint(tmp_path / "checkpoint.pt"))
+    assert torch.equal(a.game.turn_step, b.game.turn_step), "the resumed run staggers its fresh episodes alike"
     for t in (a, b):
         for _ in range(cfg.rollout_steps):
             t.collect_step()
@@ -213,6 +215,21 @@ def test_checkpoint_resume_gives_identical_next_update(tmp_path: Path) -> None:
                                   strict=True):
             assert torch.equal(pa, pb), f"role {role} {name} differs after resume"
     assert a.update_count == b.update_count == 3 and len(a.pool) == len(b.pool) == 3
+
+
+def test_stagger_starts_spreads_the_first_turn_ends_over_alice_s_turn() -> None:
+    """Off, every world's first Alice turn ends at step T; with --stagger-starts at several steps of 1..T."""
+    ends = {}
+    for stagger in (False, True):
+        trainer = Trainer(tiny_config(num_envs=16, stagger_starts=stagger, game=tiny_game(alice_steps=8)))
+        first = torch.full((16,), -1)
+        for t in range(8):
+            trainer.collect_step()
+            first = torch.where((first < 0) & (trainer.game.role != ALICE) | (first < 0) & (trainer.game.turn_step == 0),
+                                t + 1, first)
+        ends[stagger] = first
+    assert ends[False].tolist() == [8] * 16
+    assert (ends[True] >= 1).all() and (ends[True] <= 8).all() and len(set(ends[True].tolist())) >= 4
 
 
 def _train_command(run_dir: Path, *extra: str) -> list[str]:
