@@ -78,7 +78,9 @@ class TrainConfig:
     resume: str = ""
     """a run directory to continue from its last checkpoint"""
     init_from: str = ""
-    """an exported file made with --with-alice, or a training checkpoint / run directory, whose Alice and Bob weights (policy, value and normalizers) a new run starts from; the optimizer, opponent pool and counters start fresh (not with --resume, which continues a run's own checkpoint)"""
+    """an export made with --with-alice, or a training checkpoint / run directory, whose Alice and Bob weights
+    (policy, value and normalizers) a new run starts from; the optimizer, opponent pool and counters start fresh
+    (not with --resume, which continues a run's own checkpoint)"""
     force: bool = False
     """start over in a used --run-dir: its earlier run's checkpoint.pt, metrics.jsonl, config.json and tb/ are removed"""
     preset: str = "custom"

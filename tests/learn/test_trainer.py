@@ -225,8 +225,8 @@ def test_stagger_starts_spreads_the_first_turn_ends_over_alice_s_turn() -> None:
         first = torch.full((16,), -1)
         for t in range(8):
             trainer.collect_step()
-            first = torch.where((first < 0) & (trainer.game.role != ALICE) | (first < 0) & (trainer.game.turn_step == 0),
-                                t + 1, first)
+            ended = (trainer.game.role != ALICE) | (trainer.game.turn_step == 0)  # Bob's turn, or a new episode
+            first = torch.where((first < 0) & ended, t + 1, first)
         ends[stagger] = first
     assert ends[False].tolist() == [8] * 16
     assert (ends[True] >= 1).all() and (ends[True] <= 8).all() and len(set(ends[True].tolist())) >= 4
