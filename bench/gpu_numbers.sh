@@ -4,8 +4,12 @@
 # warp with 8 random meshes at 4096 and 16384 worlds (MESH=1) and 1/4/10 meshes at 4096 (MESH_SCALE=1; the convex parts come
 # from $ASP_CACHE when staged there), and the hybrid policy's self-play bench (VISION=0 skips it); each step has
 # its own time limit and writes $OUT/<step>.txt.
+# Carried caches, where present: .gpu/cache (warp's kernels, bench/gpu_cache.sh) and .gpu/asp_cache (the meshes'
+# convex parts, made on the dev box by any mesh run: coacd takes about 20 s for the 8 of the mesh bench).
 set -uo pipefail
 export MUJOCO_GL=disable
+if [ -d .gpu/cache ] && [ ! -d "$HOME/.cache/warp" ]; then bash bench/gpu_cache.sh load .gpu/cache; fi
+if [ -d .gpu/asp_cache ]; then export ASP_CACHE=$PWD/.gpu/asp_cache; fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
 timeout 100 python -m pytest -q -rs tests/backends/test_warp.py tests/learn/test_no_sync.py -k cuda > "$OUT/tests_cuda.txt" 2>&1
 timeout 160 python -m asp bench --selfplay --backend warp --num-objects 1 --num-envs 4096,16384 --steps 32 --updates 3 \
