@@ -117,13 +117,14 @@ def load_run_config(run_dir: Path) -> TrainConfig:
     return cfg
 
 
-def _flat(cfg: TrainConfig) -> dict[str, Any]:
+def _flat(data: TrainConfig | dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A config's options by their dotted names (game.goal.pos_threshold), lists as tuples."""
     out: dict[str, Any] = {}
-    for key, value in dataclasses.asdict(cfg).items():
+    for key, value in (dataclasses.asdict(data) if dataclasses.is_dataclass(data) else data).items():
         if isinstance(value, dict):
-            out.update({f"{key}.{k}": v for k, v in value.items()})
+            out.update(_flat(value, f"{prefix}{key}."))
         else:
-            out[key] = tuple(value) if isinstance(value, list) else value
+            out[prefix + key] = tuple(value) if isinstance(value, list) else value
     return out
 
 
@@ -172,50 +173,45 @@ def export_bob(checkpoint: Path, out: Path, with_alice: bool = False) -> Path:
 
 def load_bob_state(path: Path, device: torch.device | str = "cpu") -> tuple[TrainConfig, dict[str, Any]]:
     """The run's config and Bob's weights from an exported policy file or a training checkpoint (file or run dir)."""
-    path, state = _read(path, device)
-    if state.get("kind") == POLICY_KIND:
-        return config_from_dict(state["config"]), state["bob"]
     from asp.game import BOB
 
-    state = _training_state(path, state)
-    return config_from_dict(state["config"]), state["ppo"][BOB]["agent"]
+    _, cfg, weights, _ = _agent_weights(path, device)
+    return cfg, weights[BOB]
+
+
+def _agent_weights(path: Path, device: torch.device | str) -> tuple[Path, TrainConfig, dict[int, dict[str, Any]], int]:
+    """The file, its run's config, the agents' weights it holds by role (an export: Bob, and Alice where exported
+    --with-alice; a training checkpoint: both) and the update they are from."""
+    from asp.game import ALICE, BOB
+
+    path, state = _read(path, device)
+    if state.get("kind") == POLICY_KIND:
+        weights = {BOB: state["bob"], **({ALICE: state["alice"]} if "alice" in state else {})}
+    else:
+        state = _training_state(path, state)
+        weights = {role: state["ppo"][role]["agent"] for role in (ALICE, BOB)}
+    return path, config_from_dict(state["config"]), weights, int(state.get("update_count", 0))
 
 
 def load_agents(path: Path, device: torch.device | str = "cpu") -> tuple[TrainConfig, dict[int, dict[str, Any]], int]:
     """The run's config, Alice's and Bob's weights (by role) and the update they are from, out of an `asp export
     --with-alice` file or a training checkpoint (file or run dir): what --init-from starts a run from."""
-    from asp.game import ALICE, BOB
+    from asp.game import ALICE
 
-    path, state = _read(path, device)
-    if state.get("kind") == POLICY_KIND:
-        if "alice" not in state:
-            raise ValueError(f"{path} holds Bob's weights only: export it with asp export --with-alice "
-                             "(or give the run's checkpoint.pt)")
-        weights = {ALICE: state["alice"], BOB: state["bob"]}
-    else:
-        state = _training_state(path, state)
-        weights = {role: state["ppo"][role]["agent"] for role in (ALICE, BOB)}
-    return config_from_dict(state["config"]), weights, int(state.get("update_count", 0))
-
-
-def _leaves(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in data.items():
-        if isinstance(value, dict):
-            out.update(_leaves(value, f"{prefix}{key}."))
-        else:
-            out[prefix + key] = tuple(value) if isinstance(value, list) else value
-    return out
+    path, cfg, weights, update = _agent_weights(path, device)
+    if ALICE not in weights:
+        raise ValueError(f"{path} holds Bob's weights only: export it with asp export --with-alice "
+                         "(or give the run's checkpoint.pt)")
+    return cfg, weights, update
 
 
 def _architecture(cfg: TrainConfig) -> dict[str, Any]:
     """The options that set the agents' parameter shapes: network sizes, cameras (and their image size), Bob's
     time-left feature; the object count does not (objects are pooled)."""
-    shapes = {**_leaves(dataclasses.asdict(cfg.network), "network."), "vision": cfg.vision,
-              "game.bob_time_left": cfg.game.bob_time_left}
-    if cfg.vision:
-        shapes["image_size"] = tuple(cfg.image_size)
-    return shapes
+    flat = _flat(cfg)
+    keys = [k for k in flat if k.startswith("network.")] + ["vision", "game.bob_time_left"] + \
+        (["image_size"] if cfg.vision else [])
+    return {k: flat[k] for k in keys}
 
 
 def load_init_weights(path: Path, cfg: TrainConfig, device: torch.device | str = "cpu"
