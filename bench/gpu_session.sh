@@ -8,7 +8,12 @@
 # ran on a GPU) for the time left. Each run's results land in $OUT/<run>-<snapshot>.
 set -uo pipefail
 LIMIT=$1; T0=$SECONDS; SNAP=${SNAP:-new}
-for v in new old; do mkdir -p "/tmp/src_$v" && tar -xf ".gpu/src/$v.tar" -C "/tmp/src_$v"; done
+# Without .gpu/src/new.tar the new snapshot is the working tree that came with the call (so that the last part of the
+# engine packages fits in the same call); without old.tar there is no fallback.
+for v in new old; do
+  if [ -f ".gpu/src/$v.tar" ]; then mkdir -p "/tmp/src_$v" && tar -xf ".gpu/src/$v.tar" -C "/tmp/src_$v"
+  elif [ "$v" = new ]; then rm -rf /tmp/src_new && ln -s "$PWD" /tmp/src_new; fi
+done
 new_src() {  # new_src SECONDS CMD...: CMD in the new snapshot, on its own modules, for at most SECONDS
   local limit=$1; shift
   ( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site" MUJOCO_GL=disable timeout "$limit" "$@" )
@@ -43,7 +48,7 @@ pair() {  # pair SNAPSHOT LIMIT: start both runs, wait for both
   wait $a $b
 }
 pair "$SNAP" "$LIMIT"
-if [ "$SNAP" = new ] && ! ls "$OUT"/abc-new/bob-u*.pt > /dev/null 2>&1 && [ $((SECONDS - T0)) -lt 150 ]; then
+if [ "$SNAP" = new ] && [ -d /tmp/src_old ] && ! ls "$OUT"/abc-new/bob-u*.pt > /dev/null 2>&1 && [ $((SECONDS - T0)) -lt 150 ]; then
   echo "new snapshot died early; falling back to the old one" | tee "$OUT/fallback.txt"
   pair old $((LIMIT - (SECONDS - T0) - 20))
 fi
