@@ -111,6 +111,8 @@ class Trainer:
         self.past = {r: copy.deepcopy(a) for r, a in self.agents.items()}
         self.past_pick = {ALICE: -1, BOB: -1}
         self.pool: list[dict[int, dict[str, Tensor]]] = []
+        for r in self.past:  # a deep copy's LSTM weights lie apart: cuDNN would compact them at every call until then
+            self._load_past(r)
         self.rng = np.random.default_rng(seed)
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         rules = self.game_config

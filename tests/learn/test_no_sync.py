@@ -136,10 +136,13 @@ def _cuda_trainer(mp: pytest.MonkeyPatch) -> Trainer:
 
 
 def test_no_sync_from_game_or_trainer_on_cuda() -> None:
-    """torch's sync debug mode, warnings attributed to the line that synchronised: none in watched code."""
+    """torch's sync debug mode, warnings attributed to the line that synchronised: none in watched code; and no
+    LSTM whose weights cuDNN must compact at every call (the first collection step plays the past agents)."""
     with pytest.MonkeyPatch.context() as mp:
         trainer = _cuda_trainer(mp)
-        trainer.collect_step()
+        with warnings.catch_warnings(record=True) as first:
+            warnings.simplefilter("always")
+            trainer.collect_step()
         with warnings.catch_warnings(record=True) as seen:
             warnings.simplefilter("always")
             torch.cuda.set_sync_debug_mode("warn")
@@ -150,3 +153,5 @@ def test_no_sync_from_game_or_trainer_on_cuda() -> None:
                 torch.cuda.set_sync_debug_mode("default")
     ours = [f"{Path(w.filename).name}:{w.lineno}" for w in seen if _watched(w.filename)]
     assert not ours, f"synchronising lines: {sorted(set(ours))}"
+    apart = [str(w.message) for w in first if "contiguous chunk" in str(w.message)]
+    assert not apart, f"an LSTM's weights lie apart (cuDNN compacts them at every call): {apart[0]}"
