@@ -78,6 +78,13 @@ def _set_rows(state: AgentState, ids: Tensor, new: AgentState) -> None:
         dst[ids] = src
 
 
+def _flatten_lstms(agent: nn.Module) -> None:
+    """Put each LSTM's weights into one chunk again, so that cuDNN need not compact them at every call."""
+    for module in agent.modules():
+        if isinstance(module, nn.LSTM):
+            module.flatten_parameters()
+
+
 class Trainer:
     """Owns the worlds, the game, both agents with their PPO, buffers, the opponent pool and counters.
 
@@ -111,8 +118,8 @@ class Trainer:
         self.past = {r: copy.deepcopy(a) for r, a in self.agents.items()}
         self.past_pick = {ALICE: -1, BOB: -1}
         self.pool: list[dict[int, dict[str, Tensor]]] = []
-        for r in self.past:  # a deep copy's LSTM weights lie apart: cuDNN would compact them at every call until then
-            self._load_past(r)
+        for agent in self.past.values():  # a deep copy's LSTM weights lie apart: cuDNN would compact them at every call
+            _flatten_lstms(agent)
         self.rng = np.random.default_rng(seed)
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         rules = self.game_config
@@ -445,9 +452,7 @@ class Trainer:
     def _load_past(self, role: int) -> None:
         pick = self.past_pick[role]
         self.past[role].load_state_dict(self.pool[pick][role] if pick >= 0 else self.agents[role].state_dict())
-        for module in self.past[role].modules():
-            if isinstance(module, nn.LSTM):
-                module.flatten_parameters()
+        _flatten_lstms(self.past[role])
 
     # -- checkpoints ----------------------------------------------------------------------
 
