@@ -20,7 +20,7 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/activate
 install: $(VENV)/.installed
 
 DEMO_DIR := runs/demo
-SHIPPED_BOB := docs/results/h100-2026-12-22/bob.pt
+SHIPPED_BOB := docs/results/bob.pt
 
 demo: install
 	rm -rf $(DEMO_DIR)
@@ -28,7 +28,8 @@ demo: install
 	$(BIN)/asp report $(DEMO_DIR)
 	$(BIN)/asp render --checkpoint $(DEMO_DIR) --holdout push-1 --out $(DEMO_DIR)/push-1.gif
 	$(BIN)/asp render --checkpoint $(SHIPPED_BOB) --holdout push-1 --until-success --max-steps 6000 --out $(DEMO_DIR)/shipped-bob-push-1.gif
-	@echo "demo done: plots in $(DEMO_DIR)/report/, videos $(DEMO_DIR)/push-1.gif (this run) and $(DEMO_DIR)/shipped-bob-push-1.gif (docs/results: the first of his episodes that solved a goal; he solves 46% of push-1 goals), TensorBoard: $(BIN)/tensorboard --logdir $(DEMO_DIR)/tb"
+	$(BIN)/asp render --checkpoint $(SHIPPED_BOB) --holdout pick-and-place --until-success --max-steps 6000 --out $(DEMO_DIR)/shipped-bob-pick-and-place.gif
+	@echo "demo done: plots in $(DEMO_DIR)/report/, videos $(DEMO_DIR)/push-1.gif (this run) and $(DEMO_DIR)/shipped-bob-{push-1,pick-and-place}.gif (docs/results: the first of his episodes that solved a goal; he solves 78% of push-1 goals and 72% of pick-and-place goals on mujoco), TensorBoard: $(BIN)/tensorboard --logdir $(DEMO_DIR)/tb"
 
 test: install
 	$(BIN)/ruff check asp tests

@@ -27,13 +27,13 @@ def test_sampled_bob_policy_repeats_with_its_seed_whatever_the_global_rng() -> N
     assert not torch.equal(played[0][0], other(obs, start))
 
 
-SHIPPED_BOB = Path(__file__).parents[2] / "docs/results/h100-2026-12-22/bob.pt"
+SHIPPED_BOB = Path(__file__).parents[2] / "docs/results/bob.pt"
 
 
 def test_the_shipped_bob_still_solves_push_1_goals_on_mujoco() -> None:
-    """The Bob that make demo renders (trained on warp, push-1 0.459 over 100 episodes) keeps his skill: a change to
+    """The Bob that make demo renders (trained on warp, push-1 0.781 over 100 episodes) keeps his skill: a change to
     the observations, the normalizers or the networks that he no longer fits drops him to a random Bob's 0.000."""
     res = evaluate_bob(load_bob(str(SHIPPED_BOB), torch.device("cpu")), "push-1", "mujoco", num_envs=50,
                        episodes=100, device=torch.device("cpu"), seed=0)
     print(f"shipped Bob, push-1 on mujoco: {res['success_rate']:.3f} over {res['goals']:.0f} goals")
-    assert res["success_rate"] >= 0.3  # 99% interval of his 100-episode score: [0.366, 0.554]
+    assert res["success_rate"] >= 0.6  # 99% interval of his 100-episode score: [0.718, 0.834]
