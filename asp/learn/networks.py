@@ -166,39 +166,66 @@ def run_lstm(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
              mask: Tensor | None = None) -> tuple[Tensor, LSTMState]:
     """Run a single-layer LSTM over x (T, B, F) with per-step resets (done) and holds (~mask).
 
-    Runs of steps with no reset and every row active go through one fused LSTM call; other
-    steps go one at a time. One step (T = 1, the rollout's) reads nothing on the host.
+    A reset zeroes the state before its step; a held step leaves the state as it was, and its output is zero (no
+    loss reads it). Each column's active steps are cut at its resets into segments, and all segments go through
+    one packed LSTM call (one cuDNN kernel on the GPU instead of one per step). One step (T = 1, the rollout's)
+    reads nothing on the host and gives held steps the output of a step from the held state.
     """
     if x.shape[0] == 1:
         return _lstm_step(lstm, x, state, done[0], None if mask is None else mask[0])
-    t_len = x.shape[0]
+    t_len, batch = done.shape
+    active = torch.ones_like(done) if mask is None else mask
+    steps = torch.arange(t_len, device=x.device).unsqueeze(1).expand(t_len, batch)
+    last = torch.where(active, steps, -1).cummax(0).values  # each column's last active step at or before t
+    before = torch.cat([last.new_full((1, batch), -1), last[:-1]])  # ... strictly before t
+    resets = done.long().cumsum(0)
+    fresh = resets - torch.where(before >= 0, resets.gather(0, before.clamp(min=0)), 0) > 0  # a reset in (before, t]
+    starts = (active & (fresh | (before < 0))).T  # (B, T): the segments' first steps, column by column
+    act = active.T
+    seg = starts.reshape(-1).long().cumsum(0).reshape(batch, t_len) - 1
+    count = act.long().cumsum(1)
+    pos = count - torch.where(starts, count, 0).cummax(1).values
+    seg_a, pos_a = seg[act], pos[act]
+    num_segs = int(starts.sum())
     h, c = state
-    if mask is None:
-        mask = torch.ones_like(done, dtype=torch.bool)
-    any_done = done.any(1).tolist()
-    all_active = mask.all(1).tolist()
-    outs: list[Tensor] = []
-    t = 0
-    while t < t_len:
-        if any_done[t]:
-            reset = done[t].unsqueeze(-1)
-            h = torch.where(reset, torch.zeros_like(h), h)
-            c = torch.where(reset, torch.zeros_like(c), c)
-        end = t + 1
-        hc = (h.unsqueeze(0).contiguous(), c.unsqueeze(0).contiguous())
-        if all_active[t]:
-            while end < t_len and all_active[end] and not any_done[end]:
-                end += 1
-            out, (h1, c1) = lstm(x[t:end], hc)
-            h, c = h1[0], c1[0]
-        else:
-            out, (h1, c1) = lstm(x[t:end], hc)
-            active = mask[t].unsqueeze(-1)
-            h = torch.where(active, h1[0], h)
-            c = torch.where(active, c1[0], c)
-        outs.append(out)
-        t = end
-    return torch.cat(outs, 0), (h, c)
+    if num_segs == 0:
+        out = x.new_zeros(t_len, batch, lstm.hidden_size)
+    else:
+        lengths = torch.bincount(seg_a, minlength=num_segs)
+        padded = x.new_zeros(int(lengths.max()), num_segs, x.shape[-1])
+        padded = padded.index_put((pos_a, seg_a), x.transpose(0, 1)[act])
+        carry = starts & ~fresh.T  # the first segment of a column with no reset before it starts from `state`
+        cols = carry.any(1)
+        first = seg[carry]
+        h0 = h.new_zeros(num_segs, h.shape[-1]).index_put((first,), h[cols])
+        c0 = c.new_zeros(num_segs, c.shape[-1]).index_put((first,), c[cols])
+        packed = nn.utils.rnn.pack_padded_sequence(padded, lengths.cpu(), enforce_sorted=False)
+        out_p, (h_n, c_n) = lstm(packed, (h0.unsqueeze(0), c0.unsqueeze(0)))
+        out_pad, _ = nn.utils.rnn.pad_packed_sequence(out_p)
+        out_bt = out_pad.new_zeros(batch, t_len, out_pad.shape[-1]).index_put((act.nonzero(as_tuple=True)),
+                                                                              out_pad[pos_a, seg_a])
+        out = out_bt.transpose(0, 1)
+        ran = act.any(1)
+        last_seg = starts.sum(1).cumsum(0) - 1
+        h = torch.where(ran.unsqueeze(-1), h_n[0][last_seg.clamp(min=0)], h)
+        c = torch.where(ran.unsqueeze(-1), c_n[0][last_seg.clamp(min=0)], c)
+    after = (resets[-1] - torch.where(last[-1] >= 0, resets.gather(0, last[-1:].clamp(min=0))[0], 0) > 0).unsqueeze(-1)
+    return out, (torch.where(after, torch.zeros_like(h), h), torch.where(after, torch.zeros_like(c), c))
+
+
+def lstm_step_by_step(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
+                      mask: Tensor) -> tuple[Tensor, LSTMState]:
+    """The recurrence that run_lstm packs, one step at a time: reset before a done step, hold the state where
+    masked (its output is then zero): the reference of its tests and of bench/lstm_paths.py."""
+    h, c = state
+    outs = []
+    for t in range(x.shape[0]):
+        reset, active = done[t].unsqueeze(-1), mask[t].unsqueeze(-1)
+        h, c = torch.where(reset, 0.0, h), torch.where(reset, 0.0, c)
+        out, (h1, c1) = lstm(x[t : t + 1], (h.unsqueeze(0), c.unsqueeze(0)))
+        outs.append(torch.where(active, out[0], 0.0))
+        h, c = torch.where(active, h1[0], h), torch.where(active, c1[0], c)
+    return torch.stack(outs), (h, c)
 
 
 def _lstm_step(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,

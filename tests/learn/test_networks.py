@@ -12,6 +12,7 @@ from asp.learn.networks import (
     NetworkConfig,
     ObjectEncoder,
     PolicyNet,
+    lstm_step_by_step,
     run_lstm,
 )
 
@@ -175,9 +176,54 @@ def test_given_noise_samples_as_the_generator_would() -> None:
     assert torch.equal(dist.sample(noise=noise), dist.sample(torch.Generator().manual_seed(3)))
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_packed_lstm_is_the_step_by_step_recurrence_with_its_gradients(seed: int) -> None:
+    """Segments cut at resets and packed into one call give each active step's output, the final state and the
+    gradients of the step-by-step recurrence, whatever the resets and holds (columns held throughout, a reset on a
+    held step, a reset after the last active step, the first step reset)."""
+    g = torch.Generator().manual_seed(seed)
+    lstm = torch.nn.LSTM(4, 3).double()
+    t_len, batch = 7, 9
+    x = torch.randn(t_len, batch, 4, generator=g, dtype=torch.float64, requires_grad=True)
+    h = torch.randn(batch, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    c = torch.randn(batch, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    done = torch.rand(t_len, batch, generator=g) < 0.25
+    mask = torch.rand(t_len, batch, generator=g) < 0.7
+    mask[:, 0] = False
+    mask[:, 1] = True
+    done[-1, 2], mask[-1, 2] = True, False
+    done[0, 3] = True
+    results = []
+    for fn in (run_lstm, lstm_step_by_step):
+        out, (h_end, c_end) = fn(lstm, x, (h, c), done, mask)
+        loss = (out * torch.linspace(-1, 1, 3, dtype=torch.float64)).sum() + h_end.square().sum() + c_end.sum()
+        grads = torch.autograd.grad(loss, [x, h, c, *lstm.parameters()])
+        results.append((out, h_end, c_end, *grads))
+    for got, want in zip(*results, strict=True):
+        torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-12)
+
+
+def test_packed_lstm_without_a_mask_or_an_active_step() -> None:
+    """No mask is every step active; a sequence with no active step keeps its state (zeroed where reset)."""
+    torch.manual_seed(0)
+    lstm = torch.nn.LSTM(4, 3)
+    x, h, c = torch.randn(5, 4, 4), torch.randn(4, 3), torch.randn(4, 3)
+    done = torch.zeros(5, 4, dtype=torch.bool)
+    done[2, 1] = True
+    want = lstm_step_by_step(lstm, x, (h, c), done, torch.ones_like(done))
+    got = run_lstm(lstm, x, (h, c), done)
+    torch.testing.assert_close(got[0], want[0])
+    torch.testing.assert_close(got[1], want[1])
+    held = run_lstm(lstm, x, (h, c), done, torch.zeros_like(done))
+    assert torch.equal(held[0], torch.zeros(5, 4, 3))
+    keep = torch.ones(4, 1, dtype=torch.bool)
+    keep[1] = False
+    assert torch.equal(held[1][0], torch.where(keep, h, 0.0)) and torch.equal(held[1][1], torch.where(keep, c, 0.0))
+
+
 @pytest.mark.parametrize("masked", [False, True])
-def test_one_lstm_step_is_the_general_path_and_reads_nothing(masked: bool) -> None:
-    """T = 1 resets and holds by `where`: the same numbers as the step-by-step path, and no value read."""
+def test_one_lstm_step_is_the_recurrence_and_reads_nothing(masked: bool) -> None:
+    """T = 1 resets and holds by `where`: the active steps' numbers of the general path, and no value read."""
     from tests.learn.test_no_sync import count_syncs
 
     torch.manual_seed(0)
@@ -186,13 +232,15 @@ def test_one_lstm_step_is_the_general_path_and_reads_nothing(masked: bool) -> No
     done = torch.tensor([[True, False, False, True, False], [False, True, False, False, False]])
     mask = torch.tensor([[True, False, True, False, True], [True, True, False, True, True]]) if masked else None
     want, want_state = run_lstm(lstm, x, (h, c), done, mask)
+    active = torch.ones_like(done) if mask is None else mask
     state = (h, c)
     for t in range(2):
         with count_syncs(watched=None) as reads:
             out, state = run_lstm(lstm, x[t : t + 1], state, done[t : t + 1], None if mask is None else mask[t : t + 1])
         assert reads.calls == [], reads.calls
-        assert torch.equal(out[0], want[t])
-    assert all(torch.equal(a, b) for a, b in zip(state, want_state, strict=True))
+        torch.testing.assert_close(out[0][active[t]], want[t][active[t]])
+    for a, b in zip(state, want_state, strict=True):
+        torch.testing.assert_close(a, b)
 
 
 def test_bins_and_actions() -> None:
