@@ -180,37 +180,33 @@ def run_lstm(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
     before = torch.cat([last.new_full((1, batch), -1), last[:-1]])  # ... strictly before t
     resets = done.long().cumsum(0)
     fresh = resets - torch.where(before >= 0, resets.gather(0, before.clamp(min=0)), 0) > 0  # a reset in (before, t]
-    starts = (active & (fresh | (before < 0))).T  # (B, T): the segments' first steps, column by column
-    act = active.T
-    seg = starts.reshape(-1).long().cumsum(0).reshape(batch, t_len) - 1
-    count = act.long().cumsum(1)
-    pos = count - torch.where(starts, count, 0).cummax(1).values
-    seg_a, pos_a = seg[act], pos[act]
-    num_segs = int(starts.sum())
+    starts = active & (fresh | (before < 0))  # the segments' first steps
+    col, step = active.T.nonzero(as_tuple=True)  # the active steps, column by column: the first of two host reads
+    first = starts[step, col]
+    seg = first.long().cumsum(0) - 1
+    order = torch.arange(seg.shape[0], device=x.device)
+    pos = order - torch.where(first, order, 0).cummax(0).values
+    lengths = torch.zeros_like(order).index_add_(0, seg, torch.ones_like(order)).cpu()
+    lengths = lengths[lengths > 0]
     h, c = state
-    if num_segs == 0:
+    if not len(lengths):
         out = x.new_zeros(t_len, batch, lstm.hidden_size)
     else:
-        lengths = torch.bincount(seg_a, minlength=num_segs)
-        padded = x.new_zeros(int(lengths.max()), num_segs, x.shape[-1])
-        padded = padded.index_put((pos_a, seg_a), x.transpose(0, 1)[act])
-        carry = starts & ~fresh.T  # the first segment of a column with no reset before it starts from `state`
-        cols = carry.any(1)
-        first = seg[carry]
-        h0 = h.new_zeros(num_segs, h.shape[-1]).index_put((first,), h[cols])
-        c0 = c.new_zeros(num_segs, c.shape[-1]).index_put((first,), c[cols])
-        packed = nn.utils.rnn.pack_padded_sequence(padded, lengths.cpu(), enforce_sorted=False)
+        num_segs = len(lengths)
+        padded = x.new_zeros(int(lengths.max()), num_segs, x.shape[-1]).index_put((pos, seg), x[step, col])
+        carried = (first & ~fresh[step, col]).unsqueeze(-1)  # a column's first segment, with no reset before it
+        h0, c0 = (v.new_zeros(num_segs, v.shape[-1]).index_add(0, seg, torch.where(carried, v[col], 0.0))
+                  for v in (h, c))
+        packed = nn.utils.rnn.pack_padded_sequence(padded, lengths, enforce_sorted=False)
         out_p, (h_n, c_n) = lstm(packed, (h0.unsqueeze(0), c0.unsqueeze(0)))
         out_pad, _ = nn.utils.rnn.pad_packed_sequence(out_p)
-        out_bt = out_pad.new_zeros(batch, t_len, out_pad.shape[-1]).index_put((act.nonzero(as_tuple=True)),
-                                                                              out_pad[pos_a, seg_a])
-        out = out_bt.transpose(0, 1)
-        ran = act.any(1)
-        last_seg = starts.sum(1).cumsum(0) - 1
-        h = torch.where(ran.unsqueeze(-1), h_n[0][last_seg.clamp(min=0)], h)
-        c = torch.where(ran.unsqueeze(-1), c_n[0][last_seg.clamp(min=0)], c)
-    after = (resets[-1] - torch.where(last[-1] >= 0, resets.gather(0, last[-1:].clamp(min=0))[0], 0) > 0).unsqueeze(-1)
-    return out, (torch.where(after, torch.zeros_like(h), h), torch.where(after, torch.zeros_like(c), c))
+        out = out_pad.new_zeros(t_len, batch, out_pad.shape[-1]).index_put((step, col), out_pad[pos, seg])
+        ran = active.any(0).unsqueeze(-1)
+        last_seg = (starts.sum(0).cumsum(0) - 1).clamp(min=0)  # each column's last segment
+        h, c = torch.where(ran, h_n[0][last_seg], h), torch.where(ran, c_n[0][last_seg], c)
+    reset_after = resets[-1] - torch.where(last[-1] >= 0, resets[last[-1].clamp(min=0), torch.arange(batch, device=x.device)], 0)
+    zero = (reset_after > 0).unsqueeze(-1)
+    return out, (torch.where(zero, 0.0, h), torch.where(zero, 0.0, c))
 
 
 def lstm_step_by_step(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
