@@ -168,7 +168,7 @@ def run_lstm(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
 
     A reset zeroes the state before its step; a held step leaves the state as it was, and its output is zero (no
     loss reads it). Each column's active steps are cut at its resets into segments, and all segments go through
-    one packed LSTM call (one cuDNN kernel on the GPU instead of one per step). One step (T = 1, the rollout's)
+    one packed LSTM call (one cuDNN call on the GPU instead of one a step). One step (T = 1, the rollout's)
     reads nothing on the host and gives held steps the output of a step from the held state.
     """
     if x.shape[0] == 1:
