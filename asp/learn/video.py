@@ -42,8 +42,18 @@ class RenderConfig:
     """torch device (auto: cuda for warp when present)"""
 
 
-def render_video(cfg: RenderConfig) -> Path:
-    """Record the episodes and write the video; returns its path."""
+@dataclass(frozen=True)
+class Video:
+    """What render_video wrote: the file, its frames, the episodes played and whether Bob solved a goal."""
+
+    path: Path
+    frames: int
+    episodes: int
+    solved: bool
+
+
+def render_video(cfg: RenderConfig) -> Video:
+    """Record the episodes and write the video (with --until-success: the first episode that solved a goal)."""
     import imageio.v2 as imageio
 
     out = Path(cfg.out)
@@ -81,4 +91,4 @@ def render_video(cfg: RenderConfig) -> Path:
     if cfg.until_success:
         tried = f"; episode {episode}, the first that solved a goal" if solved else f"; none solved in {cfg.max_steps} steps"
     print(f"wrote {out} ({len(frames)} frames, {game.metrics()['success_rate']:.2f} success{tried})")
-    return out
+    return Video(out, len(frames), episode, solved)
