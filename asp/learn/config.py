@@ -195,6 +195,8 @@ class EvalConfig:
     """seed of the holdout's initial states and goals"""
     modes: tuple[str, ...] = ("argmax", "sampled")
     """how Bob picks actions: argmax (each head's most likely bin) and/or sampled (from the policy)"""
+    json: str = ""
+    """also write the results to this JSON file, rewritten after each holdout (for plots and comparisons)"""
 
 
 def parse_train_args(argv: list[str]) -> TrainConfig:

@@ -148,4 +148,17 @@ def eval_command(cfg: EvalConfig) -> dict[str, dict[str, float]]:
                   f"{r['first_success_rate']:.3f} [{r['first_ci99_low']:.3f}, {r['first_ci99_high']:.3f}]  "
                   f"{r['later_success_rate']:.3f} [{r['later_ci99_low']:.3f}, {r['later_ci99_high']:.3f}]  "
                   f"{int(r['goals']):>5} {int(r['episodes']):>8}", flush=True)
+        if cfg.json:
+            _write_json(Path(cfg.json), cfg, results)
     return results
+
+
+def _write_json(path: Path, cfg: EvalConfig, results: dict[str, dict[str, float]]) -> None:
+    """The options and the results so far, replaced in one rename so that a crash leaves the last whole file."""
+    import dataclasses
+    import json
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps({"options": dataclasses.asdict(cfg), "results": results}, indent=1) + "\n")
+    tmp.replace(path)

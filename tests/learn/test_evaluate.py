@@ -1,14 +1,16 @@
 """Evaluation: a sampled evaluation repeats (its own seeded generator, not torch's global one); the shipped Bob
-still scores."""
+still scores; --json keeps the numbers."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import torch
 
 from asp.game.holdouts.game import HoldoutGame, make_holdout_backend
-from asp.learn.evaluate import bob_policy, evaluate_bob, load_bob
+from asp.learn.config import EvalConfig
+from asp.learn.evaluate import bob_policy, eval_command, evaluate_bob, load_bob
 from tests.learn.tasks import small_bob
 
 
@@ -37,3 +39,16 @@ def test_the_shipped_bob_still_solves_push_1_goals_on_mujoco() -> None:
                        episodes=100, device=torch.device("cpu"), seed=0)
     print(f"shipped Bob, push-1 on mujoco: {res['success_rate']:.3f} over {res['goals']:.0f} goals")
     assert res["success_rate"] >= 0.6  # 99% interval of his 100-episode score: [0.718, 0.834]
+
+
+def test_eval_writes_what_it_prints_to_json(tmp_path: Path) -> None:
+    """--json holds the options and each holdout's numbers, the same as returned (and printed)."""
+    out = tmp_path / "evals" / "bob.json"
+    cfg = EvalConfig(checkpoint=str(SHIPPED_BOB), holdout="nudge-1", episodes=2, num_envs=2, modes=("argmax",),
+                     json=str(out))
+    results = eval_command(cfg)
+    written = json.loads(out.read_text())
+    assert written["options"]["holdout"] == "nudge-1" and written["options"]["episodes"] == 2
+    assert written["results"] == results and set(results) == {"nudge-1/argmax"}
+    assert 0.0 <= results["nudge-1/argmax"]["success_rate"] <= 1.0 and results["nudge-1/argmax"]["episodes"] == 2
+    assert not list(out.parent.glob("*.tmp"))
