@@ -29,7 +29,7 @@ demo: install
 	$(BIN)/asp render --checkpoint $(DEMO_DIR) --holdout push-1 --out $(DEMO_DIR)/push-1.gif
 	$(BIN)/asp render --checkpoint $(SHIPPED_BOB) --holdout push-1 --until-success --max-steps 6000 --out $(DEMO_DIR)/shipped-bob-push-1.gif
 	$(BIN)/asp render --checkpoint $(SHIPPED_BOB) --holdout pick-and-place --until-success --max-steps 6000 --out $(DEMO_DIR)/shipped-bob-pick-and-place.gif
-	@echo "demo done: plots in $(DEMO_DIR)/report/, videos $(DEMO_DIR)/push-1.gif (this run) and $(DEMO_DIR)/shipped-bob-{push-1,pick-and-place}.gif (docs/results: the first of his episodes that solved a goal; he solves 78% of push-1 goals and 72% of pick-and-place goals on mujoco), TensorBoard: $(BIN)/tensorboard --logdir $(DEMO_DIR)/tb"
+	@echo "demo done: plots in $(DEMO_DIR)/report/, videos $(DEMO_DIR)/push-1.gif (this run) and $(DEMO_DIR)/shipped-bob-{push-1,pick-and-place}.gif (docs/results/bob.pt: the first of his episodes that solved a goal; his holdout scores are in README.md), TensorBoard: $(BIN)/tensorboard --logdir $(DEMO_DIR)/tb"
 
 test: install
 	$(BIN)/ruff check asp tests

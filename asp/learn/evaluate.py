@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 from pathlib import Path
 
@@ -155,9 +157,6 @@ def eval_command(cfg: EvalConfig) -> dict[str, dict[str, float]]:
 
 def _write_json(path: Path, cfg: EvalConfig, results: dict[str, dict[str, float]]) -> None:
     """The options and the results so far, replaced in one rename so that a crash leaves the last whole file."""
-    import dataclasses
-    import json
-
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps({"options": dataclasses.asdict(cfg), "results": results}, indent=1) + "\n")

@@ -179,7 +179,11 @@ def run_lstm(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
     last = torch.where(active, steps, -1).cummax(0).values  # each column's last active step at or before t
     before = torch.cat([last.new_full((1, batch), -1), last[:-1]])  # ... strictly before t
     resets = done.long().cumsum(0)
-    fresh = resets - torch.where(before >= 0, resets.gather(0, before.clamp(min=0)), 0) > 0  # a reset in (before, t]
+
+    def resets_up_to(idx: Tensor) -> Tensor:  # each column's resets up to and including its step idx (-1: none)
+        return torch.where(idx >= 0, resets.gather(0, idx.clamp(min=0)), 0)
+
+    fresh = resets - resets_up_to(before) > 0  # a reset in (before, t]
     starts = active & (fresh | (before < 0))  # the segments' first steps
     col, step = active.T.nonzero(as_tuple=True)  # the active steps, column by column: the first of two host reads
     first = starts[step, col]
@@ -204,8 +208,7 @@ def run_lstm(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
         ran = active.any(0).unsqueeze(-1)
         last_seg = (starts.sum(0).cumsum(0) - 1).clamp(min=0)  # each column's last segment
         h, c = torch.where(ran, h_n[0][last_seg], h), torch.where(ran, c_n[0][last_seg], c)
-    reset_after = resets[-1] - torch.where(last[-1] >= 0, resets[last[-1].clamp(min=0), torch.arange(batch, device=x.device)], 0)
-    zero = (reset_after > 0).unsqueeze(-1)
+    zero = (resets[-1] - resets_up_to(last[-1:])[0] > 0).unsqueeze(-1)  # a reset after the last active step
     return out, (torch.where(zero, 0.0, h), torch.where(zero, 0.0, c))
 
 
