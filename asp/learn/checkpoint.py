@@ -6,7 +6,7 @@ import dataclasses
 import json
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 
@@ -171,17 +171,28 @@ def export_bob(checkpoint: Path, out: Path, with_alice: bool = False) -> Path:
     return out
 
 
-def load_bob_state(path: Path, device: torch.device | str = "cpu") -> tuple[TrainConfig, dict[str, Any]]:
-    """The run's config and Bob's weights from an exported policy file or a training checkpoint (file or run dir)."""
+class Origin(NamedTuple):
+    """Where a checkpoint's weights come from: its run directory's name, the update and the run's env steps, so
+    that evaluations of several checkpoints can be placed on their run's curve."""
+
+    run: str
+    update: int
+    env_steps: int
+
+
+def load_bob_state(path: Path, device: torch.device | str = "cpu") -> tuple[TrainConfig, dict[str, Any], Origin]:
+    """The run's config, Bob's weights and their origin from an exported policy file or a training checkpoint
+    (file or run dir)."""
     from asp.game import BOB
 
-    _, cfg, weights, _ = _agent_weights(path, device)
-    return cfg, weights[BOB]
+    _, cfg, weights, origin = _agent_weights(path, device)
+    return cfg, weights[BOB], origin
 
 
-def _agent_weights(path: Path, device: torch.device | str) -> tuple[Path, TrainConfig, dict[int, dict[str, Any]], int]:
+def _agent_weights(path: Path, device: torch.device | str
+                   ) -> tuple[Path, TrainConfig, dict[int, dict[str, Any]], Origin]:
     """The file, its run's config, the agents' weights it holds by role (an export: Bob, and Alice where exported
-    --with-alice; a training checkpoint: both) and the update they are from."""
+    --with-alice; a training checkpoint: both) and their origin."""
     from asp.game import ALICE, BOB
 
     path, state = _read(path, device)
@@ -190,7 +201,9 @@ def _agent_weights(path: Path, device: torch.device | str) -> tuple[Path, TrainC
     else:
         state = _training_state(path, state)
         weights = {role: state["ppo"][role]["agent"] for role in (ALICE, BOB)}
-    return path, config_from_dict(state["config"]), weights, int(state.get("update_count", 0))
+    cfg = config_from_dict(state["config"])
+    origin = Origin(Path(cfg.run_dir).name, int(state.get("update_count", 0)), int(state.get("env_steps", 0)))
+    return path, cfg, weights, origin
 
 
 def load_agents(path: Path, device: torch.device | str = "cpu") -> tuple[TrainConfig, dict[int, dict[str, Any]], int]:
@@ -198,11 +211,11 @@ def load_agents(path: Path, device: torch.device | str = "cpu") -> tuple[TrainCo
     --with-alice` file or a training checkpoint (file or run dir): what --init-from starts a run from."""
     from asp.game import ALICE
 
-    path, cfg, weights, update = _agent_weights(path, device)
+    path, cfg, weights, origin = _agent_weights(path, device)
     if ALICE not in weights:
         raise ValueError(f"{path} holds Bob's weights only: export it with asp export --with-alice "
                          "(or give the run's checkpoint.pt)")
-    return cfg, weights, update
+    return cfg, weights, origin.update
 
 
 def _architecture(cfg: TrainConfig) -> dict[str, Any]:

@@ -20,6 +20,7 @@ from asp.game import (
     play_holdout,
 )
 from asp.game.observations import BOB_ROBOT_DIM, Obs
+from asp.learn.checkpoint import Origin, load_bob_state
 from asp.learn.config import EvalConfig, TrainConfig, role_cameras, role_dims
 from asp.learn.networks import ActorCritic
 
@@ -121,12 +122,15 @@ class HoldoutEvaluator:
 
 def load_bob(checkpoint: str, device: torch.device) -> ActorCritic:
     """Bob's network from a training checkpoint (a file or a run directory) or an exported policy file."""
-    from asp.learn.checkpoint import load_bob_state
+    return load_bob_with_origin(checkpoint, device)[0]
 
-    cfg, weights = load_bob_state(Path(checkpoint), device)
+
+def load_bob_with_origin(checkpoint: str, device: torch.device) -> tuple[ActorCritic, Origin]:
+    """Bob's network and where it comes from (run, update, env steps), for results that name their checkpoint."""
+    cfg, weights, origin = load_bob_state(Path(checkpoint), device)
     bob = ActorCritic(*role_dims(cfg, BOB), cfg.network, role_cameras(cfg, BOB), cfg.image_size).to(device)
     bob.load_state_dict(weights)
-    return bob
+    return bob, origin
 
 
 def eval_command(cfg: EvalConfig) -> dict[str, dict[str, float]]:
@@ -135,7 +139,7 @@ def eval_command(cfg: EvalConfig) -> dict[str, dict[str, float]]:
 
     validate_eval_config(cfg)
     device = torch.device(resolve_device(cfg.backend, cfg.device))
-    bob = load_bob(cfg.checkpoint, device)
+    bob, origin = load_bob_with_origin(cfg.checkpoint, device)
     names = holdout_names() if cfg.all else [cfg.holdout]
     results = {}
     print(f"{'holdout':<20} {'mode':<8} {'success':>8}  99% interval    {'first goals':<22} "
@@ -151,13 +155,15 @@ def eval_command(cfg: EvalConfig) -> dict[str, dict[str, float]]:
                   f"{r['later_success_rate']:.3f} [{r['later_ci99_low']:.3f}, {r['later_ci99_high']:.3f}]  "
                   f"{int(r['goals']):>5} {int(r['episodes']):>8}", flush=True)
         if cfg.json:
-            _write_json(Path(cfg.json), cfg, results)
+            _write_json(Path(cfg.json), cfg, origin, results)
     return results
 
 
-def _write_json(path: Path, cfg: EvalConfig, results: dict[str, dict[str, float]]) -> None:
-    """The options and the results so far, replaced in one rename so that a crash leaves the last whole file."""
+def _write_json(path: Path, cfg: EvalConfig, origin: Origin, results: dict[str, dict[str, float]]) -> None:
+    """The options, the checkpoint's origin and the results so far, replaced in one rename so that a crash leaves
+    the last whole file."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps({"options": dataclasses.asdict(cfg), "results": results}, indent=1) + "\n")
+    tmp.write_text(json.dumps({"options": dataclasses.asdict(cfg), "checkpoint": origin._asdict(),
+                               "results": results}, indent=1) + "\n")
     tmp.replace(path)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from bisect import bisect_right
 from dataclasses import dataclass
 from itertools import accumulate
@@ -11,8 +12,9 @@ import tyro
 
 from asp.learn.logger import parse_row
 
+HOLDOUT_PLOT = "holdout_success.png"
+"""one panel per holdout: each run's argmax success (solid) and sampled (dashed), with their 99% bands"""
 PLOTS = {
-    "holdout_success.png": ("Holdout success (Bob, zero-shot)", lambda k: k.startswith("eval/") and k.endswith("/success_rate")),
     "rewards.png": ("Mean reward per goal", lambda k: k in ("game/alice_reward_mean", "game/bob_reward_mean")),
     "goal_validity.png": ("Alice's goals", lambda k: k in ("game/goal_validity", "game/out_of_zone_rate",
                                                            "game/success_rate")),
@@ -48,6 +50,9 @@ class ReportConfig:
     """run directories (each holds metrics.jsonl)"""
     out: str = ""
     """where the PNGs go (default FIRST_RUN_DIR/report)"""
+    evals: tuple[str, ...] = ()
+    """`asp eval --json` files whose holdout numbers join the curve of the run their checkpoint came from
+    (matched by the run directory's name): evaluations of a run's exports, made after it"""
 
 
 def read_metrics(run_dir: Path) -> list[dict[str, float]]:
@@ -69,16 +74,19 @@ def write_report(cfg: ReportConfig) -> list[Path]:
     if not cfg.run_dirs:
         raise ValueError("give at least one run directory")
     runs = {Path(d).name: read_metrics(Path(d)) for d in cfg.run_dirs}
+    for run, rows in eval_rows(cfg.evals).items():
+        if run not in runs:
+            raise ValueError(f"--evals: evaluations of run {run!r}, which is not among the runs given ({', '.join(runs)})")
+        runs[run] = sorted(runs[run] + rows, key=lambda r: r["env_steps"])
     out = Path(cfg.out or Path(cfg.run_dirs[0]) / "report")
     out.mkdir(parents=True, exist_ok=True)
-    written = []
+    written = [p for p in [_holdout_figure(runs, out / HOLDOUT_PLOT)] if p]
     for filename, (title, wanted) in PLOTS.items():
         fig, ax = plt.subplots(figsize=(7, 4))
         drawn = False
         for run, rows in runs.items():
             for key in sorted({k for r in rows for k in r if wanted(k)}):
-                label = key.split("/", 1)[1] if key.startswith("eval/") else key
-                _plot_series(ax, rows, key, f"{run}: {label}" if len(runs) > 1 else label)
+                _plot_series(ax, rows, key, f"{run}: {key}" if len(runs) > 1 else key)
                 drawn = True
         if drawn:
             ax.set_xlabel("environment steps")
@@ -91,6 +99,51 @@ def write_report(cfg: ReportConfig) -> list[Path]:
         plt.close(fig)
     print("wrote " + ", ".join(str(p) for p in written))
     return written
+
+
+def eval_rows(paths: tuple[str, ...]) -> dict[str, list[dict[str, float]]]:
+    """Rows like a run's own evaluations (eval/HOLDOUT[ (BACKEND)][/sampled]/...) at the checkpoint's update and
+    env steps, from `asp eval --json` files, by the run each checkpoint came from."""
+    by_run: dict[str, list[dict[str, float]]] = {}
+    for path in paths:
+        data = json.loads(Path(path).read_text())
+        if "checkpoint" not in data:
+            raise ValueError(f"{path}: no checkpoint origin in it (written before asp eval recorded one: rerun it)")
+        origin, backend = data["checkpoint"], data["options"]["backend"]
+        row = {"update": origin["update"], "env_steps": origin["env_steps"]}
+        for key, result in data["results"].items():
+            holdout, mode = key.rsplit("/", 1)
+            name = holdout if backend == "mujoco" else f"{holdout} ({backend})"
+            prefix = f"eval/{name}/" if mode == "argmax" else f"eval/{name}/{mode}/"
+            row.update({prefix + k: v for k, v in result.items()})
+        by_run.setdefault(origin["run"], []).append(row)
+    return by_run
+
+
+def _holdout_figure(runs: dict[str, list[dict[str, float]]], path: Path) -> Path | None:
+    """HOLDOUT_PLOT, or None where no run has an evaluation."""
+    import matplotlib.pyplot as plt
+
+    keys = {k for rows in runs.values() for r in rows for k in r if k.startswith("eval/") and k.endswith("/success_rate")}
+    holdouts = sorted({k[len("eval/"): -len("/success_rate")].removesuffix("/sampled") for k in keys})
+    if not holdouts:
+        return None
+    fig, axes = plt.subplots(1, len(holdouts), figsize=(4.5 * len(holdouts), 4), squeeze=False, sharey=True)
+    for ax, holdout in zip(axes[0], holdouts, strict=True):
+        for i, (run, rows) in enumerate(runs.items()):
+            for mode, style in (("", "-"), ("sampled/", "--")):
+                label = f"{run + ': ' if len(runs) > 1 else ''}{mode.rstrip('/') or 'argmax'}"
+                _plot_series(ax, rows, f"eval/{holdout}/{mode}success_rate", label, color=f"C{i}", linestyle=style)
+        ax.set_title(holdout)
+        ax.set_xlabel("environment steps")
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[0][0].set_ylabel("Bob's success, zero-shot (99% band)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def pooled(rows: list[dict[str, float]], key: str, weight: str, window: int,
@@ -108,7 +161,7 @@ def pooled(rows: list[dict[str, float]], key: str, weight: str, window: int,
     return pts
 
 
-def _plot_series(ax: object, rows: list[dict[str, float]], key: str, label: str) -> None:
+def _plot_series(ax: object, rows: list[dict[str, float]], key: str, label: str, **style: str) -> None:
     """One metric against env steps; game rates pooled by their counts; holdout success rates get their 99% band."""
     weight = POOLED.get(key)
     if weight and any(weight in r for r in rows):
@@ -117,7 +170,10 @@ def _plot_series(ax: object, rows: list[dict[str, float]], key: str, label: str)
         label = f"{label} (pooled: {window}+ updates, {MIN_COUNT}+ counted)"
     else:
         pts = [(r["env_steps"], r[key]) for r in rows if key in r]
-    line = ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o" if len(pts) < 30 else None, label=label)
+    if not pts:
+        return
+    line = ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o" if len(pts) < 30 else None, label=label,
+                   **style)
     if key.startswith("eval/") and key.endswith("/success_rate"):
         base = key[: -len("success_rate")]
         band = [(r["env_steps"], r[base + "ci99_low"], r[base + "ci99_high"]) for r in rows if base + "ci99_low" in r]

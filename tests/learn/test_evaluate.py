@@ -42,7 +42,8 @@ def test_the_shipped_bob_still_solves_push_1_goals_on_mujoco() -> None:
 
 
 def test_eval_writes_what_it_prints_to_json(tmp_path: Path) -> None:
-    """--json holds the options and each holdout's numbers, the same as returned (and printed)."""
+    """--json holds the options, the checkpoint's origin and each holdout's numbers, the same as returned (and
+    printed)."""
     out = tmp_path / "evals" / "bob.json"
     cfg = EvalConfig(checkpoint=str(SHIPPED_BOB), holdout="nudge-1", episodes=2, num_envs=2, modes=("argmax",),
                      json=str(out))
@@ -50,5 +51,8 @@ def test_eval_writes_what_it_prints_to_json(tmp_path: Path) -> None:
     written = json.loads(out.read_text())
     assert written["options"]["holdout"] == "nudge-1" and written["options"]["episodes"] == 2
     assert written["results"] == results and set(results) == {"nudge-1/argmax"}
+    shipped = torch.load(SHIPPED_BOB, map_location="cpu", weights_only=False)
+    assert written["checkpoint"] == {"run": Path(shipped["config"]["run_dir"]).name,
+                                     "update": shipped["update_count"], "env_steps": shipped["env_steps"]}
     assert 0.0 <= results["nudge-1/argmax"]["success_rate"] <= 1.0 and results["nudge-1/argmax"]["episodes"] == 2
     assert not list(out.parent.glob("*.tmp"))
