@@ -25,7 +25,7 @@ new_src() {  # new_src SECONDS CMD...: CMD in the new snapshot, on its own modul
 if [ -d .gpu/cache ] && [ ! -d "$HOME/.cache/warp" ]; then bash bench/gpu_cache.sh load .gpu/cache; fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
 if [ "${TEST_S:-0}" -gt 0 ]; then
-  new_src "$TEST_S" python -m pytest -q -rs tests/backends/test_warp.py tests/learn/test_no_sync.py -k cuda \
+  new_src "$TEST_S" python -m pytest -q -rs tests/backends/test_warp.py tests/learn/test_no_sync.py tests/learn/test_distributed.py -k cuda \
     > "$OUT/tests_cuda.txt" 2>&1
 fi
 if [ "${BENCH_S:-100}" -gt 0 ]; then

@@ -132,8 +132,17 @@ def _no_forward_buffer_sync() -> dict[str, bool]:
     return {"forward_sync_buffers": False} if "forward_sync_buffers" in params else {"broadcast_buffers": False}
 
 
+def cuda_placement(local_rank: int, local_world: int, gpus: int) -> tuple[int, str]:
+    """A rank's GPU and the collectives' backend: NCCL where each rank has a GPU of its own; gloo where ranks share
+    GPUs (NCCL refuses two ranks on one device), so that more processes than GPUs can train one run (their
+    host-side collection in parallel) instead of failing on a device that does not exist."""
+    if gpus < 1:
+        raise RuntimeError("--distributed on cuda, but this process sees no GPU")
+    return local_rank % gpus, "gloo" if local_world > gpus else "nccl"
+
+
 def setup(device: str, timeout_s: float) -> Context:
-    """Join torchrun's process group: NCCL with cuda:LOCAL_RANK on GPUs, gloo on the CPU.
+    """Join torchrun's process group: NCCL with a GPU per rank, gloo where ranks share GPUs or on the CPU.
 
     A collective that waits longer than ``timeout_s`` fails the rank (a hung or dead peer),
     and torchrun then ends the others.
@@ -147,9 +156,11 @@ def setup(device: str, timeout_s: float) -> Context:
     dev = torch.device(device)
     if dev.type == "cuda":
         os.environ.setdefault("NCCL_NVLS_ENABLE", "0")
-        dev = torch.device("cuda", local)
+        index, backend = cuda_placement(local, int(os.environ.get("LOCAL_WORLD_SIZE", world)),
+                                        torch.cuda.device_count())
+        dev = torch.device("cuda", index)
         torch.cuda.set_device(dev)
-        dist.init_process_group("nccl", timeout=timeout, device_id=dev)
+        dist.init_process_group(backend, timeout=timeout, **({"device_id": dev} if backend == "nccl" else {}))
     else:
         dist.init_process_group("gloo", timeout=timeout)
     return Context(rank=rank, world_size=world, local_rank=local, device=dev, active=True)

@@ -10,9 +10,10 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 
 from asp.learn.checkpoint import load_checkpoint
-from asp.learn.distributed import DIGEST_ENV, FAIL_ENV
+from asp.learn.distributed import DIGEST_ENV, FAIL_ENV, cuda_placement
 from asp.learn.trainer import train
 from tests.learn.test_trainer import tiny_config
 
@@ -98,3 +99,22 @@ def test_distributed_outside_torchrun_says_how_to_launch(tmp_path: Path, monkeyp
         monkeypatch.delenv(key, raising=False)
     with pytest.raises(RuntimeError, match="torchrun --nproc-per-node"):
         train(tiny_config(distributed=True, run_dir=str(tmp_path / "run")))
+
+
+def test_ranks_beyond_the_gpus_share_them_over_gloo() -> None:
+    assert [cuda_placement(r, 2, 2) for r in range(2)] == [(0, "nccl"), (1, "nccl")]
+    assert [cuda_placement(r, 4, 2) for r in range(4)] == [(0, "gloo"), (1, "gloo"), (0, "gloo"), (1, "gloo")]
+    assert cuda_placement(1, 2, 1) == (0, "gloo")
+    with pytest.raises(RuntimeError, match="sees no GPU"):
+        cuda_placement(0, 1, 0)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU: two ranks of a warp run on cuda")
+def test_two_ranks_train_in_step_on_cuda(tmp_path: Path) -> None:
+    """Where the two ranks share one GPU this is the gloo path of cuda_placement, with several GPUs NCCL's."""
+    run = tmp_path / "cuda"
+    tiny = [a if a != "mujoco" else "warp" for a in TINY]
+    done = _torchrun("-m", "asp", "train", "--distributed", "--no-progress", "--run-dir", str(run), *tiny,
+                     "--device", "cuda", timeout=600, MUJOCO_GL="disable")
+    assert done.returncode == 0, done.stderr
+    assert _digests(run, 0) == _digests(run, 1) and len(_digests(run, 0)) == UPDATES
