@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from bisect import bisect_right
 from dataclasses import dataclass
 from itertools import accumulate
@@ -128,8 +129,12 @@ def _holdout_figure(runs: dict[str, list[dict[str, float]]], path: Path) -> Path
     holdouts = sorted({k[len("eval/"): -len("/success_rate")].removesuffix("/sampled") for k in keys})
     if not holdouts:
         return None
-    fig, axes = plt.subplots(1, len(holdouts), figsize=(4.5 * len(holdouts), 4), squeeze=False, sharey=True)
-    for ax, holdout in zip(axes[0], holdouts, strict=True):
+    cols = min(3, len(holdouts))
+    grid_rows = math.ceil(len(holdouts) / cols)
+    fig, axes = plt.subplots(grid_rows, cols, figsize=(4.5 * cols, 3.6 * grid_rows), squeeze=False, sharex=True, sharey=True)
+    for ax in axes.flat[len(holdouts):]:
+        ax.set_visible(False)
+    for ax, holdout in zip(axes.flat, holdouts, strict=False):
         for i, (run, rows) in enumerate(runs.items()):
             for mode, style in (("", "-"), ("sampled/", "--")):
                 label = f"{run + ': ' if len(runs) > 1 else ''}{mode.rstrip('/') or 'argmax'}"
@@ -139,7 +144,8 @@ def _holdout_figure(runs: dict[str, list[dict[str, float]]], path: Path) -> Path
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    axes[0][0].set_ylabel("Bob's success, zero-shot (99% band)")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("Bob's success, zero-shot (99% band)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -177,6 +183,9 @@ def _plot_series(ax: object, rows: list[dict[str, float]], key: str, label: str,
     if key.startswith("eval/") and key.endswith("/success_rate"):
         base = key[: -len("success_rate")]
         band = [(r["env_steps"], r[base + "ci99_low"], r[base + "ci99_high"]) for r in rows if base + "ci99_low" in r]
-        if band:
+        if len(band) == 1:  # a lone evaluation: its interval as an error bar (a band of one point is not drawn)
+            (x, low, high), y = band[0], pts[-1][1]
+            ax.errorbar([x], [y], yerr=[[y - low], [high - y]], color=line[0].get_color(), capsize=3)
+        elif band:
             ax.fill_between([b[0] for b in band], [b[1] for b in band], [b[2] for b in band], alpha=0.15,
                             color=line[0].get_color())
