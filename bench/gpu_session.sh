@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # One device call for issues 10 and 11: bench/gpu_session.sh LIMIT_S
 #   TEST_S: seconds for the CUDA-only tests first (0: skip); BENCH_S: seconds for the self-play bench
-#   (0: skip) at BENCH_ENVS worlds (4096,16384; 16-step rollouts as the presets); TAIL_S: seconds kept for the runs' final evaluation and export (170); MJ_BENCH=1: the mujoco backend on 1 and 16 threads; CALLS=1: bench/selfplay_calls.py at 4096 worlds; SOLO=1: the ABC run alone; SNAP=old: train from the old snapshot; TRAIN_ARGS: overrides for new runs (e.g. --eval-every 0).
-# Trains blocks1 with ABC and without, concurrently on the one GPU (the same budget for both), from the
+#   (0: skip) at BENCH_ENVS worlds (4096,16384; 16-step rollouts as the presets); TAIL_S: seconds kept for the runs' final evaluation and export (170); MJ_BENCH=1: the mujoco backend on 1 and 16 threads; CALLS=1: bench/selfplay_calls.py at 4096 worlds; SOLO=1: the ABC run alone; SNAP=old: train from the old snapshot; TRAIN_ARGS: overrides for new runs (e.g. --eval-every 0);
+#   B_NAME, B_ARGS: the second run's name and its own overrides (noabc, --no-abc; e.g. bob200 and
+#   "--game.bob-steps-per-object 200" to set 200-step turns against blocks1's 50 from the same INIT).
+# Trains blocks1 with ABC and a second run (default: without ABC), concurrently on the one GPU (the same budget for both), from the
 # source snapshot .gpu/src/$SNAP.tar (a later call on the same machine resumes both runs from /tmp/runs);
 # if a new run dies within its first 150 s it falls back to .gpu/src/old.tar (the last snapshot that
 # ran on a GPU) for the time left. Each run's results land in $OUT/<run>-<snapshot>.
@@ -45,7 +47,8 @@ pair() {  # pair SNAPSHOT LIMIT: start both runs, wait for both
   ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "abc-$1" "$2" ${TRAIN_ARGS:-} ) > "$OUT/abc-$1.txt" 2>&1 &
   local a=$!
   if [ -n "${SOLO:-}" ]; then wait $a; return; fi
-  ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "noabc-$1" "$2" --no-abc ${TRAIN_ARGS:-} ) > "$OUT/noabc-$1.txt" 2>&1 &
+  local b_name=${B_NAME:-noabc}
+  ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "$b_name-$1" "$2" ${B_ARGS---no-abc} ${TRAIN_ARGS:-} ) > "$OUT/$b_name-$1.txt" 2>&1 &
   local b=$!
   wait $a $b
 }
