@@ -31,34 +31,43 @@ TURNS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.1)
 
 
 class Goals:
-    """Alice's valid goals as they are set (move, turn), and Bob's outcome on each."""
+    """Alice's valid goals as they are set (move, turn), and Bob's outcome on each, through the game's own step."""
 
     def __init__(self, game: SelfPlayGame) -> None:
         self.game = game
+        self.real_step = game.step
+        game.step = self.step  # type: ignore[method-assign]  # the trainer calls game.step
+        self.symmetric = game.config.goal.symmetric
         self.moves: list[torch.Tensor] = []
         self.turns: list[torch.Tensor] = []
+        self.t = 0
         self.asked = torch.full((game.num_envs,), -1.0, dtype=torch.float64)
-        self.outcomes: list[tuple[torch.Tensor, torch.Tensor]] = []
+        self.set_at = torch.zeros(game.num_envs, dtype=torch.long)
+        self.outcomes: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
 
     def step(self, action: torch.Tensor) -> StepInfo:
         """The game's step, noting the goals it sets and how Bob's turns end."""
         start_pos, start_quat = self.game.start_pos.clone(), self.game.start_quat.clone()
         info = self.real_step(action)
+        self.t += 1
         ended = info.turn_end & (self.asked >= 0) & (info.bob_success | info.bob_failed)
         if ended.any():
-            self.outcomes.append((self.asked[ended].clone(), info.bob_success[ended].clone()))
+            self.outcomes.append((self.asked[ended].clone(), info.bob_success[ended].clone(), self.set_at[ended].clone()))
             self.asked[ended] = -1.0
         ids = info.goal_set.nonzero().squeeze(-1)
-        turn = rotation_distance(start_quat[ids, 0], info.goal_quat[ids, 0].to(start_quat.dtype), symmetric=True)
+        turn = rotation_distance(start_quat[ids, 0], info.goal_quat[ids, 0].to(start_quat.dtype), self.symmetric)
         self.moves.append((info.goal_pos[ids, 0, :2] - start_pos[ids, 0, :2]).norm(dim=-1))
         self.turns.append(turn)
         self.asked[ids] = turn.double()
+        self.set_at[ids] = self.t
         return info
 
-    def attach(self) -> None:
-        """Route the game's step through this one (the trainer calls game.step)."""
-        self.real_step = self.game.step
-        self.game.step = self.step  # type: ignore[method-assign]
+    def bob_outcomes(self, settled_by: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(turn asked, solved) of the goals set by step `settled_by`: all of them have ended (a goal set later
+        counts only if solved early, which would lift the rate)."""
+        asked, solved, set_at = (torch.cat(x) for x in zip(*self.outcomes, strict=True))
+        keep = set_at <= settled_by
+        return asked[keep], solved[keep].double()
 
 
 def drop_rollout(trainer: Trainer) -> None:
@@ -85,7 +94,6 @@ def main(worlds: int, steps: int, agents: str, bob_steps: int) -> None:
     else:
         game = SelfPlayGame(make_backend("mujoco", blocks(1), num_envs=worlds, seed=0), cfg, seed=0)
     goals = Goals(game)
-    goals.attach()
     with torch.no_grad():
         if agents:
             for t in range(1, steps + 1):
@@ -102,11 +110,11 @@ def main(worlds: int, steps: int, agents: str, bob_steps: int) -> None:
           f"turn (rad) p10/p50/p90 {[round(x, 3) for x in turn.quantile(q.to(turn.dtype)).tolist()]}; "
           f"turned less than {rot} rad: {(turn < rot).double().mean():.3f}")
     if agents and goals.outcomes:
-        asked = torch.cat([a for a, _ in goals.outcomes])
-        solved = torch.cat([s for _, s in goals.outcomes]).double()
+        asked, solved = goals.bob_outcomes(steps - cfg.bob_steps_per_object * train_cfg.num_objects)
         parts = [f"[{lo:g}, {hi:g}): {solved[(asked >= lo) & (asked < hi)].mean():.3f} "
                  f"({int(((asked >= lo) & (asked < hi)).sum())})" for lo, hi in zip(TURNS[:-1], TURNS[1:], strict=True)]
-        print(f"Bob's success on {asked.numel()} of her goals {solved.mean():.3f}; by the turn asked (rad): "
+        print(f"Bob's success on {asked.numel()} of her goals (set before the last {cfg.bob_steps_per_object} steps) "
+              f"{solved.mean():.3f}; by the turn asked (rad): "
               + ", ".join(parts))
 
 

@@ -88,7 +88,7 @@ class TrainConfig:
     progress: bool = True
     """show a progress bar"""
     distributed: bool = False
-    """data-parallel over torchrun's processes (torchrun --nproc-per-node N -m asp train --distributed ...): one per GPU (NCCL) or CPU share (gloo), each with its own num_envs worlds and seed, DDP averaging the gradients; rank 0 logs, evaluates and checkpoints"""
+    """data-parallel over torchrun's processes (torchrun --nproc-per-node N -m asp train --distributed ...): one per GPU (NCCL; more processes than GPUs share them over gloo) or CPU share (gloo), each with its own num_envs worlds and seed, DDP averaging the gradients; rank 0 logs, evaluates and checkpoints"""
     dist_timeout: float = 300.0
     """seconds a distributed rank waits for the others before the job fails (a dead or hung rank); must exceed rank 0's holdout evaluation and checkpoint time"""
     ppo: PPOConfig = field(default_factory=PPOConfig)

@@ -164,6 +164,6 @@ def _write_json(path: Path, cfg: EvalConfig, origin: Origin, results: dict[str, 
     the last whole file."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps({"options": dataclasses.asdict(cfg), "checkpoint": origin._asdict(),
+    tmp.write_text(json.dumps({"options": dataclasses.asdict(cfg), "origin": origin._asdict(),
                                "results": results}, indent=1) + "\n")
     tmp.replace(path)

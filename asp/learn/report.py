@@ -52,8 +52,8 @@ class ReportConfig:
     out: str = ""
     """where the PNGs go (default FIRST_RUN_DIR/report)"""
     evals: tuple[str, ...] = ()
-    """`asp eval --json` files whose holdout numbers join the curve of the run their checkpoint came from
-    (matched by the run directory's name): evaluations of a run's exports, made after it"""
+    """`asp eval --json` files whose holdout numbers join the curve of the run their checkpoint came from (the run
+    whose metrics have the checkpoint's update at its env steps): evaluations of a run's exports, made after it"""
 
 
 def read_metrics(run_dir: Path) -> list[dict[str, float]]:
@@ -66,7 +66,8 @@ def read_metrics(run_dir: Path) -> list[dict[str, float]]:
 
 
 def write_report(cfg: ReportConfig) -> list[Path]:
-    """One PNG per plot in PLOTS, x = env steps; with several runs each curve is labelled by its run."""
+    """HOLDOUT_PLOT and one PNG per plot in PLOTS, x = env steps; with several runs each curve is labelled by its
+    run; cfg.evals join their runs' holdout curves."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -74,11 +75,14 @@ def write_report(cfg: ReportConfig) -> list[Path]:
 
     if not cfg.run_dirs:
         raise ValueError("give at least one run directory")
-    runs = {Path(d).name: read_metrics(Path(d)) for d in cfg.run_dirs}
-    for run, rows in eval_rows(cfg.evals).items():
-        if run not in runs:
-            raise ValueError(f"--evals: evaluations of run {run!r}, which is not among the runs given ({', '.join(runs)})")
-        runs[run] = sorted(runs[run] + rows, key=lambda r: r["env_steps"])
+    names = [Path(d).name for d in cfg.run_dirs]
+    if len(set(names)) < len(names):
+        raise ValueError(f"run directories with the same name would share their curves' labels: {', '.join(cfg.run_dirs)}")
+    runs = {name: read_metrics(Path(d)) for name, d in zip(names, cfg.run_dirs, strict=True)}
+    for path in cfg.evals:
+        origin, row = eval_row(path)
+        run = run_of(origin, runs, path)
+        runs[run] = sorted(runs[run] + [row], key=lambda r: r["env_steps"])
     out = Path(cfg.out or Path(cfg.run_dirs[0]) / "report")
     out.mkdir(parents=True, exist_ok=True)
     written = [p for p in [_holdout_figure(runs, out / HOLDOUT_PLOT)] if p]
@@ -102,23 +106,35 @@ def write_report(cfg: ReportConfig) -> list[Path]:
     return written
 
 
-def eval_rows(paths: tuple[str, ...]) -> dict[str, list[dict[str, float]]]:
-    """Rows like a run's own evaluations (eval/HOLDOUT[ (BACKEND)][/sampled]/...) at the checkpoint's update and
-    env steps, from `asp eval --json` files, by the run each checkpoint came from."""
-    by_run: dict[str, list[dict[str, float]]] = {}
-    for path in paths:
-        data = json.loads(Path(path).read_text())
-        if "checkpoint" not in data:
-            raise ValueError(f"{path}: no checkpoint origin in it (written before asp eval recorded one: rerun it)")
-        origin, backend = data["checkpoint"], data["options"]["backend"]
-        row = {"update": origin["update"], "env_steps": origin["env_steps"]}
-        for key, result in data["results"].items():
-            holdout, mode = key.rsplit("/", 1)
-            name = holdout if backend == "mujoco" else f"{holdout} ({backend})"
-            prefix = f"eval/{name}/" if mode == "argmax" else f"eval/{name}/{mode}/"
-            row.update({prefix + k: v for k, v in result.items()})
-        by_run.setdefault(origin["run"], []).append(row)
-    return by_run
+def eval_row(path: str) -> tuple[dict[str, object], dict[str, float]]:
+    """An `asp eval --json` file's checkpoint origin, and its numbers as a metrics row at the checkpoint's update and
+    env steps: eval/HOLDOUT (BACKEND)/... for argmax, eval/HOLDOUT (BACKEND)/sampled/... (the backend named, as it
+    may not be the one the run trained on)."""
+    data = json.loads(Path(path).read_text())
+    if "origin" not in data:
+        raise ValueError(f"{path}: no checkpoint origin in it (written before asp eval recorded one: rerun it)")
+    origin, backend = data["origin"], data["options"]["backend"]
+    row = {"update": origin["update"], "env_steps": origin["env_steps"]}
+    for key, result in data["results"].items():
+        holdout, mode = key.rsplit("/", 1)
+        prefix = f"eval/{holdout} ({backend})/" + ("" if mode == "argmax" else f"{mode}/")
+        row.update({prefix + k: v for k, v in result.items()})
+    return origin, row
+
+
+def run_of(origin: dict[str, object], runs: dict[str, list[dict[str, float]]], path: str) -> str:
+    """The run an evaluated checkpoint came from: among the runs whose metrics have its update at its env steps,
+    the one of its run directory's name, else the only one (a run directory that was moved or renamed)."""
+    matches = [name for name, rows in runs.items()
+               if any(r.get("update") == origin["update"] and r.get("env_steps") == origin["env_steps"] for r in rows)]
+    if origin["run"] in matches:
+        return str(origin["run"])
+    if len(matches) == 1:
+        return matches[0]
+    where = f"update {origin['update']} at {origin['env_steps']} env steps (run {origin['run']!r})"
+    if not matches:
+        raise ValueError(f"--evals {path}: no run given has its checkpoint's {where}")
+    raise ValueError(f"--evals {path}: runs {', '.join(matches)} all have its checkpoint's {where}")
 
 
 def _holdout_figure(runs: dict[str, list[dict[str, float]]], path: Path) -> Path | None:
@@ -132,13 +148,15 @@ def _holdout_figure(runs: dict[str, list[dict[str, float]]], path: Path) -> Path
     cols = min(3, len(holdouts))
     grid_rows = math.ceil(len(holdouts) / cols)
     fig, axes = plt.subplots(grid_rows, cols, figsize=(4.5 * cols, 3.6 * grid_rows), squeeze=False, sharex=True, sharey=True)
-    for ax in axes.flat[len(holdouts):]:
+    for i, ax in enumerate(axes.flat[len(holdouts):], len(holdouts)):
         ax.set_visible(False)
+        axes.flat[i - cols].xaxis.set_tick_params(labelbottom=True)  # the panel above shows the steps instead
     for ax, holdout in zip(axes.flat, holdouts, strict=False):
         for i, (run, rows) in enumerate(runs.items()):
-            for mode, style in (("", "-"), ("sampled/", "--")):
+            for mode, style in (("", {"linestyle": "-", "marker": "o"}),
+                                ("sampled/", {"linestyle": "--", "marker": "s", "markerfacecolor": "none"})):
                 label = f"{run + ': ' if len(runs) > 1 else ''}{mode.rstrip('/') or 'argmax'}"
-                _plot_series(ax, rows, f"eval/{holdout}/{mode}success_rate", label, color=f"C{i}", linestyle=style)
+                _plot_series(ax, rows, f"eval/{holdout}/{mode}success_rate", label, color=f"C{i}", **style)
         ax.set_title(holdout)
         ax.set_xlabel("environment steps")
         ax.set_ylim(0, 1)
@@ -167,7 +185,7 @@ def pooled(rows: list[dict[str, float]], key: str, weight: str, window: int,
     return pts
 
 
-def _plot_series(ax: object, rows: list[dict[str, float]], key: str, label: str, **style: str) -> None:
+def _plot_series(ax: object, rows: list[dict[str, float]], key: str, label: str, **style: object) -> None:
     """One metric against env steps; game rates pooled by their counts; holdout success rates get their 99% band."""
     weight = POOLED.get(key)
     if weight and any(weight in r for r in rows):
@@ -178,13 +196,14 @@ def _plot_series(ax: object, rows: list[dict[str, float]], key: str, label: str,
         pts = [(r["env_steps"], r[key]) for r in rows if key in r]
     if not pts:
         return
-    line = ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o" if len(pts) < 30 else None, label=label,
-                   **style)
+    style = {"marker": "o" if len(pts) < 30 else None, **style}
+    line = ax.plot([p[0] for p in pts], [p[1] for p in pts], label=label, **style)
     if key.startswith("eval/") and key.endswith("/success_rate"):
         base = key[: -len("success_rate")]
-        band = [(r["env_steps"], r[base + "ci99_low"], r[base + "ci99_high"]) for r in rows if base + "ci99_low" in r]
+        band = [(r["env_steps"], r[base + "ci99_low"], r[base + "ci99_high"], r[key]) for r in rows
+                if base + "ci99_low" in r]
         if len(band) == 1:  # a lone evaluation: its interval as an error bar (a band of one point is not drawn)
-            (x, low, high), y = band[0], pts[-1][1]
+            x, low, high, y = band[0]
             ax.errorbar([x], [y], yerr=[[y - low], [high - y]], color=line[0].get_color(), capsize=3)
         elif band:
             ax.fill_between([b[0] for b in band], [b[1] for b in band], [b[2] for b in band], alpha=0.15,

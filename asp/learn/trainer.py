@@ -558,6 +558,7 @@ def train(cfg: TrainConfig) -> Path:
     with processes(cfg.distributed, resolve_device(cfg.backend, cfg.device), cfg.dist_timeout) as ctx:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         run_dir = Path(ctx.broadcast(cfg.resume or cfg.run_dir or f"runs/{cfg.backend}-{cfg.preset}-{stamp}"))
+        cfg = dataclasses.replace(cfg, run_dir=str(run_dir))  # its config, checkpoints and exports name it
         with claim_run_dir_on_main(ctx, run_dir, resume=bool(cfg.resume), force=cfg.force):
             if ctx.is_main and not cfg.resume:
                 atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2))

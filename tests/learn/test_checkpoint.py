@@ -154,7 +154,9 @@ def test_exported_bob_is_small_and_loads_the_same_weights(tmp_path: Path) -> Non
     from asp.learn.trainer import Trainer, _save
     from tests.learn.test_trainer import tiny_config
 
-    trainer = Trainer(tiny_config())
+    trainer = Trainer(tiny_config(run_dir=str(tmp_path / "runs" / "b1")))
+    for _ in range(3):
+        trainer.collect_step()
     _save(trainer, tmp_path)
     out = checkpoint.export_bob(tmp_path / "checkpoint.pt", tmp_path / "bob.pt")
     assert out.stat().st_size < (tmp_path / "checkpoint.pt").stat().st_size / 2
@@ -162,6 +164,7 @@ def test_exported_bob_is_small_and_loads_the_same_weights(tmp_path: Path) -> Non
         bob = load_bob(str(source), torch.device("cpu"))
         for name, value in trainer.agents[1].state_dict().items():
             assert torch.equal(bob.state_dict()[name], value), f"{source}: {name} differs"
+        assert checkpoint.load_bob_state(source)[2] == checkpoint.Origin("b1", 0, 3 * trainer.cfg.num_envs)
     (tmp_path / "broken.pt").write_bytes(b"\x80garbage")
     with pytest.raises(ValueError, match="cannot load checkpoint .*broken.pt"):
         load_bob(str(tmp_path / "broken.pt"), torch.device("cpu"))

@@ -1,4 +1,5 @@
-"""Training over two torchrun processes (gloo on the CPU): ranks stay bit-identical, a dead rank ends the job."""
+"""Training over two torchrun processes (gloo on the CPU; on a GPU where there is one): ranks stay bit-identical, a
+dead rank ends the job."""
 
 from __future__ import annotations
 

@@ -52,7 +52,7 @@ def test_eval_writes_what_it_prints_to_json(tmp_path: Path) -> None:
     assert written["options"]["holdout"] == "nudge-1" and written["options"]["episodes"] == 2
     assert written["results"] == results and set(results) == {"nudge-1/argmax"}
     shipped = torch.load(SHIPPED_BOB, map_location="cpu", weights_only=False)
-    assert written["checkpoint"] == {"run": Path(shipped["config"]["run_dir"]).name,
+    assert written["origin"] == {"run": Path(shipped["config"]["run_dir"]).name,
                                      "update": shipped["update_count"], "env_steps": shipped["env_steps"]}
     assert 0.0 <= results["nudge-1/argmax"]["success_rate"] <= 1.0 and results["nudge-1/argmax"]["episodes"] == 2
     assert not list(out.parent.glob("*.tmp"))

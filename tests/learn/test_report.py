@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from asp.learn.report import ReportConfig, eval_rows, pooled, write_report
+from asp.learn.report import ReportConfig, eval_row, pooled, read_metrics, run_of, write_report
 
 
 def test_pooled_rates_weigh_each_update_by_its_count() -> None:
@@ -31,32 +31,43 @@ def test_report_plots_a_run_with_and_without_the_counts(tmp_path: Path) -> None:
 def _eval_json(path: Path, run: str, update: int, backend: str, success: float) -> str:
     """An `asp eval --json` file as eval_command writes it, for a checkpoint of `run` at `update`."""
     result = {"success_rate": success, "ci99_low": success - 0.1, "ci99_high": success + 0.1}
-    path.write_text(json.dumps({"options": {"backend": backend}, "checkpoint": {"run": run, "update": update,
-                                                                                 "env_steps": 100 * update},
+    path.write_text(json.dumps({"options": {"backend": backend}, "origin": {"run": run, "update": update,
+                                                                            "env_steps": 100 * update},
                                 "results": {"push-1/argmax": result, "push-1/sampled": result}}))
     return str(path)
 
 
-def test_evals_join_the_curve_of_the_run_they_came_from(tmp_path: Path) -> None:
-    runs = []
-    for name in ("abc", "noabc"):
+def _runs(tmp_path: Path, *names: str, steps_per_update: int = 100) -> list[str]:
+    """Run directories of 29 updates whose metrics hold only entropy."""
+    out = []
+    for name in names:
         run = tmp_path / name
-        run.mkdir()
-        (run / "metrics.jsonl").write_text("".join(json.dumps({"update": u, "env_steps": 100 * u, "bob/entropy": 14.0})
-                                                   + "\n" for u in range(1, 30)))
-        runs.append(str(run))
-    evals = (_eval_json(tmp_path / "a20.json", "abc", 20, "mujoco", 0.4),
-             _eval_json(tmp_path / "a10.json", "abc", 10, "mujoco", 0.2),
-             _eval_json(tmp_path / "a10b.json", "abc", 10, "bullet", 0.3),
-             _eval_json(tmp_path / "n20.json", "noabc", 20, "mujoco", 0.1))
-    rows = eval_rows(evals)
-    assert [r["update"] for r in rows["abc"]] == [20, 10, 10] and rows["noabc"][0]["eval/push-1/success_rate"] == 0.1
-    assert rows["abc"][2]["eval/push-1 (bullet)/sampled/ci99_high"] == 0.4
-    written = write_report(ReportConfig(run_dirs=tuple(runs), out=str(tmp_path / "r"), evals=evals))
-    assert tmp_path / "r" / "holdout_success.png" in written
-    with pytest.raises(ValueError, match="'abc', which is not among"):
-        write_report(ReportConfig(run_dirs=(runs[1],), out=str(tmp_path / "r"), evals=evals))
+        run.mkdir(parents=True)
+        (run / "metrics.jsonl").write_text("".join(json.dumps({"update": u, "env_steps": steps_per_update * u,
+                                                               "bob/entropy": 14.0}) + "\n" for u in range(1, 30)))
+        out.append(str(run))
+    return out
+
+
+def test_evaluations_join_the_run_whose_metrics_hold_their_checkpoint(tmp_path: Path) -> None:
+    abc, noabc = _runs(tmp_path, "abc", "noabc")
+    (other,) = _runs(tmp_path, "s15", steps_per_update=50)
+    origin, row = eval_row(_eval_json(tmp_path / "a10b.json", "abc", 10, "bullet", 0.3))
+    assert origin == {"run": "abc", "update": 10, "env_steps": 1000}
+    assert row["eval/push-1 (bullet)/success_rate"] == 0.3 and row["eval/push-1 (bullet)/sampled/ci99_high"] == 0.4
+    runs = {Path(d).name: read_metrics(Path(d)) for d in (abc, noabc, other)}
+    assert run_of(origin, runs, "a10b.json") == "abc"  # noabc has the same update at the same steps: the name decides
+    assert run_of({"run": "abc-new", "update": 10, "env_steps": 500}, runs, "x.json") == "s15"  # renamed: the steps
+    with pytest.raises(ValueError, match="no run given has its checkpoint's update 10 at 999 env steps"):
+        run_of({"run": "abc", "update": 10, "env_steps": 999}, runs, "x.json")
+    with pytest.raises(ValueError, match="runs abc, noabc all have"):
+        run_of({"run": "third", "update": 10, "env_steps": 1000}, runs, "x.json")
+    evals = (_eval_json(tmp_path / "a20.json", "abc", 20, "mujoco", 0.4), str(tmp_path / "a10b.json"))
+    out = tmp_path / "r"
+    assert out / "holdout_success.png" in write_report(ReportConfig(run_dirs=(abc, noabc), out=str(out), evals=evals))
+    with pytest.raises(ValueError, match="the same name"):
+        write_report(ReportConfig(run_dirs=(abc, abc), out=str(out)))
     old = tmp_path / "old.json"
     old.write_text(json.dumps({"options": {"backend": "mujoco"}, "results": {}}))
     with pytest.raises(ValueError, match="no checkpoint origin"):
-        eval_rows((str(old),))
+        eval_row(str(old))

@@ -18,12 +18,12 @@ import torch
 from asp.actions import bins_to_actions
 from asp.game import ALICE, BOB, OBJECT_DIM, GameConfig
 from asp.game.observations import BOB_ROBOT_DIM
-from asp.learn.checkpoint import load_checkpoint, save_checkpoint
+from asp.learn.checkpoint import load_bob_state, load_checkpoint, save_checkpoint
 from asp.learn.config import TrainConfig, preset
 from asp.learn.evaluate import evaluate_bob, load_bob, observes_time_left
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
-from asp.learn.trainer import Trainer, build_game
+from asp.learn.trainer import Trainer, build_game, train
 from tests.game.helpers import SPOTS, place
 
 
@@ -332,3 +332,11 @@ def test_minibatch_steps_make_the_adam_steps_follow_the_data() -> None:
     assert first_update(minibatch_steps=math.ceil(steps / 2))["alice/adam_steps"] == 2 * epochs
     one_each = first_update(minibatch_steps=1)["alice/adam_steps"]
     assert 4 * epochs < one_each < steps * epochs, "one step a minibatch, but at most one minibatch a sequence"
+
+
+def test_a_run_without_a_run_dir_records_the_one_it_got(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Its config and checkpoint name the directory, so that its exports' evaluations find their run (asp report)."""
+    monkeypatch.chdir(tmp_path)
+    run = train(tiny_config(total_env_steps=24))
+    assert run.parent == Path("runs") and json.loads((run / "config.json").read_text())["run_dir"] == str(run)
+    assert load_bob_state(run)[2].run == run.name
