@@ -24,8 +24,8 @@ MOVED = 0.01
 
 def first_goals(bob_path: str, holdout: str, worlds: int, backend: str, deterministic: bool) -> dict[str, torch.Tensor]:
     """Per world: the first goal's start and goal poses, whether it was solved, the turn's closest TCP approach to
-    the block and closest block approach to the goal (with the rotation error there), and the block's final height and position and rotation
-    errors."""
+    the block and closest block approach to the goal (with the rotation error there), and the block's final
+    height and position and rotation errors."""
     device = torch.device("cpu")
     bob = load_bob(bob_path, device).eval()
     if bob.cameras:
@@ -69,8 +69,8 @@ def first_goals(bob_path: str, holdout: str, worlds: int, backend: str, determin
             faulted |= ended & info.faulted  # its world is already a fresh one: the poses above are not its end
             done |= ended
             game.active &= ~ended  # one goal a world
-    out.update(solved=solved, faulted=faulted, steps=steps.double(), closest=closest, nearest=nearest, rot_at_nearest=rot_at_nearest, end_z=end_pos[:, 2],
-               pos_error=(end_pos - out["goal"]).norm(dim=-1), moved=(end_pos - out["start"]).norm(dim=-1),
+    out.update(solved=solved, faulted=faulted, steps=steps.double(), closest=closest, nearest=nearest,
+               rot_at_nearest=rot_at_nearest, end_z=end_pos[:, 2], pos_error=(end_pos - out["goal"]).norm(dim=-1), moved=(end_pos - out["start"]).norm(dim=-1),
                rot_error=rotation_distance(end_quat, goal_quat, symmetric))
     return out
 
@@ -86,7 +86,7 @@ def rate_by(name: str, values: torch.Tensor, solved: torch.Tensor, edges: list[f
     for low, high in zip(edges[:-1], edges[1:], strict=True):
         pick = (values >= low) & (values < high)
         if pick.any():
-            parts.append(f"[{low:g}, {high:g}): {solved[pick].double().mean():.2f} ({int(pick.sum())})")
+            parts.append(f"[{low:g}, {high:g}): {solved[pick].double().mean():.3f} ({int(pick.sum())})")
     return f"{name}: " + ", ".join(parts)
 
 

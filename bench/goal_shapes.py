@@ -24,6 +24,7 @@ from asp.game.rotations import rotation_distance
 from asp.learn.config import preset
 from asp.learn.trainer import Trainer
 from asp.scene import blocks
+from bench.first_goal_failures import rate_by
 
 TURNS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.1)
 """bins of the turn a goal asks for (rad; over the cube's symmetries no turn is more than 1.1, a yaw no more than
@@ -111,11 +112,8 @@ def main(worlds: int, steps: int, agents: str, bob_steps: int) -> None:
           f"turned less than {rot} rad: {(turn < rot).double().mean():.3f}")
     if agents and goals.outcomes:
         asked, solved = goals.bob_outcomes(steps - cfg.bob_steps_per_object * train_cfg.num_objects)
-        parts = [f"[{lo:g}, {hi:g}): {solved[(asked >= lo) & (asked < hi)].mean():.3f} "
-                 f"({int(((asked >= lo) & (asked < hi)).sum())})" for lo, hi in zip(TURNS[:-1], TURNS[1:], strict=True)]
         print(f"Bob's success on {asked.numel()} of her goals (set before the last {cfg.bob_steps_per_object} steps) "
-              f"{solved.mean():.3f}; by the turn asked (rad): "
-              + ", ".join(parts))
+              f"{solved.mean():.3f}; " + rate_by("by the turn asked (rad)", asked, solved, list(TURNS)))
 
 
 if __name__ == "__main__":

@@ -92,6 +92,11 @@ def intervals(res: dict[str, float]) -> dict[str, float]:
 
 EVAL_MODES = {"argmax": True, "sampled": False}
 """evaluation modes: each head's most likely bin (a near-uniform policy then drifts one way), or a sample"""
+
+
+def eval_prefix(holdout: str, mode: str) -> str:
+    """The metrics keys' prefix of a holdout's evaluation: eval/HOLDOUT/ for argmax, eval/HOLDOUT/MODE/ else."""
+    return f"eval/{holdout}/" if mode == "argmax" else f"eval/{holdout}/{mode}/"
 ROW_KEYS = ("success_rate", "ci99_low", "ci99_high", "goals", "first_success_rate", "first_ci99_low",
             "first_ci99_high", "later_success_rate")
 
@@ -115,8 +120,7 @@ class HoldoutEvaluator:
             for mode, deterministic in EVAL_MODES.items():
                 res = evaluate_bob(agent, name, self.cfg.backend, sim.num_envs, self.cfg.eval_episodes,
                                    self.device, seed=update, deterministic=deterministic, sim=sim)
-                prefix = f"eval/{name}/" if deterministic else f"eval/{name}/{mode}/"
-                row.update({prefix + key: res[key] for key in ROW_KEYS})
+                row.update({eval_prefix(name, mode) + key: res[key] for key in ROW_KEYS})
         return row
 
 

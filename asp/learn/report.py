@@ -11,6 +11,7 @@ from pathlib import Path
 
 import tyro
 
+from asp.learn.evaluate import eval_prefix
 from asp.learn.logger import parse_row
 
 HOLDOUT_PLOT = "holdout_success.png"
@@ -117,8 +118,7 @@ def eval_row(path: str) -> tuple[dict[str, object], dict[str, float]]:
     row = {"update": origin["update"], "env_steps": origin["env_steps"]}
     for key, result in data["results"].items():
         holdout, mode = key.rsplit("/", 1)
-        prefix = f"eval/{holdout} ({backend})/" + ("" if mode == "argmax" else f"{mode}/")
-        row.update({prefix + k: v for k, v in result.items()})
+        row.update({eval_prefix(f"{holdout} ({backend})", mode) + k: v for k, v in result.items()})
     return origin, row
 
 
