@@ -31,7 +31,9 @@ TINY = ["--backend", "mujoco", "--preset", "smoke", "--num-envs", "2", "--rollou
 
 def _torchrun(*args: str, timeout: float = 120, **env: str) -> subprocess.CompletedProcess[str]:
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", *args]
-    full_env = {**os.environ, "PYTHONPATH": str(ROOT), "MUJOCO_GL": "egl", DIGEST_ENV: "1", **env}
+    path = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))  # the GPU machine's packages
+    full_env = {**os.environ, "PYTHONPATH": path, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), DIGEST_ENV: "1",
+                **env}
     return subprocess.run(cmd, env=full_env, capture_output=True, text=True, timeout=timeout)
 
 
