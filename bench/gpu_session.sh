@@ -9,7 +9,7 @@
 # if a new run dies within its first 150 s it falls back to .gpu/src/old.tar (the last snapshot that
 # ran on a GPU) for the time left. Each run's results land in $OUT/<run>-<snapshot>.
 # Calls that carry an engine part (.gpu/pN) fit in 64 MiB only with the shipped checkpoints set aside: before them
-# bench/gpu_aside.sh out [the INIT file to keep, e.g. docs/results/h100-2026-12-22-s15/agents-u393.pt], after them back.
+# bench/gpu_aside.sh out [the INIT file to keep, e.g. docs/results/h100-2026-12-22-s17/agents-u132.pt], after them back.
 set -uo pipefail
 LIMIT=$1; T0=$SECONDS; SNAP=${SNAP:-new}
 # Without .gpu/src/new.tar the new snapshot is the working tree that came with the call (so that the last part of the
