@@ -106,7 +106,7 @@ class PPO:
         start = time.perf_counter()
         if demos is not None and demos.logp is None:
             self.behaviour_logp(demos)
-        sums: dict[str, float] = {}
+        sums: dict[str, Tensor] = {}
         steps = 0
         for _ in range(cfg.update_epochs):
             demo_batches = [] if demos is None else \
@@ -145,13 +145,14 @@ class PPO:
                         ((ratio - 1.0).abs() > cfg.clip_coef).to(ratio.dtype), mb.mask)
                     metrics["grad_norm"] = grad_norm
                     metrics["loss"] = loss
-                for key, val in metrics.items():
-                    sums[key] = sums.get(key, 0.0) + float(val.detach())
+                for key, val in metrics.items():  # summed on the device: one host read an update, not one a metric
+                    sums[key] = sums.get(key, 0.0) + val.detach().double()
                 steps += 1
         if cfg.update_normalizers:
             self.agent.update_normalizers(storage.obs, storage.mask, self.reduce)
         self.num_updates += 1
-        out = {key: val / max(steps, 1) for key, val in sums.items()}
+        totals = torch.stack(list(sums.values())).tolist() if sums else []
+        out = {key: val / max(steps, 1) for key, val in zip(sums, totals, strict=True)}
         out["adam_steps"] = float(steps)
         out["explained_variance"] = _explained_variance(storage)
         out["update_time_s"] = time.perf_counter() - start
