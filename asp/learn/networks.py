@@ -162,20 +162,27 @@ def _check_obs(obs: Obs, lead: int) -> None:
         raise ValueError(f"obj_mask must be bool, got {obj_mask.dtype}")
 
 
-def run_lstm(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
-             mask: Tensor | None = None) -> tuple[Tensor, LSTMState]:
-    """Run a single-layer LSTM over x (T, B, F) with per-step resets (done) and holds (~mask).
+class LSTMPlan(NamedTuple):
+    """How run_lstm cuts a (T, B) sequence of resets and holds into packed segments: it depends on them alone, so
+    the policy's and the value's LSTM of one minibatch share it (its two host reads are made once)."""
 
-    A reset zeroes the state before its step; a held step leaves the state as it was, and its output is zero (no
-    loss reads it). Each column's active steps are cut at its resets into segments, and all segments go through
-    one packed LSTM call (one cuDNN call on the GPU instead of one a step). One step (T = 1, the rollout's)
-    reads nothing on the host and gives held steps the output of a step from the held state.
-    """
-    if x.shape[0] == 1:
-        return _lstm_step(lstm, x, state, done[0], None if mask is None else mask[0])
+    col: Tensor
+    step: Tensor
+    first: Tensor
+    seg: Tensor
+    pos: Tensor
+    lengths: Tensor
+    carried: Tensor
+    ran: Tensor
+    last_seg: Tensor
+    zero: Tensor
+
+
+def lstm_plan(done: Tensor, mask: Tensor | None = None) -> LSTMPlan:
+    """run_lstm's segments for resets `done` and active steps `mask` (T, B) (reads the host twice)."""
     t_len, batch = done.shape
     active = torch.ones_like(done) if mask is None else mask
-    steps = torch.arange(t_len, device=x.device).unsqueeze(1).expand(t_len, batch)
+    steps = torch.arange(t_len, device=done.device).unsqueeze(1).expand(t_len, batch)
     last = torch.where(active, steps, -1).cummax(0).values  # each column's last active step at or before t
     before = torch.cat([last.new_full((1, batch), -1), last[:-1]])  # ... strictly before t
     resets = done.long().cumsum(0)
@@ -188,28 +195,43 @@ def run_lstm(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
     col, step = active.T.nonzero(as_tuple=True)  # the active steps, column by column: the first of two host reads
     first = starts[step, col]
     seg = first.long().cumsum(0) - 1
-    order = torch.arange(seg.shape[0], device=x.device)
+    order = torch.arange(seg.shape[0], device=done.device)
     pos = order - torch.where(first, order, 0).cummax(0).values
     lengths = torch.zeros_like(order).index_add_(0, seg, torch.ones_like(order)).cpu()
-    lengths = lengths[lengths > 0]
+    return LSTMPlan(col, step, first, seg, pos, lengths[lengths > 0],
+                    carried=(first & ~fresh[step, col]).unsqueeze(-1),  # a column's first segment, no reset before it
+                    ran=active.any(0).unsqueeze(-1),
+                    last_seg=(starts.sum(0).cumsum(0) - 1).clamp(min=0),  # each column's last segment
+                    zero=(resets[-1] - resets_up_to(last[-1:])[0] > 0).unsqueeze(-1))  # a reset after the last active step
+
+
+def run_lstm(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
+             mask: Tensor | None = None, plan: LSTMPlan | None = None) -> tuple[Tensor, LSTMState]:
+    """Run a single-layer LSTM over x (T, B, F) with per-step resets (done) and holds (~mask).
+
+    A reset zeroes the state before its step; a held step leaves the state as it was, and its output is zero (no
+    loss reads it). Each column's active steps are cut at its resets into segments (`plan`, else lstm_plan's), and
+    all segments go through one packed LSTM call (one cuDNN call on the GPU instead of one a step). One step (T = 1,
+    the rollout's) reads nothing on the host and gives held steps the output of a step from the held state.
+    """
+    if x.shape[0] == 1:
+        return _lstm_step(lstm, x, state, done[0], None if mask is None else mask[0])
+    p = lstm_plan(done, mask) if plan is None else plan
+    t_len, batch = done.shape
     h, c = state
-    if not len(lengths):
-        out = x.new_zeros(t_len, batch, lstm.hidden_size)
-    else:
-        num_segs = len(lengths)
-        padded = x.new_zeros(int(lengths.max()), num_segs, x.shape[-1]).index_put((pos, seg), x[step, col])
-        carried = (first & ~fresh[step, col]).unsqueeze(-1)  # a column's first segment, with no reset before it
-        h0, c0 = (v.new_zeros(num_segs, v.shape[-1]).index_add(0, seg, torch.where(carried, v[col], 0.0))
+    if len(p.lengths):
+        num_segs = len(p.lengths)
+        padded = x.new_zeros(int(p.lengths.max()), num_segs, x.shape[-1]).index_put((p.pos, p.seg), x[p.step, p.col])
+        h0, c0 = (v.new_zeros(num_segs, v.shape[-1]).index_add(0, p.seg, torch.where(p.carried, v[p.col], 0.0))
                   for v in (h, c))
-        packed = nn.utils.rnn.pack_padded_sequence(padded, lengths, enforce_sorted=False)
+        packed = nn.utils.rnn.pack_padded_sequence(padded, p.lengths, enforce_sorted=False)
         out_p, (h_n, c_n) = lstm(packed, (h0.unsqueeze(0), c0.unsqueeze(0)))
         out_pad, _ = nn.utils.rnn.pad_packed_sequence(out_p)
-        out = out_pad.new_zeros(t_len, batch, out_pad.shape[-1]).index_put((step, col), out_pad[pos, seg])
-        ran = active.any(0).unsqueeze(-1)
-        last_seg = (starts.sum(0).cumsum(0) - 1).clamp(min=0)  # each column's last segment
-        h, c = torch.where(ran, h_n[0][last_seg], h), torch.where(ran, c_n[0][last_seg], c)
-    zero = (resets[-1] - resets_up_to(last[-1:])[0] > 0).unsqueeze(-1)  # a reset after the last active step
-    return out, (torch.where(zero, 0.0, h), torch.where(zero, 0.0, c))
+        out = out_pad.new_zeros(t_len, batch, out_pad.shape[-1]).index_put((p.step, p.col), out_pad[p.pos, p.seg])
+        h, c = torch.where(p.ran, h_n[0][p.last_seg], h), torch.where(p.ran, c_n[0][p.last_seg], c)
+    else:
+        out = x.new_zeros(t_len, batch, lstm.hidden_size)
+    return out, (torch.where(p.zero, 0.0, h), torch.where(p.zero, 0.0, c))
 
 
 def lstm_step_by_step(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
@@ -275,8 +297,8 @@ class _RecurrentNet(nn.Module):
         obj_rows = obj_mask if row_mask is None else obj_mask & row_mask.unsqueeze(-1)
         self.object_norm.update(objects, obj_rows, reduce)
 
-    def _memory(self, obs_seq: Obs, state: LSTMState, done_seq: Tensor,
-                mask_seq: Tensor | None, vision: Tensor | None) -> tuple[Tensor, LSTMState]:
+    def _memory(self, obs_seq: Obs, state: LSTMState, done_seq: Tensor, mask_seq: Tensor | None,
+                vision: Tensor | None, plan: LSTMPlan | None = None) -> tuple[Tensor, LSTMState]:
         _check_obs(obs_seq, 2)
         robot = self.robot_norm(obs_seq["robot"])
         objects = self.object_norm(obs_seq["objects"])
@@ -288,7 +310,7 @@ class _RecurrentNet(nn.Module):
         if done_seq.shape != x.shape[:2]:
             raise ValueError(f"done shape {tuple(done_seq.shape)} != (T, B) {tuple(x.shape[:2])}")
         return run_lstm(self.lstm, x, state, done_seq.to(torch.bool),
-                        None if mask_seq is None else mask_seq.to(torch.bool))
+                        None if mask_seq is None else mask_seq.to(torch.bool), plan)
 
 
 def _unsqueeze_obs(obs: Obs) -> Obs:
@@ -309,10 +331,11 @@ class PolicyNet(_RecurrentNet):
         super().__init__(robot_dim, object_dim, config, vision_dim)
         self.head = _layer(config.lstm_size, config.action_dims * config.num_bins, gain=0.01)
 
-    def forward_sequence(self, obs_seq: Obs, state: LSTMState, done_seq: Tensor,
-                         mask_seq: Tensor | None = None, vision: Tensor | None = None) -> tuple[Tensor, LSTMState]:
-        """Logits (T, B, D, bins) over a sequence (`vision`: its image embedding (T, B, F)), and the last LSTM state."""
-        out, state = self._memory(obs_seq, state, done_seq, mask_seq, vision)
+    def forward_sequence(self, obs_seq: Obs, state: LSTMState, done_seq: Tensor, mask_seq: Tensor | None = None,
+                         vision: Tensor | None = None, plan: LSTMPlan | None = None) -> tuple[Tensor, LSTMState]:
+        """Logits (T, B, D, bins) over a sequence (`vision`: its image embedding (T, B, F); `plan`: its LSTM
+        segments, if made), and the last LSTM state."""
+        out, state = self._memory(obs_seq, state, done_seq, mask_seq, vision, plan)
         logits = self.head(out).unflatten(-1, (self.config.action_dims, self.config.num_bins))
         return logits, state
 
@@ -334,10 +357,11 @@ class ValueNet(_RecurrentNet):
         super().__init__(robot_dim, object_dim, config, vision_dim)
         self.head = _layer(config.lstm_size, 1, gain=1.0)
 
-    def forward_sequence(self, obs_seq: Obs, state: LSTMState, done_seq: Tensor,
-                         mask_seq: Tensor | None = None, vision: Tensor | None = None) -> tuple[Tensor, LSTMState]:
-        """Values (T, B) over a sequence (`vision`: its image embedding (T, B, F)), and the last LSTM state."""
-        out, state = self._memory(obs_seq, state, done_seq, mask_seq, vision)
+    def forward_sequence(self, obs_seq: Obs, state: LSTMState, done_seq: Tensor, mask_seq: Tensor | None = None,
+                         vision: Tensor | None = None, plan: LSTMPlan | None = None) -> tuple[Tensor, LSTMState]:
+        """Values (T, B) over a sequence (`vision`: its image embedding (T, B, F); `plan`: its LSTM segments, if
+        made), and the last LSTM state."""
+        out, state = self._memory(obs_seq, state, done_seq, mask_seq, vision, plan)
         return self.head(out).squeeze(-1), state
 
     def forward(self, obs: Obs, state: LSTMState, done: Tensor,
@@ -409,25 +433,28 @@ class ActorCritic(nn.Module):
         return action, dist.log_prob(action), value, AgentState(pi_h, pi_c, vf_h, vf_c)
 
     def policy_sequence(self, obs_seq: Obs, state0: AgentState, dones_seq: Tensor,
-                        actions: Tensor, mask: Tensor | None = None, vision: Tensor | None = None
-                        ) -> tuple[Tensor, Tensor]:
+                        actions: Tensor, mask: Tensor | None = None, vision: Tensor | None = None,
+                        plan: LSTMPlan | None = None) -> tuple[Tensor, Tensor]:
         """Log-probability and entropy (T, B) of ``actions`` (T, B, D) along a sequence (`vision`: the
-        sequence's image embedding when the caller has it, else computed here)."""
+        sequence's image embedding when the caller has it, else computed here; `plan`: its LSTM segments)."""
         if vision is None:
             vision = self.embed_images(obs_seq)
         logits, _ = self.policy.forward_sequence(obs_seq, (state0.pi_h, state0.pi_c),
-                                                 dones_seq, mask, vision)
+                                                 dones_seq, mask, vision, plan)
         dist = MultiCategorical(logits)
         return dist.log_prob(actions), dist.entropy()
 
     def evaluate_sequence(self, obs_seq: Obs, state0: AgentState, dones_seq: Tensor,
                           actions: Tensor, mask: Tensor | None = None
                           ) -> tuple[Tensor, Tensor, Tensor]:
-        """Replay a stored sequence with gradients: logp, entropy and value, each (T, B)."""
+        """Replay a stored sequence with gradients: logp, entropy and value, each (T, B); the policy's and the
+        value's LSTM share one plan of its segments."""
         vision = self.embed_images(obs_seq)
-        logp, entropy = self.policy_sequence(obs_seq, state0, dones_seq, actions, mask, vision)
+        plan = None if dones_seq.shape[0] == 1 else \
+            lstm_plan(dones_seq.to(torch.bool), None if mask is None else mask.to(torch.bool))
+        logp, entropy = self.policy_sequence(obs_seq, state0, dones_seq, actions, mask, vision, plan)
         value, _ = self.value.forward_sequence(obs_seq, (state0.vf_h, state0.vf_c), dones_seq,
-                                               mask, vision)
+                                               mask, vision, plan)
         return logp, entropy, value
 
     def forward(self, obs_seq: Obs, state0: AgentState, dones_seq: Tensor, actions: Tensor,

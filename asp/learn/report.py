@@ -148,10 +148,10 @@ def _holdout_figure(runs: dict[str, list[dict[str, float]]], path: Path) -> Path
     cols = min(3, len(holdouts))
     grid_rows = math.ceil(len(holdouts) / cols)
     fig, axes = plt.subplots(grid_rows, cols, figsize=(4.5 * cols, 3.6 * grid_rows), squeeze=False, sharex=True, sharey=True)
-    for i, ax in enumerate(axes.flat[len(holdouts):], len(holdouts)):
+    for ax in axes.flat[len(holdouts):]:
         ax.set_visible(False)
-        axes.flat[i - cols].xaxis.set_tick_params(labelbottom=True)  # the panel above shows the steps instead
     for ax, holdout in zip(axes.flat, holdouts, strict=False):
+        ax.xaxis.set_tick_params(labelbottom=True)  # every panel its own steps: the rows differ in what they hold
         for i, (run, rows) in enumerate(runs.items()):
             for mode, style in (("", {"linestyle": "-", "marker": "o"}),
                                 ("sampled/", {"linestyle": "--", "marker": "s", "markerfacecolor": "none"})):

@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from asp.actions import actions_to_bins, bins_to_actions
+from asp.learn import networks
 from asp.learn.networks import (
     ActorCritic,
     MultiCategorical,
@@ -109,7 +110,8 @@ def test_masked_rows_hold_state(make_obs, tiny: NetworkConfig) -> None:
         assert not torch.allclose(new_t[0], old_t[0])
 
 
-def test_sequence_form_equals_stepping(make_obs, tiny: NetworkConfig) -> None:
+def test_sequence_form_equals_stepping(make_obs, tiny: NetworkConfig, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Replaying a sequence gives the stepped logp, value and state; its two LSTMs plan the segments once."""
     torch.manual_seed(0)
     agent = ActorCritic(5, 4, tiny)
     t_len, batch = 8, 4
@@ -130,7 +132,10 @@ def test_sequence_form_equals_stepping(make_obs, tiny: NetworkConfig) -> None:
         step_logp.append(logp)
         step_value.append(value)
     actions_t = torch.stack(actions)
+    plans = []
+    monkeypatch.setattr(networks, "lstm_plan", lambda *a, real=networks.lstm_plan: plans.append(a) or real(*a))
     logp, entropy, value = agent.evaluate_sequence(obs_seq, state0, dones, actions_t, mask)
+    assert len(plans) == 1, "the policy's and the value's LSTM share one plan (its host reads)"
     torch.testing.assert_close(logp[mask], torch.stack(step_logp)[mask])
     torch.testing.assert_close(value[mask], torch.stack(step_value)[mask])
     assert entropy.shape == (t_len, batch)
