@@ -317,37 +317,45 @@ class Trainer:
         self._demo_steps += 1
 
     def _flush_demos(self) -> None:
-        """The noted demonstrations, step by step in env order: Alice's relabelled turns, then Bob's (reads the device)."""
-        for t in range(self._demo_steps) if ALICE in self._demo_at else ():
+        """The noted demonstrations, step by step in env order: Alice's relabelled turns (all steps in one read of the
+        device), then Bob's."""
+        if ALICE in self._demo_at and self._demo_steps:
             at = self._demo_at[ALICE]
-            ids = at["mask"][t].nonzero().squeeze(-1)
-            self._add_demos(ALICE, t, ids, at["start"][t][ids], self.game_config.alice_steps, at["goal_pos"][t][ids],
-                            at["goal_quat"][t][ids], self._demo_image(t, ids) if ids.numel() else None)
+            t, ids = at["mask"][: self._demo_steps].nonzero(as_tuple=True)
+            self._add_demos(ALICE, ids, self._demo_memory(at, t, ids), at["start"][t, ids],
+                            self.game_config.alice_steps, at["goal_pos"][t, ids], at["goal_quat"][t, ids],
+                            self._demo_image(t, ids))
         for t in range(self._demo_steps) if BOB in self._demo_at else ():
             at = self._demo_at[BOB]
             ids = at["mask"][t].nonzero().squeeze(-1)
             for length in at["length"][t][ids].unique().tolist():
                 same = ids[at["length"][t][ids] == length]
-                self._add_demos(BOB, t, *self._valid_hindsight(same, at["start"][t][same], length,
-                                                               at["goal_pos"][t][same], at["goal_quat"][t][same]))
+                kept, start, _, goal_pos, goal_quat = self._valid_hindsight(
+                    same, at["start"][t][same], length, at["goal_pos"][t][same], at["goal_quat"][t][same])
+                self._add_demos(BOB, kept, self._demo_memory(at, torch.full_like(kept, t), kept), start, length,
+                                goal_pos, goal_quat)
         self._demo_steps = 0
 
-    def _demo_image(self, t: int, ids: Tensor) -> Tensor | None:
-        """The goal images (M, H, W, 3) of the demos noted at step t in envs `ids` (None without Bob's goal camera)."""
+    def _demo_memory(self, at: dict[str, Tensor], t: Tensor, ids: Tensor) -> LSTMState:
+        """Bob's memory as the turns of the demos noted at steps t in envs `ids` began (the game's, where not kept)."""
+        if "memory_h" in at:
+            return at["memory_h"][t, ids], at["memory_c"][t, ids]
+        return self.bob_memory[0][ids], self.bob_memory[1][ids]
+
+    def _demo_image(self, t: Tensor, ids: Tensor) -> Tensor | None:
+        """The goal images (M, H, W, 3) of the demos noted at steps t in envs `ids` (None without Bob's goal camera)."""
         if "goal" not in self.cameras[BOB]:
             return None
         at = self._demo_at[ALICE]
-        return (at["goal_image"][t] if "goal_image" in at else self.game.goals.image)[ids]
+        return at["goal_image"][t, ids] if "goal_image" in at else self.game.goals.image[ids]
 
-    def _add_demos(self, role: int, t: int, ids: Tensor, start: Tensor, length: int, goal_pos: Tensor,
+    def _add_demos(self, role: int, ids: Tensor, memory: LSTMState, start: Tensor, length: int, goal_pos: Tensor,
                    goal_quat: Tensor, goal_image: Tensor | None = None) -> None:
-        """The `length`-step turns of `role` from `start` in these envs, noted at step t, relabelled with the goal as
-        Bob would see it: Alice's (ABC; with the hybrid policy her camera images and the goal's image (M, H, W, 3) on
-        every step), or Bob's own timed-out ones (hindsight)."""
+        """The `length`-step turns of `role` from `start` in these envs, with Bob's `memory` rows as they began,
+        relabelled with the goal as Bob would see it: Alice's (ABC; with the hybrid policy her camera images and the
+        goal's image (M, H, W, 3) on every step), or Bob's own timed-out ones (hindsight)."""
         if ids.numel() == 0:
             return
-        at = self._demo_at[role]
-        memory = (at["memory_h"][t], at["memory_c"][t]) if "memory_h" in at else self.bob_memory
         obs, actions = self.buffers[role].segment(ids, start, length)
         objects = add_goal_features(obs["objects"][..., :OBJECT_DIM], None, None, goal_pos, goal_quat,
                                     mask=obs["obj_mask"], symmetric=self.game_config.goal.symmetric)
@@ -358,13 +366,13 @@ class Trainer:
             demo["robot"] = with_time_left(obs["robot"], time_left_share(steps, timeout.unsqueeze(0)))
         if goal_image is not None:
             demo["goal"] = goal_image.unsqueeze(0).expand(length, *goal_image.shape)
-        self._demos.append(Demo(demo, actions, (memory[0][ids], memory[1][ids])))
+        self._demos.append(Demo(demo, actions, memory))
         self._hindsight_demos += len(ids) if role == BOB else 0
 
     def _valid_hindsight(self, ids: Tensor, start: Tensor, length: int, goal_pos: Tensor, goal_quat: Tensor
                          ) -> tuple[Tensor, Tensor, int, Tensor, Tensor]:
-        """_add_demos' arguments for the hindsight demos whose end is a goal Alice could have set from their turn's
-        start (moved, on the table)."""
+        """(envs, starts, length, goals) of the hindsight demos whose end is a goal Alice could have set from their
+        turn's start (moved, on the table)."""
         buf = self.buffers[BOB]
         rows, mask = buf.obs["objects"][start, ids], buf.obs["obj_mask"][start, ids]
         check = validate_goal(rows[..., OBJ_POS], rows[..., OBJ_QUAT], goal_pos, goal_quat, mask,
