@@ -76,7 +76,9 @@ def main() -> None:
         print(f"update {trainer.update_count}: {wall:.2f} s (profiled); {per or 'no Adam step'}")
     n = max(1, adam_steps)
     total = sum(self_time.values())
-    print(f"{adam_steps} Adam steps; {'device' if cuda else 'host'} time an Adam step {total / 1000 / n:.1f} ms, by op:")
+    aten = sum(c for key, c in calls.items() if key.startswith("aten::"))
+    print(f"{adam_steps} Adam steps; {'device' if cuda else 'host'} time an Adam step {total / 1000 / n:.1f} ms, "
+          f"{aten / n:.0f} aten calls an Adam step (nested ones counted too); by op:")
     for key, us in self_time.most_common(args.rows):
         print(f"  {key[:60]:60s} {us / 1000 / n:7.2f} ms {100 * us / max(1, total):5.1f}%  {calls[key] / n:6.1f} calls")
     print(f"one more update: {synchronizing_calls(trainer, collect, cuda)}")
