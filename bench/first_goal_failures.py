@@ -70,8 +70,8 @@ def first_goals(bob_path: str, holdout: str, worlds: int, backend: str, determin
             done |= ended
             game.active &= ~ended  # one goal a world
     out.update(solved=solved, faulted=faulted, steps=steps.double(), closest=closest, nearest=nearest,
-               rot_at_nearest=rot_at_nearest, end_z=end_pos[:, 2], pos_error=(end_pos - out["goal"]).norm(dim=-1), moved=(end_pos - out["start"]).norm(dim=-1),
-               rot_error=rotation_distance(end_quat, goal_quat, symmetric))
+               rot_at_nearest=rot_at_nearest, end_z=end_pos[:, 2], pos_error=(end_pos - out["goal"]).norm(dim=-1),
+               moved=(end_pos - out["start"]).norm(dim=-1), rot_error=rotation_distance(end_quat, goal_quat, symmetric))
     return out
 
 

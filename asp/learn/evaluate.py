@@ -97,6 +97,8 @@ EVAL_MODES = {"argmax": True, "sampled": False}
 def eval_prefix(holdout: str, mode: str) -> str:
     """The metrics keys' prefix of a holdout's evaluation: eval/HOLDOUT/ for argmax, eval/HOLDOUT/MODE/ else."""
     return f"eval/{holdout}/" if mode == "argmax" else f"eval/{holdout}/{mode}/"
+
+
 ROW_KEYS = ("success_rate", "ci99_low", "ci99_high", "goals", "first_success_rate", "first_ci99_low",
             "first_ci99_high", "later_success_rate")
 

@@ -330,8 +330,8 @@ class Trainer:
             ids = at["mask"][t].nonzero().squeeze(-1)
             for length in at["length"][t][ids].unique().tolist():
                 same = ids[at["length"][t][ids] == length]
-                kept, start, _, goal_pos, goal_quat = self._valid_hindsight(
-                    same, at["start"][t][same], length, at["goal_pos"][t][same], at["goal_quat"][t][same])
+                kept, start, goal_pos, goal_quat = self._valid_hindsight(
+                    same, at["start"][t][same], at["goal_pos"][t][same], at["goal_quat"][t][same])
                 self._add_demos(BOB, kept, self._demo_memory(at, torch.full_like(kept, t), kept), start, length,
                                 goal_pos, goal_quat)
         self._demo_steps = 0
@@ -369,16 +369,16 @@ class Trainer:
         self._demos.append(Demo(demo, actions, memory))
         self._hindsight_demos += len(ids) if role == BOB else 0
 
-    def _valid_hindsight(self, ids: Tensor, start: Tensor, length: int, goal_pos: Tensor, goal_quat: Tensor
-                         ) -> tuple[Tensor, Tensor, int, Tensor, Tensor]:
-        """(envs, starts, length, goals) of the hindsight demos whose end is a goal Alice could have set from their
-        turn's start (moved, on the table)."""
+    def _valid_hindsight(self, ids: Tensor, start: Tensor, goal_pos: Tensor, goal_quat: Tensor
+                         ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """(envs, starts, goal positions, goal rotations) of the hindsight demos whose end is a goal Alice could have
+        set from their turn's start (moved, on the table)."""
         buf = self.buffers[BOB]
         rows, mask = buf.obs["objects"][start, ids], buf.obs["obj_mask"][start, ids]
         check = validate_goal(rows[..., OBJ_POS], rows[..., OBJ_QUAT], goal_pos, goal_quat, mask,
                               self.game.sim.spec.table, self.game_config.goal)
         keep = check.valid.nonzero().squeeze(-1)
-        return ids[keep], start[keep], length, goal_pos[keep], goal_quat[keep]
+        return ids[keep], start[keep], goal_pos[keep], goal_quat[keep]
 
     # -- update ---------------------------------------------------------------------------
 
