@@ -53,9 +53,10 @@ def main() -> None:
 
     for _ in range(args.warmup):
         collect()
-        trainer.update()
+        print(f"update {trainer.update_count + 1}: {per_role(trainer.update())} (not profiled)")
     activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cuda else [])
     self_time: Counter[str] = Counter()
+    host_time: Counter[str] = Counter()
     calls: Counter[str] = Counter()
     adam_steps = 0
     for _ in range(args.updates):
@@ -68,20 +69,27 @@ def main() -> None:
             wall = time.perf_counter() - start
         for op in prof.key_averages():
             self_time[op.key] += op.self_device_time_total if cuda else op.self_cpu_time_total
+            host_time[op.key] += op.self_cpu_time_total
             calls[op.key] += op.count
-        steps = {r: int(row.get(f"{r}/adam_steps", 0)) for r in ("alice", "bob")}
-        adam_steps += sum(steps.values())
-        per = ", ".join(f"{r} {n} Adam steps, {1000 * row[f'{r}/update_time_s'] / n:.1f} ms each"
-                        for r, n in steps.items() if n)
-        print(f"update {trainer.update_count}: {wall:.2f} s (profiled); {per or 'no Adam step'}")
+        adam_steps += sum(int(row.get(f"{r}/adam_steps", 0)) for r in ("alice", "bob"))
+        print(f"update {trainer.update_count}: {wall:.2f} s (profiled); {per_role(row)}")
     n = max(1, adam_steps)
     total = sum(self_time.values())
     aten = sum(c for key, c in calls.items() if key.startswith("aten::"))
+    if cuda:
+        print(f"host time (the profiler's, all ops' self time) an Adam step {sum(host_time.values()) / 1000 / n:.1f} ms")
     print(f"{adam_steps} Adam steps; {'device' if cuda else 'host'} time an Adam step {total / 1000 / n:.1f} ms, "
           f"{aten / n:.0f} aten calls an Adam step (nested ones counted too); by op:")
     for key, us in self_time.most_common(args.rows):
         print(f"  {key[:60]:60s} {us / 1000 / n:7.2f} ms {100 * us / max(1, total):5.1f}%  {calls[key] / n:6.1f} calls")
     print(f"one more update: {synchronizing_calls(trainer, collect, cuda)}")
+
+
+def per_role(row: dict[str, float]) -> str:
+    """Each role's Adam steps in an update and its ms an Adam step, from the update's metrics."""
+    steps = {r: int(row.get(f"{r}/adam_steps", 0)) for r in ("alice", "bob")}
+    return ", ".join(f"{r} {n} Adam steps, {1000 * row[f'{r}/update_time_s'] / n:.1f} ms each"
+                     for r, n in steps.items() if n) or "no Adam step"
 
 
 def synchronizing_calls(trainer: Trainer, collect: Callable[[], None], cuda: bool) -> str:
