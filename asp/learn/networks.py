@@ -38,9 +38,9 @@ from asp.learn.vision import CameraFusion, VisionConfig
 LSTMState = tuple[Tensor, Tensor]
 """An LSTM state ``(h, c)``, each (B, H) (batch first, no layer axis)."""
 
-Demos = tuple[Obs, Tensor, Tensor, Tensor, "LSTMState | None"]
-"""Demonstrations for ABC: obs (L, M, ...), starts (L, M), actions (L, M, D), mask (L, M), and the policy memory
-(h, c) each starts from (None: fresh)."""
+Demos = tuple[Obs, Tensor, Tensor, Tensor, "LSTMState | None", "LSTMPlan | None"]
+"""Demonstrations for ABC: obs (L, M, ...), starts (L, M), actions (L, M, D), mask (L, M), the policy memory
+(h, c) each starts from (None: fresh), and their LSTM plan (None: made in the forward)."""
 
 
 class MultiCategorical:
@@ -163,26 +163,39 @@ def _check_obs(obs: Obs, lead: int) -> None:
 
 
 class LSTMPlan(NamedTuple):
-    """How run_lstm cuts a (T, B) sequence of resets and holds into packed segments: it depends on them alone, so
-    the policy's and the value's LSTM of one minibatch share it (its two host reads are made once)."""
+    """How run_lstm cuts a (T, B) sequence of resets and holds into segments, packed longest first: it depends on
+    them alone, so it is made on the host (from host copies, the storage's: no device read) and the policy's and the
+    value's LSTM of one minibatch share it."""
 
-    col: Tensor
-    step: Tensor
-    first: Tensor
-    seg: Tensor
-    pos: Tensor
-    lengths: Tensor
+    src: Tensor
+    """(P,) the flat step t * B + b of each packed row"""
+    batch_sizes: Tensor
+    """(L,) host int64: the segments longer than each position (a PackedSequence's)"""
+    h0_col: Tensor
+    """(S,) the column each segment (longest first) belongs to"""
     carried: Tensor
+    """(S, 1) the segment continues its column's initial state (else it starts from zero)"""
+    last: Tensor
+    """(B,) each column's last segment (its place in the packed order)"""
     ran: Tensor
-    last_seg: Tensor
+    """(B, 1) the column has an active step"""
     zero: Tensor
+    """(B, 1) a reset after the column's last active step"""
 
 
-def lstm_plan(done: Tensor, mask: Tensor | None = None) -> LSTMPlan:
-    """run_lstm's segments for resets `done` and active steps `mask` (T, B) (reads the host twice)."""
+def to_device(t: Tensor, device: torch.device) -> Tensor:
+    """A host tensor on `device`, without waiting for it on CUDA (a copy from pinned memory)."""
+    return t.pin_memory().to(device, non_blocking=True) if device.type == "cuda" else t.to(device)
+
+
+def lstm_plan(done: Tensor, mask: Tensor | None = None, device: torch.device | None = None) -> LSTMPlan:
+    """run_lstm's segments for resets `done` and active steps `mask` (T, B), made on the host (one read of the
+    two where they are on a device), on `device` (default done's)."""
+    device = done.device if device is None else device
+    flags = torch.stack([done, torch.ones_like(done) if mask is None else mask]).cpu()
+    done, active = flags[0], flags[1]
     t_len, batch = done.shape
-    active = torch.ones_like(done) if mask is None else mask
-    steps = torch.arange(t_len, device=done.device).unsqueeze(1).expand(t_len, batch)
+    steps = torch.arange(t_len).unsqueeze(1).expand(t_len, batch)
     last = torch.where(active, steps, -1).cummax(0).values  # each column's last active step at or before t
     before = torch.cat([last.new_full((1, batch), -1), last[:-1]])  # ... strictly before t
     resets = done.long().cumsum(0)
@@ -192,17 +205,23 @@ def lstm_plan(done: Tensor, mask: Tensor | None = None) -> LSTMPlan:
 
     fresh = resets - resets_up_to(before) > 0  # a reset in (before, t]
     starts = active & (fresh | (before < 0))  # the segments' first steps
-    col, step = active.T.nonzero(as_tuple=True)  # the active steps, column by column: the first of two host reads
+    col, step = active.T.nonzero(as_tuple=True)  # the active steps, column by column
     first = starts[step, col]
-    seg = first.long().cumsum(0) - 1
-    order = torch.arange(seg.shape[0], device=done.device)
-    pos = order - torch.where(first, order, 0).cummax(0).values
-    lengths = torch.zeros_like(order).index_add_(0, seg, torch.ones_like(order)).cpu()
-    return LSTMPlan(col, step, first, seg, pos, lengths[lengths > 0],
-                    carried=(first & ~fresh[step, col]).unsqueeze(-1),  # a column's first segment, no reset before it
-                    ran=active.any(0).unsqueeze(-1),
-                    last_seg=(starts.sum(0).cumsum(0) - 1).clamp(min=0),  # each column's last segment
-                    zero=(resets[-1] - resets_up_to(last[-1:])[0] > 0).unsqueeze(-1))  # a reset after the last active step
+    seg = first.long().cumsum(0) - 1  # each active step's segment, numbered column by column
+    order = torch.arange(seg.shape[0])
+    pos = order - torch.where(first, order, 0).cummax(0).values  # its place in the segment
+    lengths = torch.bincount(seg, minlength=0)
+    ranked = torch.argsort(lengths, descending=True, stable=True)  # the segments, longest first
+    rank = torch.empty_like(ranked)
+    rank[ranked] = torch.arange(ranked.shape[0])
+    batch_sizes = (lengths.unsqueeze(0) > torch.arange(int(lengths.max()) if len(lengths) else 0).unsqueeze(1)).sum(1)
+    src = torch.empty_like(order)
+    src[(batch_sizes.cumsum(0) - batch_sizes)[pos] + rank[seg]] = step * batch + col
+    last_seg = (starts.sum(0).cumsum(0) - 1).clamp(min=0)  # each column's last segment
+    plan = LSTMPlan(src, batch_sizes, col[first][ranked], (~fresh[step, col])[first][ranked].unsqueeze(-1),
+                    rank[last_seg] if len(rank) else last_seg, active.any(0).unsqueeze(-1),
+                    (resets[-1] - resets_up_to(last[-1:])[0] > 0).unsqueeze(-1))  # a reset after the last active step
+    return plan._replace(**{k: to_device(v, device) for k, v in plan._asdict().items() if k != "batch_sizes"})
 
 
 def run_lstm(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
@@ -219,16 +238,14 @@ def run_lstm(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
     p = lstm_plan(done, mask) if plan is None else plan
     t_len, batch = done.shape
     h, c = state
-    if len(p.lengths):
-        num_segs = len(p.lengths)
-        padded = x.new_zeros(int(p.lengths.max()), num_segs, x.shape[-1]).index_put((p.pos, p.seg), x[p.step, p.col])
-        h0, c0 = (v.new_zeros(num_segs, v.shape[-1]).index_add(0, p.seg, torch.where(p.carried, v[p.col], 0.0))
-                  for v in (h, c))
-        packed = nn.utils.rnn.pack_padded_sequence(padded, p.lengths, enforce_sorted=False)
-        out_p, (h_n, c_n) = lstm(packed, (h0.unsqueeze(0), c0.unsqueeze(0)))
-        out_pad, _ = nn.utils.rnn.pad_packed_sequence(out_p)
-        out = out_pad.new_zeros(t_len, batch, out_pad.shape[-1]).index_put((p.step, p.col), out_pad[p.pos, p.seg])
-        h, c = torch.where(p.ran, h_n[0][p.last_seg], h), torch.where(p.ran, c_n[0][p.last_seg], c)
+    if len(p.batch_sizes):
+        h0, c0 = (torch.where(p.carried, v.index_select(0, p.h0_col), 0.0).unsqueeze(0) for v in (h, c))
+        packed = nn.utils.rnn.PackedSequence(x.flatten(0, 1).index_select(0, p.src), p.batch_sizes)
+        out_p, (h_n, c_n) = lstm(packed, (h0, c0))
+        out = out_p.data.new_zeros(t_len * batch, lstm.hidden_size).index_copy(0, p.src, out_p.data)
+        out = out.view(t_len, batch, lstm.hidden_size)
+        h = torch.where(p.ran, h_n[0].index_select(0, p.last), h)
+        c = torch.where(p.ran, c_n[0].index_select(0, p.last), c)
     else:
         out = x.new_zeros(t_len, batch, lstm.hidden_size)
     return out, (torch.where(p.zero, 0.0, h), torch.where(p.zero, 0.0, c))
@@ -445,32 +462,32 @@ class ActorCritic(nn.Module):
         return dist.log_prob(actions), dist.entropy()
 
     def evaluate_sequence(self, obs_seq: Obs, state0: AgentState, dones_seq: Tensor,
-                          actions: Tensor, mask: Tensor | None = None
+                          actions: Tensor, mask: Tensor | None = None, plan: LSTMPlan | None = None
                           ) -> tuple[Tensor, Tensor, Tensor]:
         """Replay a stored sequence with gradients: logp, entropy and value, each (T, B); the policy's and the
-        value's LSTM share one plan of its segments."""
+        value's LSTM share one plan of its segments (`plan`, else made here)."""
         vision = self.embed_images(obs_seq)
-        plan = None if dones_seq.shape[0] == 1 else \
-            lstm_plan(dones_seq.to(torch.bool), None if mask is None else mask.to(torch.bool))
+        if plan is None and dones_seq.shape[0] > 1:
+            plan = lstm_plan(dones_seq.to(torch.bool), None if mask is None else mask.to(torch.bool))
         logp, entropy = self.policy_sequence(obs_seq, state0, dones_seq, actions, mask, vision, plan)
         value, _ = self.value.forward_sequence(obs_seq, (state0.vf_h, state0.vf_c), dones_seq,
                                                mask, vision, plan)
         return logp, entropy, value
 
     def forward(self, obs_seq: Obs, state0: AgentState, dones_seq: Tensor, actions: Tensor,
-                mask: Tensor | None = None, demos: Demos | None = None
+                mask: Tensor | None = None, demos: Demos | None = None, plan: LSTMPlan | None = None
                 ) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
         """All one PPO (+ ABC) minibatch needs in one call, so that DDP sees one forward per backward.
 
-        Returns ``evaluate_sequence``'s logp, entropy and value, and the policy's log-likelihood
-        (L, M) of the demonstrated actions when ``demos`` are given (else None).
+        Returns ``evaluate_sequence``'s logp, entropy and value (`plan`: the sequence's LSTM segments, else made
+        here), and the policy's log-likelihood (L, M) of the demonstrated actions when ``demos`` are given (else None).
         """
-        logp, entropy, value = self.evaluate_sequence(obs_seq, state0, dones_seq, actions, mask)
+        logp, entropy, value = self.evaluate_sequence(obs_seq, state0, dones_seq, actions, mask, plan)
         if demos is None:
             return logp, entropy, value, None
-        demo_obs, demo_starts, demo_actions, demo_mask, memory = demos
+        demo_obs, demo_starts, demo_actions, demo_mask, memory, demo_plan = demos
         state = self.demo_state(demo_mask.shape[1], memory, demo_mask.device)
-        demo_logp, _ = self.policy_sequence(demo_obs, state, demo_starts, demo_actions, demo_mask)
+        demo_logp, _ = self.policy_sequence(demo_obs, state, demo_starts, demo_actions, demo_mask, plan=demo_plan)
         return logp, entropy, value, demo_logp
 
     def demo_state(self, batch: int, memory: LSTMState | None, device: torch.device | str) -> AgentState:

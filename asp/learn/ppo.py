@@ -115,7 +115,7 @@ class PPO:
                 db = demo_batches[i % len(demo_batches)] if demo_batches else None
                 logp, entropy, value, demo_logp = self.model(
                     mb.obs, mb.initial_state, mb.starts, mb.actions, None,
-                    None if db is None else (db.obs, db.starts, db.actions, db.mask, db.memory))
+                    None if db is None else (db.obs, db.starts, db.actions, db.mask, db.memory, db.plan), mb.plan)
                 adv = mb.advantages
                 if cfg.normalize_advantages:
                     mean = masked_mean(adv, mb.mask)

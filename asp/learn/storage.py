@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from asp.learn.networks import AgentState, LSTMState, Obs
+from asp.learn.networks import AgentState, LSTMPlan, LSTMState, Obs, lstm_plan, to_device
 
 
 @dataclass
@@ -34,6 +34,8 @@ class Minibatch:
     starts: Tensor
     mask: Tensor
     initial_state: AgentState
+    plan: LSTMPlan | None = None
+    """the LSTM segments of its sequences (their steps all play: `starts` alone cuts them)"""
 
 
 def obs_buffers(num_steps: int, num_envs: int, robot_dim: int, num_objects: int,
@@ -51,14 +53,13 @@ def obs_buffers(num_steps: int, num_envs: int, robot_dim: int, num_objects: int,
     return obs
 
 
-def _env_splits(num: int, num_minibatches: int, generator: torch.Generator | None,
-                device: torch.device) -> list[Tensor]:
+def _env_splits(num: int, num_minibatches: int, generator: torch.Generator | None) -> list[Tensor]:
+    """The sequences' ids of each minibatch, on the host (their LSTM plans are made there)."""
     if num_minibatches < 1:
         raise ValueError(f"num_minibatches must be >= 1, got {num_minibatches}")
     if num_minibatches > num:
         raise ValueError(f"cannot split {num} sequences into {num_minibatches} minibatches")
-    perm = torch.randperm(num, generator=generator)
-    return [chunk.to(device) for chunk in torch.tensor_split(perm, num_minibatches)]
+    return list(torch.tensor_split(torch.randperm(num, generator=generator), num_minibatches))
 
 
 @dataclass
@@ -85,8 +86,12 @@ class RolloutStorage:
 
     def minibatches(self, num_minibatches: int,
                     generator: torch.Generator | None = None) -> Iterator[Minibatch]:
-        """Yield ``num_minibatches`` minibatches that split the sequences; each exactly once."""
-        for env_ids in _env_splits(self.num_envs, num_minibatches, generator, self.mask.device):
+        """Yield ``num_minibatches`` minibatches that split the sequences; each exactly once; each one's LSTM plan
+        is made from one host copy of the resets, so that the Adam steps never wait for the device."""
+        dev = self.mask.device
+        starts = self.starts.cpu()
+        for host_ids in _env_splits(self.num_envs, num_minibatches, generator):
+            env_ids = to_device(host_ids, dev)
             yield Minibatch(
                 env_ids=env_ids,
                 obs={key: buf[:, env_ids] for key, buf in self.obs.items()},
@@ -98,6 +103,7 @@ class RolloutStorage:
                 starts=self.starts[:, env_ids],
                 mask=self.mask[:, env_ids],
                 initial_state=self.initial_state.index(env_ids),
+                plan=lstm_plan(starts[:, host_ids], device=dev),
             )
 
 
@@ -112,6 +118,8 @@ class DemoBatch:
     starts: Tensor
     mask: Tensor
     memory: LSTMState | None = None
+    plan: LSTMPlan | None = None
+    """the LSTM segments of its demonstrations"""
 
 
 class DemoStorage:
@@ -186,8 +194,9 @@ class DemoStorage:
         if self.logp is None:
             raise ValueError("demo logp (Bob's behaviour log-likelihood) is not recorded")
         dev = self.mask.device
-        for ids in _env_splits(self.num_demos, min(num_minibatches, self.num_demos), generator,
-                               dev):
+        starts, mask = torch.stack([self.starts, self.mask]).cpu()
+        for host_ids in _env_splits(self.num_demos, min(num_minibatches, self.num_demos), generator):
+            ids = to_device(host_ids, dev)
             yield DemoBatch(
                 demo_ids=ids,
                 obs={key: buf[:, ids] for key, buf in self.obs.items()},
@@ -196,4 +205,5 @@ class DemoStorage:
                 starts=self.starts[:, ids],
                 mask=self.mask[:, ids],
                 memory=None if self.memory is None else (self.memory[0][ids], self.memory[1][ids]),
+                plan=lstm_plan(starts[:, host_ids], mask[:, host_ids], dev),
             )

@@ -281,6 +281,6 @@ def test_forward_is_evaluate_sequence_plus_the_demo_likelihood(make_obs, tiny: N
     assert none is None
     for got, want in zip(out, agent.evaluate_sequence(obs, state, dones, actions), strict=True):
         torch.testing.assert_close(got, want)
-    *_, demo_logp = agent(obs, state, dones, actions, None, (demo_obs, demo_starts, demo_actions, demo_mask, None))
+    *_, demo_logp = agent(obs, state, dones, actions, None, (demo_obs, demo_starts, demo_actions, demo_mask, None, None))
     want, _ = agent.policy_sequence(demo_obs, agent.initial_state(2), demo_starts, demo_actions, demo_mask)
     torch.testing.assert_close(demo_logp, want)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import sys
 import warnings
+from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -19,6 +20,7 @@ import pytest
 import torch
 from torch.overrides import TorchFunctionMode
 
+from asp.learn.ppo import PPOConfig
 from asp.learn.trainer import Trainer
 from tests.learn.test_same_metrics import scripted_help
 from tests.learn.test_trainer import tiny_config
@@ -127,12 +129,12 @@ def test_collect_steps_never_read_the_device(lettered: bool) -> None:
     assert calls == [], "\n".join(calls)
 
 
-def _cuda_trainer(mp: pytest.MonkeyPatch) -> Trainer:
+def _cuda_trainer(mp: pytest.MonkeyPatch, **kw: object) -> Trainer:
     if not torch.cuda.is_available():
         pytest.skip("no CUDA device: the CPU counter above stands in")
     pytest.importorskip("mujoco_warp")
     scripted_help(mp)
-    return Trainer(tiny_config(backend="warp", device="cuda", num_envs=64, opponent_share=0.5))
+    return Trainer(tiny_config(backend="warp", device="cuda", num_envs=64, opponent_share=0.5, **kw))
 
 
 def test_no_sync_from_game_or_trainer_on_cuda() -> None:
@@ -155,3 +157,27 @@ def test_no_sync_from_game_or_trainer_on_cuda() -> None:
     assert not ours, f"synchronising lines: {sorted(set(ours))}"
     apart = [str(w.message) for w in first if "contiguous chunk" in str(w.message)]
     assert not apart, f"an LSTM's weights lie apart (cuDNN compacts them at every call): {apart[0]}"
+
+
+def test_adam_steps_never_wait_on_cuda() -> None:
+    """An update's reads of the device come a fixed few times a role (an epoch's host copy of the resets, the
+    normalizers, the metrics), never once an Adam step: no line of the learner reads it as often as there are
+    Adam steps."""
+    with pytest.MonkeyPatch.context() as mp:
+        trainer = _cuda_trainer(mp, ppo=PPOConfig(minibatch_steps=8))
+        for _ in range(2):
+            for _ in range(trainer.cfg.rollout_steps):
+                trainer.collect_step()
+            torch.cuda.synchronize()
+            with warnings.catch_warnings(record=True) as seen:
+                warnings.simplefilter("always")
+                torch.cuda.set_sync_debug_mode("warn")
+                try:
+                    row = trainer.update()
+                finally:
+                    torch.cuda.set_sync_debug_mode("default")
+    steps = sum(int(row.get(f"{role}/adam_steps", 0)) for role in ("alice", "bob"))
+    lines = Counter(f"{Path(w.filename).name}:{w.lineno}" for w in seen
+                    if "synchroniz" in str(w.message) and _watched(w.filename, (ROOT / "learn",)))
+    assert steps > 4 * trainer.cfg.ppo.update_epochs, f"too few Adam steps to tell ({steps})"
+    assert max(lines.values(), default=0) <= 2 * trainer.cfg.ppo.update_epochs, f"{steps} Adam steps: {lines}"

@@ -140,7 +140,7 @@ def test_demos_start_from_their_policy_memory(make_obs, tiny: NetworkConfig) -> 
     mb, db = next(storage.minibatches(1)), next(demos.minibatches(1))
     with torch.no_grad():  # the ABC loss's forward, as in PPO.update
         *_, demo_logp = agent(mb.obs, mb.initial_state, mb.starts, mb.actions, None,
-                              (db.obs, db.starts, db.actions, db.mask, db.memory))
+                              (db.obs, db.starts, db.actions, db.mask, db.memory, db.plan))
     torch.testing.assert_close(demo_logp[db.mask], want[:, db.demo_ids][db.mask])
 
 
