@@ -76,8 +76,7 @@ class PPO:
         normalizer statistics (None: one process)."""
         self.agent = agent
         self.config = config or PPOConfig()
-        cuda = next(agent.parameters()).device.type == "cuda"  # one fused kernel a step there, not a few a tensor
-        self.optimizer = torch.optim.Adam(agent.parameters(), lr=self.config.lr, fused=cuda or None,
+        self.optimizer = torch.optim.Adam(agent.parameters(), lr=self.config.lr,
                                           betas=(0.9, self.config.adam_beta2), eps=self.config.adam_eps)
         self.generator = torch.Generator()
         self.generator.manual_seed(self.config.seed)
