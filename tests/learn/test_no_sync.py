@@ -161,8 +161,8 @@ def test_no_sync_from_game_or_trainer_on_cuda() -> None:
 
 def test_adam_steps_never_wait_on_cuda() -> None:
     """An update's reads of the device come a fixed few times a role (an epoch's host copy of the resets, the
-    normalizers, the metrics), never once an Adam step: no line of the learner reads it as often as there are
-    Adam steps."""
+    normalizers, the metrics), never once an Adam step: with 40 Adam steps or more, no line of the learner reads it
+    once in four of them (at c364665 three lines read it once an Adam step: the LSTM plan's two, the minibatch's ids)."""
     with pytest.MonkeyPatch.context() as mp:
         trainer = _cuda_trainer(mp, ppo=PPOConfig(minibatch_steps=8))
         for _ in range(2):
@@ -179,5 +179,5 @@ def test_adam_steps_never_wait_on_cuda() -> None:
     steps = sum(int(row.get(f"{role}/adam_steps", 0)) for role in ("alice", "bob"))
     lines = Counter(f"{Path(w.filename).name}:{w.lineno}" for w in seen
                     if "synchroniz" in str(w.message) and _watched(w.filename, (ROOT / "learn",)))
-    assert steps > 4 * trainer.cfg.ppo.update_epochs, f"too few Adam steps to tell ({steps})"
-    assert max(lines.values(), default=0) <= 2 * trainer.cfg.ppo.update_epochs, f"{steps} Adam steps: {lines}"
+    assert steps >= 40, f"too few Adam steps to tell ({steps})"
+    assert 4 * max(lines.values(), default=0) < steps, f"{steps} Adam steps: {lines}"
