@@ -26,6 +26,11 @@ new_src() {  # new_src SECONDS CMD...: CMD in the new snapshot, on its own modul
 # copied to .gpu/cache and carried): a fresh machine loads MuJoCo Warp's kernels instead of compiling them.
 if [ -d .gpu/cache ] && [ ! -d "$HOME/.cache/warp" ]; then bash bench/gpu_cache.sh load .gpu/cache; fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
+# The card's clocks, power and temperature every 15 s: session 18's run slowed by a third at one update, collection
+# and learner together, with nothing logged to tell whether the card did.
+nvidia-smi --query-gpu=timestamp,clocks.sm,clocks.mem,power.draw,temperature.gpu,utilization.gpu \
+  --format=csv -l 15 > "$OUT/gpu_clocks.csv" 2>&1 &
+CLOCKS=$!
 if [ "${TEST_S:-0}" -gt 0 ]; then
   new_src "$TEST_S" python -m pytest -q -rs tests/backends/test_warp.py tests/learn/test_no_sync.py tests/learn/test_distributed.py -k cuda \
     > "$OUT/tests_cuda.txt" 2>&1
@@ -62,3 +67,4 @@ if [ "$SNAP" = new ] && [ -d /tmp/src_old ] && ! ls "$OUT"/abc-new/bob-u*.pt > /
   pair old $((LIMIT - (SECONDS - T0) - 20))
 fi
 nvidia-smi --query-gpu=name --format=csv,noheader >> "$OUT/gpu.txt"
+kill $CLOCKS 2>/dev/null
