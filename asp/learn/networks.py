@@ -210,11 +210,12 @@ def lstm_plan(done: Tensor, mask: Tensor | None = None, device: torch.device | N
     seg = first.long().cumsum(0) - 1  # each active step's segment, numbered column by column
     order = torch.arange(seg.shape[0])
     pos = order - torch.where(first, order, 0).cummax(0).values  # its place in the segment
-    lengths = torch.bincount(seg, minlength=0)
+    lengths = torch.bincount(seg)
     ranked = torch.argsort(lengths, descending=True, stable=True)  # the segments, longest first
     rank = torch.empty_like(ranked)
     rank[ranked] = torch.arange(ranked.shape[0])
-    batch_sizes = (lengths.unsqueeze(0) > torch.arange(int(lengths.max()) if len(lengths) else 0).unsqueeze(1)).sum(1)
+    places = torch.arange(int(lengths.max()) if len(lengths) else 0)
+    batch_sizes = (lengths.unsqueeze(0) > places.unsqueeze(1)).sum(1)  # the segments longer than each place
     src = torch.empty_like(order)
     src[(batch_sizes.cumsum(0) - batch_sizes)[pos] + rank[seg]] = step * batch + col
     last_seg = (starts.sum(0).cumsum(0) - 1).clamp(min=0)  # each column's last segment
