@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
-import warnings
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
@@ -24,7 +23,7 @@ from torch.profiler import ProfilerActivity, profile
 
 from asp.learn.config import preset
 from asp.learn.trainer import Trainer
-from tests.learn.test_no_sync import count_syncs
+from tests.learn.test_no_sync import count_syncs, cuda_sync_warnings, sync_lines
 
 LEARN = Path(__file__).resolve().parents[1] / "asp" / "learn"
 
@@ -102,15 +101,9 @@ def synchronizing_calls(trainer: Trainer, collect: Callable[[], None], cuda: boo
         lines = Counter(counter.calls)
         where = "; ".join(f"{line} x{n}" for line, n in lines.most_common())
     else:
-        torch.cuda.synchronize()
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            torch.cuda.set_sync_debug_mode("warn")
-            try:
-                row = trainer.update()
-            finally:
-                torch.cuda.set_sync_debug_mode("default")
-        lines = Counter(f"{Path(w.filename).name}:{w.lineno}" for w in caught if "synchroniz" in str(w.message))
+        with cuda_sync_warnings() as caught:
+            row = trainer.update()
+        lines = sync_lines(caught)
         where = "; ".join(f"{line} x{n}" for line, n in lines.most_common(12))
     steps = sum(int(row.get(f"{r}/adam_steps", 0)) for r in ("alice", "bob"))
     return f"{lines.total()} synchronizing calls over {steps} Adam steps: {where}"

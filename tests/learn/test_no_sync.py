@@ -82,6 +82,24 @@ class SyncCounter(TorchFunctionMode):
 
 
 @contextmanager
+def cuda_sync_warnings() -> Iterator[list[warnings.WarningMessage]]:
+    """The warnings of the duration, under torch's sync debug mode: one for each synchronisation (CUDA only)."""
+    torch.cuda.synchronize()
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        torch.cuda.set_sync_debug_mode("warn")
+        try:
+            yield seen
+        finally:
+            torch.cuda.set_sync_debug_mode("default")
+
+
+def sync_lines(seen: list[warnings.WarningMessage]) -> Counter[str]:
+    """The synchronisations among `seen`, counted by the line (file:line) that made them."""
+    return Counter(f"{Path(w.filename).name}:{w.lineno}" for w in seen if "synchroniz" in str(w.message))
+
+
+@contextmanager
 def count_syncs(watched: tuple[Path, ...] | None = WATCHED) -> Iterator[SyncCounter]:
     """Count, for the duration, the synchronising torch calls that watched code (None: any code) makes."""
     with SyncCounter(watched) as counter:
@@ -145,14 +163,9 @@ def test_no_sync_from_game_or_trainer_on_cuda() -> None:
         with warnings.catch_warnings(record=True) as first:
             warnings.simplefilter("always")
             trainer.collect_step()
-        with warnings.catch_warnings(record=True) as seen:
-            warnings.simplefilter("always")
-            torch.cuda.set_sync_debug_mode("warn")
-            try:
-                for _ in range(trainer.cfg.rollout_steps - 1):
-                    trainer.collect_step()
-            finally:
-                torch.cuda.set_sync_debug_mode("default")
+        with cuda_sync_warnings() as seen:
+            for _ in range(trainer.cfg.rollout_steps - 1):
+                trainer.collect_step()
     ours = [f"{Path(w.filename).name}:{w.lineno}" for w in seen if _watched(w.filename)]
     assert not ours, f"synchronising lines: {sorted(set(ours))}"
     apart = [str(w.message) for w in first if "contiguous chunk" in str(w.message)]
@@ -168,16 +181,9 @@ def test_adam_steps_never_wait_on_cuda() -> None:
         for _ in range(2):
             for _ in range(trainer.cfg.rollout_steps):
                 trainer.collect_step()
-            torch.cuda.synchronize()
-            with warnings.catch_warnings(record=True) as seen:
-                warnings.simplefilter("always")
-                torch.cuda.set_sync_debug_mode("warn")
-                try:
-                    row = trainer.update()
-                finally:
-                    torch.cuda.set_sync_debug_mode("default")
+            with cuda_sync_warnings() as seen:
+                row = trainer.update()
     steps = sum(int(row.get(f"{role}/adam_steps", 0)) for role in ("alice", "bob"))
-    lines = Counter(f"{Path(w.filename).name}:{w.lineno}" for w in seen
-                    if "synchroniz" in str(w.message) and _watched(w.filename, (ROOT / "learn",)))
+    lines = sync_lines([w for w in seen if _watched(w.filename, (ROOT / "learn",))])
     assert steps >= 40, f"too few Adam steps to tell ({steps})"
     assert 4 * max(lines.values(), default=0) < steps, f"{steps} Adam steps: {lines}"
