@@ -7,11 +7,14 @@
 # Trains blocks1 with ABC and a second run (default: without ABC), concurrently on the one GPU (the same budget for both), from the
 # source snapshot .gpu/src/$SNAP.tar (a later call on the same machine resumes both runs from /tmp/runs);
 # if a new run dies within its first 150 s it falls back to .gpu/src/old.tar (the last snapshot that
-# ran on a GPU) for the time left. Each run's results land in $OUT/<run>-<snapshot>.
+# ran on a GPU) for the time left. Each run's results land in $OUT/<run>-<snapshot>-<RUN_TAG>.
 # Calls that carry an engine part (.gpu/pN) fit in 64 MiB only with the shipped checkpoints set aside: before them
 # bench/gpu_aside.sh out [the INIT file to keep, e.g. docs/results/h100-2026-12-22-s17/agents-u132.pt], after them back.
 set -uo pipefail
 LIMIT=$1; T0=$SECONDS; SNAP=${SNAP:-new}
+# The runs' names end in RUN_TAG (default the UTC date): asp report joins evaluations to the run of their name, and
+# every session's run was abc-new before (two sessions' runs of one shape took each other's evaluations).
+TAG=${RUN_TAG:-$(date -u +%Y%m%d)}
 # Without .gpu/src/new.tar the new snapshot is the working tree that came with the call (so that the last part of the
 # engine packages fits in the same call); without old.tar there is no fallback.
 for v in new old; do
@@ -53,16 +56,16 @@ fi
 # holdouts with two runs on one H100 (2026-12-21), so TAIL_S is kept back for it.
 LIMIT=$((LIMIT - (SECONDS - T0) - ${TAIL_S:-170}))
 pair() {  # pair SNAPSHOT LIMIT: start both runs, wait for both
-  ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "abc-$1" "$2" ${TRAIN_ARGS:-} ) > "$OUT/abc-$1.txt" 2>&1 &
+  ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "abc-$1-$TAG" "$2" ${TRAIN_ARGS:-} ) > "$OUT/abc-$1.txt" 2>&1 &
   local a=$!
   if [ -n "${SOLO:-}" ]; then wait $a; return; fi
   local b_name=${B_NAME:-noabc}
-  ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "$b_name-$1" "$2" ${B_ARGS---no-abc} ${TRAIN_ARGS:-} ) > "$OUT/$b_name-$1.txt" 2>&1 &
+  ( cd "/tmp/src_$1" && PYTHONPATH="/tmp/src_$1:/tmp/site" bash bench/gpu_learn.sh "$b_name-$1-$TAG" "$2" ${B_ARGS---no-abc} ${TRAIN_ARGS:-} ) > "$OUT/$b_name-$1.txt" 2>&1 &
   local b=$!
   wait $a $b
 }
 pair "$SNAP" "$LIMIT"
-if [ "$SNAP" = new ] && [ -d /tmp/src_old ] && ! ls "$OUT"/abc-new/bob-u*.pt > /dev/null 2>&1 && [ $((SECONDS - T0)) -lt 150 ]; then
+if [ "$SNAP" = new ] && [ -d /tmp/src_old ] && ! ls "$OUT"/abc-new-"$TAG"/bob-u*.pt > /dev/null 2>&1 && [ $((SECONDS - T0)) -lt 150 ]; then
   echo "new snapshot died early; falling back to the old one" | tee "$OUT/fallback.txt"
   pair old $((LIMIT - (SECONDS - T0) - 20))
 fi
