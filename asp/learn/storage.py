@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import torch
 from torch import Tensor
@@ -53,13 +54,15 @@ def obs_buffers(num_steps: int, num_envs: int, robot_dim: int, num_objects: int,
     return obs
 
 
-def _env_splits(num: int, num_minibatches: int, generator: torch.Generator | None) -> list[Tensor]:
-    """The sequences' ids of each minibatch, on the host (their LSTM plans are made there)."""
+def _env_splits(num: int, num_minibatches: int, generator: torch.Generator | None,
+                device: torch.device) -> Iterator[tuple[Tensor, Tensor]]:
+    """The sequences' ids of each minibatch on the host (its LSTM plan is made there) and on `device`."""
     if num_minibatches < 1:
         raise ValueError(f"num_minibatches must be >= 1, got {num_minibatches}")
     if num_minibatches > num:
         raise ValueError(f"cannot split {num} sequences into {num_minibatches} minibatches")
-    return list(torch.tensor_split(torch.randperm(num, generator=generator), num_minibatches))
+    for ids in torch.tensor_split(torch.randperm(num, generator=generator), num_minibatches):
+        yield ids, to_device(ids, device)
 
 
 @dataclass
@@ -87,11 +90,9 @@ class RolloutStorage:
     def minibatches(self, num_minibatches: int,
                     generator: torch.Generator | None = None) -> Iterator[Minibatch]:
         """Yield ``num_minibatches`` minibatches that split the sequences; each exactly once; each one's LSTM plan
-        is made from one host copy of the resets, so that the Adam steps never wait for the device."""
+        is made from the host copy of the resets, so that the Adam steps never wait for the device."""
         dev = self.mask.device
-        starts = self.starts.cpu()
-        for host_ids in _env_splits(self.num_envs, num_minibatches, generator):
-            env_ids = to_device(host_ids, dev)
+        for host_ids, env_ids in _env_splits(self.num_envs, num_minibatches, generator, dev):
             yield Minibatch(
                 env_ids=env_ids,
                 obs={key: buf[:, env_ids] for key, buf in self.obs.items()},
@@ -103,8 +104,13 @@ class RolloutStorage:
                 starts=self.starts[:, env_ids],
                 mask=self.mask[:, env_ids],
                 initial_state=self.initial_state.index(env_ids),
-                plan=lstm_plan(starts[:, host_ids], device=dev),
+                plan=lstm_plan(self.host_starts[:, host_ids], device=dev),
             )
+
+    @cached_property
+    def host_starts(self) -> Tensor:
+        """`starts` on the host, read once for all the update's epochs (a storage is not written after it is made)."""
+        return self.starts.cpu()
 
 
 @dataclass
@@ -194,9 +200,8 @@ class DemoStorage:
         if self.logp is None:
             raise ValueError("demo logp (Bob's behaviour log-likelihood) is not recorded")
         dev = self.mask.device
-        starts, mask = torch.stack([self.starts, self.mask]).cpu()
-        for host_ids in _env_splits(self.num_demos, min(num_minibatches, self.num_demos), generator):
-            ids = to_device(host_ids, dev)
+        starts, mask = self.host_starts_mask
+        for host_ids, ids in _env_splits(self.num_demos, min(num_minibatches, self.num_demos), generator, dev):
             yield DemoBatch(
                 demo_ids=ids,
                 obs={key: buf[:, ids] for key, buf in self.obs.items()},
@@ -207,3 +212,8 @@ class DemoStorage:
                 memory=None if self.memory is None else (self.memory[0][ids], self.memory[1][ids]),
                 plan=lstm_plan(starts[:, host_ids], mask[:, host_ids], dev),
             )
+
+    @cached_property
+    def host_starts_mask(self) -> Tensor:
+        """`starts` and `mask` (2, L, M) on the host, read once for all the update's epochs."""
+        return torch.stack([self.starts, self.mask]).cpu()

@@ -173,7 +173,7 @@ def test_no_sync_from_game_or_trainer_on_cuda() -> None:
 
 
 def test_adam_steps_never_wait_on_cuda() -> None:
-    """An update's reads of the device come a fixed few times a role (an epoch's host copy of the resets, the
+    """An update's reads of the device come a fixed few times a role (the host copy of the resets, the
     normalizers, the metrics), never once an Adam step: with 40 Adam steps or more, no line of the learner reads it
     once in four of them (at c364665 three lines read it once an Adam step: the LSTM plan's two, the minibatch's ids)."""
     with pytest.MonkeyPatch.context() as mp:
