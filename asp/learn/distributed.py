@@ -118,12 +118,13 @@ class Context:
         """DDP around ``module`` (gradients averaged over processes during backward); alone, the module itself.
 
         Buffers are not re-broadcast at each forward: the normalizers are kept equal by merging
-        every rank's statistics, and the per-update digests check that they are.
+        every rank's statistics, and the per-update digests check that they are. No `device_ids`: the learner's
+        inputs are on the module's device already, and DDP would move every tensor of them there, the LSTM plan's
+        host `batch_sizes` too (which a PackedSequence refuses on a GPU).
         """
         if not self.active:
             return module
-        ids = [self.device.index] if self.device.type == "cuda" else None
-        return DistributedDataParallel(module, device_ids=ids, **_no_forward_buffer_sync())
+        return DistributedDataParallel(module, **_no_forward_buffer_sync())
 
 
 def _no_forward_buffer_sync() -> dict[str, bool]:
