@@ -14,7 +14,7 @@ from asp.files import atomic_open
 from asp.learn.config import TrainConfig, preset
 from asp.learn.rundir import CHECKPOINT
 
-REQUIRED = ("config", "ppo", "past", "pool", "update_count", "env_steps")
+REQUIRED = ("config", "ppo", "pool", "update_count", "env_steps")
 """keys every training checkpoint has (Trainer.state_dict)"""
 RESUME_FROM_CLI = ("time_limit", "progress", "distributed", "dist_timeout", "force")
 """options of the command, not of the run: a resumed run always takes them from its command line"""

@@ -78,6 +78,20 @@ def _set_rows(state: AgentState, ids: Tensor, new: AgentState) -> None:
         dst[ids] = src
 
 
+VALUE_PREFIX = "value."
+"""the value network's keys in an ActorCritic's state: a past opponent only acts, so the pool keeps the rest"""
+
+
+def _acting(weights: dict[str, Tensor]) -> dict[str, Tensor]:
+    """The weights an opponent acts with (an older checkpoint's pool also kept the value network's)."""
+    return {k: v for k, v in weights.items() if not k.startswith(VALUE_PREFIX)}
+
+
+def _acting_weights(agent: nn.Module) -> dict[str, Tensor]:
+    """A copy of what `agent` acts with: the pool's entry (half the checkpoint's size went to past value networks)."""
+    return {k: v.detach().clone() for k, v in _acting(agent.state_dict()).items()}
+
+
 def _flatten_lstms(agent: nn.Module) -> None:
     """Put each LSTM's weights into one chunk again, so that cuDNN need not compact them at every call."""
     for module in agent.modules():
@@ -421,7 +435,7 @@ class Trainer:
         self._demos = []
         self.update_count += 1
         if self.cfg.pool_every and self.update_count % self.cfg.pool_every == 0:
-            self.pool.append({r: copy.deepcopy(a.state_dict()) for r, a in self.agents.items()})
+            self.pool.append({r: _acting_weights(a) for r, a in self.agents.items()})
             del self.pool[: -self.cfg.pool_size]
         self._pick_opponents()
         self.game.prefetch()
@@ -459,7 +473,11 @@ class Trainer:
 
     def _load_past(self, role: int) -> None:
         pick = self.past_pick[role]
-        self.past[role].load_state_dict(self.pool[pick][role] if pick >= 0 else self.agents[role].state_dict())
+        weights = self.pool[pick][role] if pick >= 0 else _acting_weights(self.agents[role])
+        missing, unexpected = self.past[role].load_state_dict(weights, strict=False)
+        if unexpected or any(not k.startswith(VALUE_PREFIX) for k in missing):
+            raise RuntimeError(f"a past {'Alice' if role == ALICE else 'Bob'} lacks weights it acts with: "
+                               f"missing {missing}, unexpected {unexpected}")
         _flatten_lstms(self.past[role])
 
     # -- checkpoints ----------------------------------------------------------------------
@@ -474,7 +492,6 @@ class Trainer:
         state = {
             "config": dataclasses.asdict(self.cfg),
             "ppo": {r: p.state_dict() for r, p in self.ppo.items()},
-            "past": {r: a.state_dict() for r, a in self.past.items()},
             "pool": self.pool,
             "update_count": self.update_count,
             "env_steps": self.env_steps,
@@ -500,9 +517,7 @@ class Trainer:
         """
         for r, p in self.ppo.items():
             p.load_state_dict(state["ppo"][r])
-        for r, a in self.past.items():
-            a.load_state_dict(state["past"][r])
-        self.pool = state["pool"]
+        self.pool = [{r: _acting(w) for r, w in pair.items()} for pair in state["pool"]]
         self.update_count = int(state["update_count"])
         self.env_steps = int(state["env_steps"])
         self.adam_steps = dict(state.get("adam_steps", self.adam_steps))
@@ -511,6 +526,8 @@ class Trainer:
             self._load_rank_state(state)
         elif self.ctx.rank < len(ranks):
             self._load_rank_state(ranks[self.ctx.rank])
+        for role in self.past:
+            self._load_past(role)
         self.start_episodes()
 
     def _load_rank_state(self, own: dict[str, object]) -> None:
@@ -520,9 +537,7 @@ class Trainer:
         torch.set_rng_state(own["torch_rng"])
         for r, g in own.get("shuffle", {}).items():
             self.ppo[r].generator.set_state(g)
-        for r, pick in own.get("past_pick", {}).items():
-            self.past_pick[r] = pick
-            self._load_past(r)
+        self.past_pick.update(own.get("past_pick", {}))
 
 
 class _StopSignals:

@@ -25,7 +25,7 @@ from asp.learn.ppo import PPOConfig
 
 def _state(cfg: TrainConfig | None = None) -> dict[str, Any]:
     return {"config": dataclasses.asdict(cfg or TrainConfig(num_envs=3)), "ppo": {0: {"w": torch.arange(2000.0)}},
-            "past": {}, "pool": [], "update_count": 4, "env_steps": 512}
+            "pool": [], "update_count": 4, "env_steps": 512}
 
 
 def test_save_then_load_round_trips_and_leaves_no_temporary(tmp_path: Path) -> None:
@@ -68,7 +68,7 @@ def test_a_damaged_checkpoint_is_a_value_error_naming_the_file(tmp_path: Path, d
 
 def test_a_foreign_file_names_what_it_lacks(tmp_path: Path) -> None:
     torch.save({"config": {}, "ppo": {}}, tmp_path / "other.pt")
-    with pytest.raises(ValueError, match="lacks past, pool, update_count, env_steps"):
+    with pytest.raises(ValueError, match="lacks pool, update_count, env_steps"):
         load_checkpoint(tmp_path / "other.pt")
     torch.save([1, 2], tmp_path / "list.pt")
     with pytest.raises(ValueError, match="holds a list"):

@@ -217,6 +217,28 @@ def test_checkpoint_resume_gives_identical_next_update(tmp_path: Path, stagger: 
     assert a.update_count == b.update_count == 3 and len(a.pool) == len(b.pool) == 3
 
 
+def test_the_pool_keeps_what_opponents_act_with_and_loads_older_pools() -> None:
+    """The checkpoint's past pairs hold no value networks (they halved its size), and an older checkpoint whose pool
+    holds them still resumes; a past agent that lacks acting weights is an error, not a silent mix."""
+    cfg = tiny_config(pool_every=1)
+    a = Trainer(cfg)
+    for _ in range(cfg.rollout_steps):
+        a.collect_step()
+    a.update()
+    state = a.state_dict()
+    assert "past" not in state and len(state["pool"]) == 1
+    acting = {k for k in a.agents[BOB].state_dict() if not k.startswith("value.")}
+    assert acting and set(state["pool"][0][BOB]) == acting
+    older = {**state, "pool": [{r: a.agents[r].state_dict() for r in a.agents}]}
+    b = Trainer(cfg)
+    b.load_state_dict(older)
+    assert b.pool[0][BOB].keys() == state["pool"][0][BOB].keys()
+    b.past_pick[BOB] = 0
+    b.pool[0][BOB] = {k: v for k, v in b.pool[0][BOB].items() if not k.startswith("policy.")}
+    with pytest.raises(RuntimeError, match="lacks weights it acts with"):
+        b._load_past(BOB)
+
+
 def test_stagger_starts_spreads_the_first_turn_ends_over_alice_s_turn() -> None:
     """Off, every world's first Alice turn ends at step T; with --stagger-starts at several steps of 1..T."""
     ends = {}
