@@ -3,13 +3,22 @@
 # Trains preset blocks1 on warp for TIME_LIMIT_S (resuming .gpu/run/NAME when it holds a checkpoint; a new run
 # starts from INIT's weights where set: an export of an earlier session's run made with --with-alice),
 # then leaves metrics.jsonl, config.json, train.log and Bob's and Alice's exported weights (bob-uUPDATE.pt) under $OUT/NAME
-# (at most 8 files come back from a call, so the report's PNGs stay in the run directory). The full checkpoint stays in /tmp/runs (its opponent pool is larger than what comes back).
+# (at most 8 files come back from a call, so the report's PNGs stay in the run directory). The full checkpoint stays in
+# /tmp/runs; with CKPT_BACK=1 it also comes back in parts (bench/gpu_pack.sh).
 set -uo pipefail
 NAME=$1; LIMIT=$2; shift 2
 OUT=${OUT:-/tmp/out}; RUN=/tmp/runs/$NAME; DEST=$OUT/$NAME
 mkdir -p "$DEST" /tmp/runs
 export MUJOCO_GL=disable
 if [ -f ".gpu/run/$NAME/checkpoint.pt" ] && [ ! -d "$RUN" ]; then cp -r ".gpu/run/$NAME" "$RUN"; fi
+# A checkpoint brought back in parts by an earlier session (CKPT_BACK=1 below), carried in over several calls, each
+# stashed by bench/gpu_stash.sh: joined and checked against its digest; a part missing or damaged stops the call, so
+# that a continuation never starts over silently.
+PARTS=/tmp/carried_run/$NAME
+if [ ! -d "$RUN" ] && [ -f "$PARTS/checkpoint.sha256" ]; then
+  mkdir -p "$RUN" && cat "$PARTS"/ckpt.part* > "$RUN/checkpoint.pt" && cp "$PARTS/config.json" "$PARTS/metrics.jsonl" "$RUN/"
+  (cd "$RUN" && sha256sum -c "$PARTS/checkpoint.sha256") || { echo "checkpoint parts of $NAME do not join" >&2; rm -rf "$RUN"; exit 4; }
+fi
 if [ -d "$RUN" ] && [ ! -f "$RUN/checkpoint.pt" ]; then  # a run killed before its first checkpoint: start over
   mv "$RUN" "$RUN.killed.$(date +%s)"
 fi
@@ -26,4 +35,9 @@ UPDATE=$(tail -1 "$RUN/metrics.jsonl" | python -c 'import json, sys; print(json.
 python -m asp export --checkpoint "$RUN" --out "$DEST/bob-u$UPDATE.pt" --with-alice \
   || python -m asp export --checkpoint "$RUN" --out "$DEST/bob-u$UPDATE.pt"
 cp "$RUN/metrics.jsonl" "$RUN/config.json" "$DEST/"
+# CKPT_BACK=1: the whole checkpoint in parts of 15 MiB (a file that comes back holds 16 MiB at most), with its
+# digest, so that the next session resumes this run exactly instead of restarting Adam and the pool (--init-from).
+if [ -n "${CKPT_BACK:-}" ]; then
+  split -b 15M -d -a 2 "$RUN/checkpoint.pt" "$DEST/ckpt.part" && (cd "$RUN" && sha256sum checkpoint.pt) > "$DEST/checkpoint.sha256"
+fi
 tail -3 "$DEST/train.log"

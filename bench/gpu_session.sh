@@ -10,6 +10,9 @@
 # ran on a GPU) for the time left. Each run's results land in $OUT/<run>-<snapshot>-<RUN_TAG>.
 # Calls that carry an engine part (.gpu/pN) fit in 64 MiB only with the shipped checkpoints set aside: before them
 # bench/gpu_aside.sh out [the INIT file to keep, e.g. docs/results/h100-2026-12-22-s17/agents-u132.pt], after them back.
+# CKPT_BACK=1: each run's whole checkpoint also comes back in parts (bench/gpu_learn.sh; bench/gpu_pack.sh SRC after
+# this script); the next session carries them in as .gpu/run/RUN/ over calls of 64 MiB, each running
+# bench/gpu_stash.sh (this script stashes the last call's), and the run resumes exactly.
 set -uo pipefail
 LIMIT=$1; T0=$SECONDS; SNAP=${SNAP:-new}
 # The runs' names end in RUN_TAG (default the UTC date): asp report joins evaluations to the run of their name, and
@@ -28,6 +31,7 @@ new_src() {  # new_src SECONDS CMD...: CMD in the new snapshot, on its own modul
 # A kernel cache brought back by an earlier session (bench/gpu_cache.sh save $OUT/cache, in a call of its own, then
 # copied to .gpu/cache and carried): a fresh machine loads MuJoCo Warp's kernels instead of compiling them.
 if [ -d .gpu/cache ] && [ ! -d "$HOME/.cache/warp" ]; then bash bench/gpu_cache.sh load .gpu/cache; fi
+if [ -d .gpu/run ]; then bash bench/gpu_stash.sh > /dev/null; fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
 # The card's clocks, power and temperature every 15 s: session 18's run slowed by a third at one update, collection
 # and learner together, with nothing logged to tell whether the card did.

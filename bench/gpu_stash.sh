@@ -1,0 +1,8 @@
+#!/usr/bin/env bash
+# A device call's carried run parts (.gpu/run/NAME/ckpt.partNN, config.json, metrics.jsonl, checkpoint.sha256) kept
+# in /tmp/carried_run, so that parts carried by several calls (64 MiB each) add up on the machine for
+# bench/gpu_learn.sh to join: run it as (or before) each call that carries some.
+set -euo pipefail
+mkdir -p /tmp/carried_run
+cp -r .gpu/run/. /tmp/carried_run/
+ls /tmp/carried_run/*
