@@ -109,15 +109,17 @@ PRESETS: dict[str, dict[str, object]] = {
     # GPU presets: short rollouts give several Adam steps a second (docs/results.md: at 32 steps collection took 4.1
     # of the 5.3 s an update on the H100, 16 halves it). blocks1 also plays the turns and the single goal that made
     # Bob learn on an H200 (session 12): Alice and Bob 50 steps, one goal an episode, Adam steps that follow the data
-    # (--ppo.minibatch-steps 4096); the paper's 100/200-step turns and five goals (the flags' defaults) left his
+    # (--ppo.minibatch-steps); the paper's 100/200-step turns and five goals (the flags' defaults) left his
     # policy near uniform over as many updates. nudge-1 (goals 4-15 cm away, where a random Alice's lie) moves before
-    # push-1 does. An evaluation of the four holdouts takes ~160 s on the GPU, so one every 200 updates (~8 min)
-    # leaves most of the time to training.
-    "blocks1": dict(num_envs=4096, num_objects=1, total_env_steps=200_000_000, rollout_steps=16, bptt=16, eval_every=200,
-                    checkpoint_every=100, eval_episodes=100, eval_envs=100,
+    # push-1 does. An evaluation of the four holdouts takes ~160 s on the GPU, so one every 200 updates (~10 min)
+    # leaves most of the time to training. 16,384 worlds with Adam steps of 16,384 steps, staggered starts and lr
+    # 1e-3 from the first update: the only from-scratch run that did not stall (session 19, push-1 0.853 after
+    # 22.6 H100-minutes; at lr 2e-3 two runs stalled near 0.42; session 12's 4,096 worlds: 0.153 after 12.5 minutes).
+    "blocks1": dict(num_envs=16384, num_objects=1, total_env_steps=200_000_000, rollout_steps=16, bptt=16,
+                    eval_every=200, checkpoint_every=100, eval_episodes=100, eval_envs=100, stagger_starts=True,
                     eval_holdouts=("nudge-1", "push-1", "flip", "pick-and-place"),
                     game=GameConfig(alice_steps=50, bob_steps_per_object=50, goals_per_episode=1),
-                    ppo=PPOConfig(lr=1e-3, minibatch_steps=4096)),
+                    ppo=PPOConfig(lr=1e-3, minibatch_steps=16384)),
     "blocks2": dict(num_envs=4096, num_objects=2, total_env_steps=500_000_000, rollout_steps=16, bptt=16, eval_every=100,
                     checkpoint_every=100,
                     eval_episodes=100, eval_envs=100, eval_holdouts=("push-2", "stack-2"),
