@@ -98,25 +98,32 @@ def merge(a: DemoStorage, b: DemoStorage) -> DemoStorage:
 
 def behaviour_clone(agent: ActorCritic, demos: DemoStorage, steps: int, lr: float = 1e-2, batch: int = 64,
                     beta2: float = 0.9, seed: int = 0) -> list[float]:
-    """Fit Bob's policy to the demos by maximum likelihood over whole sequences (`batch` demos a step);
-    the mean log-likelihood per step.
+    """Fit Bob's policy to the demos by maximum likelihood over whole sequences (`batch` demos a step, of like
+    length); the mean log-likelihood per step.
 
-    The LSTM runs over every step (one fused call: a finished episode's tail cannot reach its
-    earlier steps) and only live steps count in the loss. Adam's second moment forgets fast
-    (beta2 0.9): with the usual 0.999 it remembers the first steps' large gradients and the fit
-    stalls (measured on this gate, 500 steps at lr 5e-3: demo logp -5.05 with 0.999, -3.79 with 0.9;
-    600 steps at lr 1e-2 with 0.9: -2.69, argmax 0.835, sampled 0.898).
+    Each step takes a random window of `batch` demos in length order and runs the LSTM over its longest one's steps
+    only: with the solver's demos 62 of 162 steps live on average, so a step costs about half of one over random
+    demos padded to the longest, and the fit gets twice the steps in the gate's time (session 18: 1,200 steps held
+    argmax 0.90-0.92 on seeds 0 and 1, where 600 random batches gave 0.41-0.76 over seeds 0-2). Only live steps
+    count in the loss. Adam's second moment forgets fast (beta2 0.9): with the usual 0.999 it remembers the first
+    steps' large gradients and the fit stalls (session 4, 500 steps at lr 5e-3: demo logp -5.05 with 0.999, -3.79
+    with 0.9).
     """
     agent.update_normalizers(demos.obs, demos.mask)
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.Adam(agent.policy.parameters(), lr=lr, betas=(0.9, beta2))
+    lengths = demos.mask.sum(0)
+    order = torch.argsort(lengths, stable=True)
+    batch = min(batch, demos.num_demos)
     history = []
     for _ in range(steps):
-        idx = torch.randperm(demos.num_demos, generator=gen)[:batch]
-        obs = {k: v[:, idx] for k, v in demos.obs.items()}
-        mask = demos.mask[:, idx]
-        logp, _ = agent.policy_sequence(obs, agent.initial_state(idx.numel()), demos.starts[:, idx],
-                                        demos.actions[:, idx])
+        first = int(torch.randint(demos.num_demos - batch + 1, (1,), generator=gen))
+        idx = order[first:first + batch]
+        live = int(lengths[idx].max())
+        obs = {k: v[:live, idx] for k, v in demos.obs.items()}
+        mask = demos.mask[:live, idx]
+        logp, _ = agent.policy_sequence(obs, agent.initial_state(idx.numel()), demos.starts[:live, idx],
+                                        demos.actions[:live, idx])
         loss = -logp[mask].mean()
         opt.zero_grad()
         loss.backward()

@@ -19,7 +19,7 @@ pytestmark = pytest.mark.slow
 DEMOS = 384
 """worlds of solver demonstrations: the clone's success grows with their number (see tests/learn/bc.py)"""
 EVAL_WORLDS = 128
-BC_STEPS = 600
+BC_STEPS = 1200
 
 
 def test_b_behaviour_cloning_of_the_scripted_solver_reaches_0_8_on_push_1_first_goals() -> None:
