@@ -102,9 +102,10 @@ def behaviour_clone(agent: ActorCritic, demos: DemoStorage, steps: int, lr: floa
     length); the mean log-likelihood per step.
 
     Each step takes a random window of `batch` demos in length order and runs the LSTM over its longest one's steps
-    only: with the solver's demos 62 of 162 steps live on average, so a step costs about half of one over random
-    demos padded to the longest, and the fit gets twice the steps in the gate's time (session 18: 1,200 steps held
-    argmax 0.90-0.92 on seeds 0 and 1, where 600 random batches gave 0.41-0.76 over seeds 0-2). Only live steps
+    only: with the solver's demos 62 of 162 steps live on average, a step costs about half of one over random
+    demos padded to the longest (~40 against 79 ms on two cores), so the fit gets twice the steps in the gate's
+    time (session 19: 1,200 steps gave argmax 0.87-0.93 over five network seeds, where 600 random batches gave
+    0.41-0.76 over three). Only live steps
     count in the loss. Adam's second moment forgets fast (beta2 0.9): with the usual 0.999 it remembers the first
     steps' large gradients and the fit stalls (session 4, 500 steps at lr 5e-3: demo logp -5.05 with 0.999, -3.79
     with 0.9).
