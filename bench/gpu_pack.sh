@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # What comes back from a device call (8 files of 16 MiB at most): bench/gpu_pack.sh SRC copies each run's checkpoint
-# parts (CKPT_BACK=1 in bench/gpu_learn.sh) and, while fewer than 8 files are out, Bob's exports into $OUT one by one,
-# named RUN-FILE, and packs everything else under SRC into $OUT/rest.tgz.
+# parts (CKPT_BACK=1 in bench/gpu_learn.sh), then Bob's exports, into $OUT one by one, named RUN-FILE, while fewer
+# than 7 are there, and packs everything else under SRC into $OUT/rest.tgz (the eighth); what does not fit is named.
 set -euo pipefail
 SRC=$1
 shopt -s nullglob

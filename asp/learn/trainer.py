@@ -473,7 +473,7 @@ class Trainer:
 
     def _load_past(self, role: int) -> None:
         pick = self.past_pick[role]
-        weights = self.pool[pick][role] if pick >= 0 else _acting_weights(self.agents[role])
+        weights = self.pool[pick][role] if pick >= 0 else _acting(self.agents[role].state_dict())
         missing, unexpected = self.past[role].load_state_dict(weights, strict=False)
         if unexpected or any(not k.startswith(VALUE_PREFIX) for k in missing):
             raise RuntimeError(f"a past {'Alice' if role == ALICE else 'Bob'} lacks weights it acts with: "

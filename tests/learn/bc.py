@@ -105,10 +105,9 @@ def behaviour_clone(agent: ActorCritic, demos: DemoStorage, steps: int, lr: floa
     only: with the solver's demos 62 of 162 steps live on average, a step costs about half of one over random
     demos padded to the longest (~40 against 79 ms on two cores), so the fit gets twice the steps in the gate's
     time (session 19: 1,200 steps gave argmax 0.87-0.93 over five network seeds, where 600 random batches gave
-    0.41-0.76 over three). Only live steps
-    count in the loss. Adam's second moment forgets fast (beta2 0.9): with the usual 0.999 it remembers the first
-    steps' large gradients and the fit stalls (session 4, 500 steps at lr 5e-3: demo logp -5.05 with 0.999, -3.79
-    with 0.9).
+    0.41-0.76 over three). Only live steps count in the loss. Adam's second moment forgets fast (beta2 0.9): with
+    the usual 0.999 it remembers the first steps' large gradients and the fit stalls (session 4, 500 steps at lr
+    5e-3: demo logp -5.05 with 0.999, -3.79 with 0.9).
     """
     agent.update_normalizers(demos.obs, demos.mask)
     gen = torch.Generator().manual_seed(seed)
