@@ -137,8 +137,28 @@ def run_of(origin: dict[str, object], runs: dict[str, list[dict[str, float]]], p
     raise ValueError(f"--evals {path}: runs {', '.join(matches)} all have its checkpoint's {where}")
 
 
+def training_minutes(rows: list[dict[str, float]]) -> tuple[list[float], list[float]]:
+    """(env steps, minutes of training to date) at each update that timed its collection and update: the loop's own
+    time, summed over resumes (a resumed command's wall clock starts again; start-up and evaluations are left out)."""
+    timed = [r for r in rows if "time/collect_s" in r and "time/update_s" in r]
+    minutes = accumulate((r["time/collect_s"] + r["time/update_s"]) / 60 for r in timed)
+    return [r["env_steps"] for r in timed], list(minutes)
+
+
+def _minutes_axis(ax: object, rows: list[dict[str, float]]) -> None:
+    """A top axis in minutes of training, where the run timed two or more updates (one run's time, one axis)."""
+    import numpy as np
+
+    steps, minutes = training_minutes(rows)
+    if len(steps) < 2:
+        return
+    top = ax.secondary_xaxis("top", functions=(lambda x: np.interp(x, steps, minutes),
+                                               lambda m: np.interp(m, minutes, steps)))
+    top.set_xlabel("minutes of training", fontsize=8)
+
+
 def _holdout_figure(runs: dict[str, list[dict[str, float]]], path: Path) -> Path | None:
-    """HOLDOUT_PLOT, or None where no run has an evaluation."""
+    """HOLDOUT_PLOT, or None where no run has an evaluation; with one run, each panel also reads in its minutes."""
     import matplotlib.pyplot as plt
 
     keys = {k for rows in runs.values() for r in rows for k in r if k.startswith("eval/") and k.endswith("/success_rate")}
@@ -159,6 +179,8 @@ def _holdout_figure(runs: dict[str, list[dict[str, float]]], path: Path) -> Path
                 _plot_series(ax, rows, f"eval/{holdout}/{mode}success_rate", label, color=f"C{i}", **style)
         ax.set_title(holdout)
         ax.set_xlabel("environment steps")
+        if len(runs) == 1:
+            _minutes_axis(ax, next(iter(runs.values())))
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)

@@ -7,7 +7,15 @@ from pathlib import Path
 
 import pytest
 
-from asp.learn.report import ReportConfig, eval_row, pooled, read_metrics, run_of, write_report
+from asp.learn.report import (
+    ReportConfig,
+    eval_row,
+    pooled,
+    read_metrics,
+    run_of,
+    training_minutes,
+    write_report,
+)
 
 
 def test_pooled_rates_weigh_each_update_by_its_count() -> None:
@@ -71,3 +79,17 @@ def test_evaluations_join_the_run_whose_metrics_hold_their_checkpoint(tmp_path: 
     old.write_text(json.dumps({"options": {"backend": "mujoco"}, "results": {}}))
     with pytest.raises(ValueError, match="no checkpoint origin"):
         eval_row(str(old))
+
+
+def test_training_minutes_sum_each_update_s_loop_time_across_resumes(tmp_path: Path) -> None:
+    """The minutes axis of a holdout panel: collection plus update of each timed update, summed, evaluations' rows
+    (no times) skipped; a resume's wall clock restarting does not reset it."""
+    rows = [{"update": 1, "env_steps": 100, "time/collect_s": 30.0, "time/update_s": 30.0, "time/wall_s": 60.0},
+            {"update": 2, "env_steps": 200, "eval/push-1/success_rate": 0.5},
+            {"update": 2, "env_steps": 200, "time/collect_s": 60.0, "time/update_s": 30.0, "time/wall_s": 150.0},
+            {"update": 3, "env_steps": 300, "time/collect_s": 20.0, "time/update_s": 10.0, "time/wall_s": 30.0}]
+    assert training_minutes(rows) == ([100, 200, 300], [1.0, 2.5, 3.0])
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    evals = (_eval_json(tmp_path / "e.json", tmp_path.name, 3, "mujoco", 0.5),)
+    path = tmp_path / "r" / "holdout_success.png"
+    assert path in write_report(ReportConfig(run_dirs=(str(tmp_path),), out=str(tmp_path / "r"), evals=evals))
