@@ -145,13 +145,10 @@ def training_minutes(rows: list[dict[str, float]]) -> tuple[list[float], list[fl
     return [r["env_steps"] for r in timed], list(minutes)
 
 
-def _minutes_axis(ax: object, rows: list[dict[str, float]]) -> None:
-    """A top axis in minutes of training, where the run timed two or more updates (one run's time, one axis)."""
+def _minutes_axis(ax: object, steps: list[float], minutes: list[float]) -> None:
+    """A top axis in minutes of training, from training_minutes' points (two or more: one run's time, one axis)."""
     import numpy as np
 
-    steps, minutes = training_minutes(rows)
-    if len(steps) < 2:
-        return
     top = ax.secondary_xaxis("top", functions=(lambda x: np.interp(x, steps, minutes),
                                                lambda m: np.interp(m, minutes, steps)))
     top.set_xlabel("minutes of training", fontsize=8)
@@ -165,6 +162,7 @@ def _holdout_figure(runs: dict[str, list[dict[str, float]]], path: Path) -> Path
     holdouts = sorted({k[len("eval/"): -len("/success_rate")].removesuffix("/sampled") for k in keys})
     if not holdouts:
         return None
+    clock = training_minutes(next(iter(runs.values()))) if len(runs) == 1 else ([], [])
     cols = min(3, len(holdouts))
     grid_rows = math.ceil(len(holdouts) / cols)
     fig, axes = plt.subplots(grid_rows, cols, figsize=(4.5 * cols, 3.6 * grid_rows), squeeze=False, sharex=True, sharey=True)
@@ -179,8 +177,8 @@ def _holdout_figure(runs: dict[str, list[dict[str, float]]], path: Path) -> Path
                 _plot_series(ax, rows, f"eval/{holdout}/{mode}success_rate", label, color=f"C{i}", **style)
         ax.set_title(holdout)
         ax.set_xlabel("environment steps")
-        if len(runs) == 1:
-            _minutes_axis(ax, next(iter(runs.values())))
+        if len(clock[0]) >= 2:
+            _minutes_axis(ax, *clock)
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
