@@ -1,15 +1,25 @@
 #!/usr/bin/env bash
-# What comes back from a device call (8 files of 16 MiB at most): bench/gpu_pack.sh SRC copies each run's checkpoint
-# parts (CKPT_BACK=1 in bench/gpu_learn.sh), then Bob's exports, into $OUT one by one, named RUN-FILE, while fewer
-# than 7 are there, and packs everything else under SRC into $OUT/rest.tgz (the eighth); what does not fit is named.
+# What comes back from a device call: 8 files of 16 MiB each, 64 MiB together. bench/gpu_pack.sh SRC copies Bob's
+# exports, then each run's checkpoint parts (CKPT_BACK=1 in bench/gpu_learn.sh), into $OUT one by one, named
+# RUN-FILE, while the files stay under 7 and the bytes under 64 MiB less REST_MIB (2) kept for $OUT/rest.tgz, which
+# packs everything else under SRC. What it sent is listed in SRC/.sent: on a warm machine, a further call of
+# bench/gpu_pack.sh SRC (a fresh $OUT) sends what is left (an 81 MiB checkpoint needs two calls).
 set -euo pipefail
 SRC=$1
 shopt -s nullglob
-files=("$SRC"/*/ckpt.part*)
-exports=("$SRC"/*/bob-u*.pt)
-for f in "${files[@]}" "${exports[@]}"; do
-  [ "$(find "$OUT" -maxdepth 1 -type f | wc -l)" -lt 7 ] || { echo "left on the machine: $f" >&2; continue; }
+SENT=$SRC/.sent
+touch "$SENT"
+budget=$(( (64 - ${REST_MIB:-2}) * 1024 * 1024 - $(du -cb "$OUT" | tail -1 | cut -f1) ))
+count=$(find "$OUT" -maxdepth 1 -type f | wc -l)
+left=0
+for f in "$SRC"/*/bob-u*.pt "$SRC"/*/ckpt.part*; do
+  grep -qxF "$f" "$SENT" && continue
+  size=$(stat -c %s "$f")
+  if [ "$count" -ge 7 ] || [ "$size" -gt "$budget" ]; then echo "left on the machine: $f" >&2; left=1; continue; fi
   cp "$f" "$OUT/$(basename "$(dirname "$f")")-$(basename "$f")"
+  echo "$f" >> "$SENT"
+  budget=$((budget - size)); count=$((count + 1))
 done
-tar -czf "$OUT/rest.tgz" -C "$SRC" --exclude='bob-u*.pt' --exclude='ckpt.part*' .
+tar -czf "$OUT/rest.tgz" -C "$SRC" --exclude='bob-u*.pt' --exclude='ckpt.part*' --exclude=.sent .
+[ "$left" = 0 ] || echo "files left: run bench/gpu_pack.sh $SRC again in a call of its own" >&2
 ls -la "$OUT"
