@@ -11,9 +11,9 @@
 # Calls that carry an engine part (.gpu/pN) fit in 64 MiB only with the shipped checkpoints set aside: before them
 # bench/gpu_aside.sh out [the INIT file to keep, e.g. docs/results/h100-2026-12-22-s17/agents-u132.pt], after them back.
 # CKPT_BACK=1: each run's whole checkpoint also comes back in parts (bench/gpu_learn.sh; bench/gpu_pack.sh SRC after
-# this script, and again in a call of its own for the parts past 64 MiB); the next session carries them in as
-# .gpu/run/RUN/ over calls of 64 MiB, each running bench/gpu_stash.sh (this script stashes the last call's), and the
-# run resumes exactly.
+# this script, and again in a call of its own for the parts past 64 MiB); the next session lays them out with
+# bench/gpu_carry.sh RUN DIR... and carries them in over the calls it prints (bench/gpu_stash.sh), and the run
+# resumes exactly.
 set -uo pipefail
 LIMIT=$1; T0=$SECONDS; SNAP=${SNAP:-new}
 # The runs' names end in RUN_TAG (default the UTC date): asp report joins evaluations to the run of their name, and
