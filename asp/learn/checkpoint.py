@@ -18,8 +18,10 @@ REQUIRED = ("config", "ppo", "pool", "update_count", "env_steps")
 """keys every training checkpoint has (Trainer.state_dict)"""
 RESUME_FROM_CLI = ("time_limit", "progress", "distributed", "dist_timeout", "force")
 """options of the command, not of the run: a resumed run always takes them from its command line"""
-RESUME_OPTIONS = ("total_env_steps", "eval_every", "eval_episodes", "eval_envs", "checkpoint_every")
-"""options a resume may change where given; any other that differs from the run's own is refused"""
+RESUME_OPTIONS = ("total_env_steps", "eval_every", "eval_episodes", "eval_envs", "checkpoint_every",
+                  "game.bob_steps_per_object")
+"""options (dotted names) a resume may change where given, Bob's turn length among them (a schedule: session 17's
+200-step turns after blocks1's 50); any other that differs from the run's own is refused"""
 RESUME_IGNORED = ("resume", "run_dir", "preset", "init_from")
 """options that say where a run came from, not how it trains: kept as saved (train refuses --init-from with --resume)"""
 
@@ -148,8 +150,21 @@ def resume_config(saved: TrainConfig, cli: TrainConfig, run_dir: Path) -> TrainC
         raise ValueError(f"--resume {run_dir}: a resumed run keeps its own options, cannot change "
                          f"{'; '.join(refused)} (a resume may set {', '.join(map(_flag, RESUME_OPTIONS))})")
     applied = {k: v for k, v in given.items() if k in RESUME_OPTIONS}
-    applied.update({k: getattr(cli, k) for k in RESUME_FROM_CLI})
-    return dataclasses.replace(saved, **applied, resume=str(run_dir), run_dir=str(run_dir))
+    applied.update({k: getattr(cli, k) for k in RESUME_FROM_CLI}, resume=str(run_dir), run_dir=str(run_dir))
+    data = dataclasses.asdict(saved)
+    for key, value in applied.items():
+        *parents, leaf = key.split(".")
+        node = data
+        for parent in parents:
+            node = node[parent]
+        node[leaf] = value
+    return config_from_dict(data)
+
+
+def resume_changes(saved: TrainConfig, resumed: TrainConfig) -> list[str]:
+    """The RESUME_OPTIONS a resume changed, as "--flag new (the run had old)", for the run's log."""
+    own, now = _flat(saved), _flat(resumed)
+    return [f"{_flag(k)} {now[k]!r} (the run had {own[k]!r})" for k in RESUME_OPTIONS if now[k] != own[k]]
 
 
 POLICY_KIND = "asp-bob-policy"

@@ -37,6 +37,7 @@ from asp.learn.checkpoint import (
     load_checkpoint,
     load_init_weights,
     load_run_config,
+    resume_changes,
     resume_config,
     save_checkpoint,
 )
@@ -571,11 +572,14 @@ def _save(trainer: Trainer, run_dir: Path) -> None:
 def train(cfg: TrainConfig) -> Path:
     """Run (or resume) a training; returns the run directory with logs, metrics and checkpoint.pt."""
     validate_run_start(cfg)
+    changes: list[str] = []
     if cfg.resume:
         run_dir = Path(cfg.resume)
         if not (run_dir / "checkpoint.pt").exists():
             raise ValueError(f"--resume {run_dir}: no checkpoint.pt there")
-        cfg = resume_config(load_run_config(run_dir), cfg, run_dir)
+        saved = load_run_config(run_dir)
+        cfg = resume_config(saved, cfg, run_dir)
+        changes = resume_changes(saved, cfg)
     validate_train_config(cfg)
     entry = time.perf_counter()
     with processes(cfg.distributed, resolve_device(cfg.backend, cfg.device), cfg.dist_timeout) as ctx:
@@ -583,12 +587,12 @@ def train(cfg: TrainConfig) -> Path:
         run_dir = Path(ctx.broadcast(cfg.resume or cfg.run_dir or f"runs/{cfg.backend}-{cfg.preset}-{stamp}"))
         cfg = dataclasses.replace(cfg, run_dir=str(run_dir))  # its config, checkpoints and exports name it
         with claim_run_dir_on_main(ctx, run_dir, resume=bool(cfg.resume), force=cfg.force):
-            if ctx.is_main and not cfg.resume:
+            if ctx.is_main and (changes or not cfg.resume):  # so that a later resume keeps what this one changed
                 atomic_write_text(run_dir / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2))
-            return _run(cfg, ctx, run_dir, entry)
+            return _run(cfg, ctx, run_dir, entry, changes)
 
 
-def _run(cfg: TrainConfig, ctx: Context, run_dir: Path, entry: float) -> Path:
+def _run(cfg: TrainConfig, ctx: Context, run_dir: Path, entry: float, changes: list[str]) -> Path:
     """The training loop; under several processes every rank runs it in step and agrees when to stop."""
     trainer = Trainer(cfg, ctx)
     if cfg.resume:
@@ -598,6 +602,8 @@ def _run(cfg: TrainConfig, ctx: Context, run_dir: Path, entry: float) -> Path:
             truncate_metrics(run_dir, trainer.update_count)
     logger = RunLogger(run_dir, cfg.total_env_steps, trainer.env_steps, cfg.progress) if ctx.is_main \
         else QuietLogger()
+    if changes:
+        logger.note(f"resumed at update {trainer.update_count} with {'; '.join(changes)}")
     if trainer.init_update is not None:
         logger.note(f"initialised Alice and Bob from {cfg.init_from} (update {trainer.init_update} of its run)")
     evaluator = HoldoutEvaluator(cfg, trainer.device) if cfg.eval_every and ctx.is_main else None

@@ -122,6 +122,12 @@ def test_resume_applies_allowed_options_and_refuses_the_others(tmp_path: Path) -
     smoke_cli = dataclasses.replace(preset("smoke"), resume=str(tmp_path))
     assert resume_config(saved, smoke_cli, tmp_path).total_env_steps == saved.total_env_steps, \
         "a preset's defaults are not options given"
+    longer = resume_config(saved, dataclasses.replace(cli, game=dataclasses.replace(cli.game, bob_steps_per_object=77)),
+                           tmp_path)
+    assert (longer.game.bob_steps_per_object, longer.game.alice_steps) == (77, saved.game.alice_steps)
+    assert checkpoint.resume_changes(saved, longer) == [
+        f"--total-env-steps 9000 (the run had {saved.total_env_steps})",
+        f"--game.bob-steps-per-object 77 (the run had {saved.game.bob_steps_per_object})"]
 
 
 def test_truncate_sets_damaged_metrics_lines_aside(tmp_path: Path) -> None:
@@ -145,7 +151,7 @@ def test_truncate_of_a_healthy_file_warns_nothing(tmp_path: Path, recwarn: pytes
 
 
 def test_resume_option_lists_name_real_fields() -> None:
-    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    names = set(checkpoint._flat(TrainConfig()))
     assert set(checkpoint.RESUME_OPTIONS + checkpoint.RESUME_FROM_CLI + checkpoint.RESUME_IGNORED) <= names
 
 
@@ -168,3 +174,21 @@ def test_exported_bob_is_small_and_loads_the_same_weights(tmp_path: Path) -> Non
     (tmp_path / "broken.pt").write_bytes(b"\x80garbage")
     with pytest.raises(ValueError, match="cannot load checkpoint .*broken.pt"):
         load_bob(str(tmp_path / "broken.pt"), torch.device("cpu"))
+
+
+def test_a_resume_that_lengthens_bob_s_turns_keeps_them_in_later_resumes(tmp_path: Path,
+                                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    from asp.cli import main
+    from asp.learn.trainer import train
+    from tests.learn.test_trainer import tiny_config, tiny_game
+
+    run = tmp_path / "run"
+    train(tiny_config(run_dir=str(run), total_env_steps=24))
+    longer = tiny_config(resume=str(run), total_env_steps=48, game=tiny_game(bob_steps_per_object=5))
+    train(longer)
+    assert "resumed at update 1 with --total-env-steps 48 (the run had 24); --game.bob-steps-per-object 5 (the run " \
+           "had 3)" in capsys.readouterr().out
+    main(["train", "--resume", str(run), "--total-env-steps", "72", "--no-progress"])  # no turn length given
+    state = load_checkpoint(run)
+    assert state["update_count"] == 3 and state["config"]["game"]["bob_steps_per_object"] == 5
+    assert json.loads((run / "config.json").read_text())["game"]["bob_steps_per_object"] == 5
