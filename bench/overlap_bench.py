@@ -1,0 +1,137 @@
+"""Issue 11's first lever, measured before it is built: does the learner's update, on a thread and a CUDA stream of
+its own, run beside the next rollout's collection on one card, or do the two take turns?
+
+`PYTHONPATH=. python bench/overlap_bench.py [--backend warp --device cuda --num-envs 16384] [--agents FILE]
+[--warmup 3] [--reps 3]` trains blocks1 for `warmup` updates (so that turns end in their waves), keeps one update's
+storages (both roles, Bob's ABC demos) and copies of both agents with their own Adam, then times, `reps` times
+each: a rollout's collection alone, the copies' update on the kept storages alone, and the two at once (the update
+on its own thread and stream; the run's own state never meets the copies). It prints the medians and the overlap,
+(collection + update) / both at once: 1.0 means they take turns, 2.0 that the shorter one is hidden entirely.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import copy
+import dataclasses
+import statistics
+import threading
+import time
+from collections.abc import Callable
+
+import torch
+
+from asp.game import ALICE, BOB
+from asp.learn.config import preset
+from asp.learn.ppo import PPO
+from asp.learn.trainer import Trainer
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--backend", default="mujoco")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--num-envs", type=int, default=64)
+    parser.add_argument("--agents", default="", help="start from these agents (asp export --with-alice)")
+    parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--reps", type=int, default=3)
+    args = parser.parse_args()
+    blocks1 = preset("blocks1")
+    cfg = dataclasses.replace(blocks1, backend=args.backend, device=args.device, num_envs=args.num_envs,
+                              init_from=args.agents, eval_every=0, progress=False)
+    trainer = Trainer(cfg)
+    cuda = trainer.device.type == "cuda"
+
+    def sync() -> None:
+        if cuda:
+            torch.cuda.synchronize()
+
+    def collect() -> None:
+        for _ in range(cfg.rollout_steps):
+            trainer.collect_step()
+
+    for _ in range(args.warmup):
+        collect()
+        trainer.update()
+    collect()
+    learner = _learner(trainer)
+    trainer.update()  # the kept storages are copies: the run goes on as it would
+
+    def timed(work: Callable[[], None], then_update: bool) -> float:
+        sync()
+        start = time.perf_counter()
+        work()
+        sync()
+        seconds = time.perf_counter() - start
+        if then_update:
+            trainer.update()
+        return seconds
+
+    def both() -> None:
+        side = torch.cuda.Stream() if cuda else None
+        if side is not None:
+            side.wait_stream(torch.cuda.current_stream())
+        failed: list[BaseException] = []
+
+        def learn() -> None:
+            try:
+                with torch.cuda.stream(side) if side is not None else contextlib.nullcontext():
+                    learner()
+            except BaseException as e:  # re-raised on the main thread
+                failed.append(e)
+
+        thread = threading.Thread(target=learn)
+        thread.start()
+        collect()
+        thread.join()
+        if failed:
+            raise failed[0]
+
+    rows: dict[str, list[float]] = {"collection": [], "update": [], "both": []}
+    learner()  # the copies' Adam state is made on its first step
+    for _ in range(args.reps):
+        rows["collection"].append(timed(collect, then_update=True))
+        rows["update"].append(timed(learner, then_update=False))
+        rows["both"].append(timed(both, then_update=True))
+    med = {k: statistics.median(v) for k, v in rows.items()}
+    steps = cfg.rollout_steps * cfg.num_envs
+    print(f"{args.backend} on {trainer.device}, {cfg.num_envs} worlds, {cfg.rollout_steps}-step rollouts "
+          f"({steps} env steps), medians of {args.reps}:")
+    for k, v in rows.items():
+        print(f"  {k:<10} {med[k]:7.3f} s   (each: {', '.join(f'{s:.3f}' for s in v)})")
+    print(f"  overlap (collection + update) / both: {(med['collection'] + med['update']) / med['both']:.2f}; "
+          f"end to end {steps / (med['collection'] + med['update']):,.0f} env steps/s taking turns, "
+          f"{steps / med['both']:,.0f} at once")
+
+
+def _learner(trainer: Trainer) -> Callable[[], None]:
+    """One update of both roles as Trainer.update runs it, on copies of this update's storages and of the agents
+    (each with its own Adam), repeatable; it prints what one such update holds."""
+    trainer._flush_demos()
+    demos = trainer._demo_storage()
+    work = []
+    for role in (ALICE, BOB):
+        ppo = trainer.ppo[role]
+        storage = trainer.buffers[role].storage(ppo.config.gamma, ppo.config.gae_lambda)
+        if storage is None:
+            continue
+        batches = max(1, min(trainer._minibatches(int(storage.mask.sum())), storage.num_envs))
+        work.append((role, PPO(copy.deepcopy(trainer.agents[role]), ppo.config), copy.deepcopy(storage),
+                     copy.deepcopy(demos) if role == BOB else None, batches))
+
+    def learn() -> None:
+        for _, ppo, storage, role_demos, batches in work:
+            if role_demos is not None:
+                role_demos.logp = None  # recorded afresh, as each update's new demos are
+            ppo.update(storage, role_demos, 1.0, batches)
+
+    print("the update: " + "; ".join(
+        f"{('Alice', 'Bob')[role]} {int(storage.mask.sum())} steps, {batches} minibatches an epoch"
+        + (f", {role_demos.actions.shape[1]} demos" if role_demos is not None else "")
+        for role, _, storage, role_demos, batches in work))
+    return learn
+
+
+if __name__ == "__main__":
+    main()
