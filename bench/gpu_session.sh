@@ -34,6 +34,9 @@ new_src() {  # new_src SECONDS CMD...: CMD in the new snapshot, on its own modul
 if [ -d .gpu/cache ] && [ ! -d "$HOME/.cache/warp" ]; then bash bench/gpu_cache.sh load .gpu/cache; fi
 if [ -d .gpu/run ]; then bash bench/gpu_stash.sh > /dev/null; fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
+# The host's CPU too: an Adam step is bound by the host (session 18's profile), and session 20's were a fifth slower
+# than session 19's on the same card model and code path, with nothing logged to tell the two hosts apart.
+{ grep -m1 "model name" /proc/cpuinfo; nproc; } >> "$OUT/gpu.txt" 2>/dev/null
 # The card's clocks, power and temperature every 15 s: session 18's run slowed by a third at one update, collection
 # and learner together, with nothing logged to tell whether the card did.
 nvidia-smi --query-gpu=timestamp,clocks.sm,clocks.mem,power.draw,temperature.gpu,utilization.gpu \
