@@ -23,7 +23,10 @@ if [ -d "$RUN" ] && [ ! -f "$RUN/checkpoint.pt" ]; then  # a run killed before i
   mv "$RUN" "$RUN.killed.$(date +%s)"
 fi
 if [ -f "$RUN/checkpoint.pt" ]; then
-  python -m asp train --resume "$RUN" --time-limit "$LIMIT" --no-progress 2>&1 | grep -v "^Module\|^Warp\|^   " > "$DEST/train.log"
+  # RESUME_ARGS: what a resume may change (asp/learn/checkpoint.py's RESUME_OPTIONS), e.g. "--game.bob-steps-per-object
+  # 200" to go on with the paper's turns after blocks1's 50 (session 17's lever), kept by later resumes.
+  python -m asp train --resume "$RUN" --time-limit "$LIMIT" --no-progress ${RESUME_ARGS:-} 2>&1 \
+    | grep -v "^Module\|^Warp\|^   " > "$DEST/train.log"
 else
   python -m asp train --backend warp --preset blocks1 --run-dir "$RUN" --time-limit "$LIMIT" --no-progress \
     ${INIT:+--init-from "$INIT"} "$@" \

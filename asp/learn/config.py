@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from asp.game.game import ALICE, GameConfig
 from asp.game.observations import BOB_OBJECT_DIM, BOB_ROBOT_DIM, OBJECT_DIM, ROBOT_DIM
@@ -216,8 +217,25 @@ def parse_train_args(argv: list[str]) -> TrainConfig:
             name = arg.split("=", 1)[1]
             del rest[i]
             break
+    if name == "custom":
+        name = _resumed_preset(rest)
     default = TrainConfig() if name == "custom" else preset(name)
     cfg = tyro.cli(TrainConfig, default=default, args=rest, prog="asp train",
                    description=f"Train Alice and Bob by asymmetric self-play. --preset {{{','.join(PRESETS)}}} "
                                "sets the defaults below.")
     return cfg
+
+
+def _resumed_preset(argv: list[str]) -> str:
+    """The preset of the run that --resume names ("custom" without one), whose values are then the parser's defaults:
+    a resume's option counts as given where it differs from them (checkpoint.resume_config), so that a blocks1 run
+    resumed with --game.bob-steps-per-object 200 takes it although 200 is TrainConfig's own default."""
+    from asp.learn.checkpoint import load_run_config
+
+    paths = [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--resume"] + \
+        [a.split("=", 1)[1] for a in argv if a.startswith("--resume=")]
+    try:
+        name = load_run_config(Path(paths[0])).preset if paths else "custom"
+    except (OSError, ValueError):  # no run there: train() says so
+        return "custom"
+    return name if name in PRESETS else "custom"

@@ -180,15 +180,17 @@ def test_a_resume_that_lengthens_bob_s_turns_keeps_them_in_later_resumes(tmp_pat
                                                                          capsys: pytest.CaptureFixture[str]) -> None:
     from asp.cli import main
     from asp.learn.trainer import train
-    from tests.learn.test_trainer import tiny_config, tiny_game
+    from tests.learn.test_trainer import tiny_config
 
     run = tmp_path / "run"
-    train(tiny_config(run_dir=str(run), total_env_steps=24))
-    longer = tiny_config(resume=str(run), total_env_steps=48, game=tiny_game(bob_steps_per_object=5))
-    train(longer)
-    assert "resumed at update 1 with --total-env-steps 48 (the run had 24); --game.bob-steps-per-object 5 (the run " \
-           "had 3)" in capsys.readouterr().out
+    small = {k: getattr(tiny_config(), k) for k in ("num_envs", "rollout_steps", "bptt", "network", "eval_every")}
+    train(dataclasses.replace(preset("smoke"), **small, run_dir=str(run), total_env_steps=24, progress=False))
+    # 200 is TrainConfig's default: it counts as given because the run's preset (smoke: 40) sets the defaults
+    main(["train", "--resume", str(run), "--total-env-steps", "48", "--game.bob-steps-per-object", "200",
+          "--no-progress"])
+    assert "resumed at update 1 with --total-env-steps 48 (the run had 24); --game.bob-steps-per-object 200 (the " \
+           "run had 40)" in capsys.readouterr().out
     main(["train", "--resume", str(run), "--total-env-steps", "72", "--no-progress"])  # no turn length given
     state = load_checkpoint(run)
-    assert state["update_count"] == 3 and state["config"]["game"]["bob_steps_per_object"] == 5
-    assert json.loads((run / "config.json").read_text())["game"]["bob_steps_per_object"] == 5
+    assert state["update_count"] == 3 and state["config"]["game"]["bob_steps_per_object"] == 200
+    assert json.loads((run / "config.json").read_text())["game"]["bob_steps_per_object"] == 200
