@@ -43,7 +43,7 @@ nvidia-smi --query-gpu=timestamp,clocks.sm,clocks.mem,power.draw,temperature.gpu
   --format=csv -l 15 > "$OUT/gpu_clocks.csv" 2>&1 &
 CLOCKS=$!
 if [ "${TEST_S:-0}" -gt 0 ]; then
-  new_src "$TEST_S" python -m pytest -q -rs tests/backends/test_warp.py tests/learn/test_no_sync.py tests/learn/test_distributed.py -k cuda \
+  new_src "$TEST_S" python -m pytest -q -rs tests/backends/test_warp.py tests/learn/test_no_sync.py tests/learn/test_distributed.py tests/learn/test_async_update.py -k cuda \
     > "$OUT/tests_cuda.txt" 2>&1
 fi
 if [ "${BENCH_S:-100}" -gt 0 ]; then

@@ -54,6 +54,10 @@ class TrainConfig:
     """a collection aid, not in the paper: after every fresh start (the run's, and each checkpoint's) each env's first
     Alice turn is cut to a random 1..T steps, so that turns end spread over the rollouts instead of in waves of
     every world at once (the paper's asynchronous workers never start together)"""
+    async_update: bool = False
+    """a speed switch (issue 11): each rollout's update runs on a thread (and CUDA stream) of its own beside the next
+    rollout's collection, which acts with the weights one update older (a policy lag of one, as asynchronous PPO
+    has; PPO's ratios use the acting policy's probabilities); one process only"""
     hindsight: bool = False
     """a training aid, not in the paper: Bob also clones his own timed-out turns, relabelled with where he left the
     objects as their goal (where that is a valid goal), beside Alice's demonstrations"""

@@ -8,12 +8,15 @@ process runs this same loop on its own worlds, in step with the others (asp.lear
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import json
 import math
 import signal
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
@@ -48,7 +51,7 @@ from asp.learn.logger import QuietLogger, RunLogger, truncate_metrics
 from asp.learn.networks import ActorCritic, AgentState, LSTMState
 from asp.learn.ppo import PPO
 from asp.learn.rundir import claim_run_dir_on_main
-from asp.learn.storage import DemoStorage
+from asp.learn.storage import DemoStorage, RolloutStorage
 from asp.learn.validation import validate_run_start, validate_train_config
 
 OBS_KEYS = ("robot", "objects", "obj_mask")
@@ -93,6 +96,56 @@ def _acting_weights(agent: nn.Module) -> dict[str, Tensor]:
     return {k: v.detach().clone() for k, v in _acting(agent.state_dict()).items()}
 
 
+class _RoleUpdate(NamedTuple):
+    """One role's share of an update: its PPO, what it trains on (an empty storage where this process has no steps:
+    it takes the others' Adam steps) and what its metrics need."""
+
+    role: int
+    ppo: PPO
+    storage: RolloutStorage
+    own: bool
+    steps: int
+    demos: DemoStorage | None
+    abc_scale: float
+    batches: int
+    lost_steps: float | None
+
+
+def _learn(work: list[_RoleUpdate]) -> list[dict[str, float]]:
+    """The update's Adam steps, Alice's then Bob's."""
+    return [job.ppo.update(job.storage, job.demos, job.abc_scale, job.batches) for job in work]
+
+
+class _Background:
+    """`fn` on a thread of its own and, on CUDA, a stream of its own that starts after the work queued so far; `join`
+    returns its result (or raises its error) once its device work is done."""
+
+    def __init__(self, fn: Callable[[], list[dict[str, float]]], device: torch.device) -> None:
+        self._result: list[dict[str, float]] = []
+        self._error: BaseException | None = None
+        stream = torch.cuda.Stream(device) if device.type == "cuda" else None
+        if stream is not None:
+            stream.wait_stream(torch.cuda.current_stream(device))
+
+        def run() -> None:
+            try:
+                with torch.cuda.stream(stream) if stream is not None else contextlib.nullcontext():
+                    self._result = fn()
+                if stream is not None:
+                    stream.synchronize()
+            except BaseException as e:  # raised again by join, on the loop's thread
+                self._error = e
+
+        self._thread = threading.Thread(target=run, name="asp-update", daemon=True)
+        self._thread.start()
+
+    def join(self) -> list[dict[str, float]]:
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._result
+
+
 def _flatten_lstms(agent: nn.Module) -> None:
     """Put each LSTM's weights into one chunk again, so that cuDNN need not compact them at every call."""
     for module in agent.modules():
@@ -133,8 +186,12 @@ class Trainer:
         self.past = {r: copy.deepcopy(a) for r, a in self.agents.items()}
         self.past_pick = {ALICE: -1, BOB: -1}
         self.pool: list[dict[int, dict[str, Tensor]]] = []
-        for agent in self.past.values():  # a deep copy's LSTM weights lie apart: cuDNN would compact them at every call
-            _flatten_lstms(agent)
+        # What collection acts with: the agents, or under --async-update copies that take the weights after each update
+        self.actors = {r: copy.deepcopy(a) for r, a in self.agents.items()} if cfg.async_update else self.agents
+        self._pending: tuple[list[_RoleUpdate], _Background] | None = None
+        self._demo_count = 0.0
+        for agent in (*self.past.values(), *(self.actors.values() if cfg.async_update else ())):
+            _flatten_lstms(agent)  # a deep copy's LSTM weights lie apart: cuDNN would compact them at every call
         self.rng = np.random.default_rng(seed)
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         rules = self.game_config
@@ -238,7 +295,7 @@ class Trainer:
         for role, role_obs in ((ALICE, obs.alice), (BOB, obs.bob)):
             acting = obs.role == role
             for current, ids in self.groups[role]:
-                agent = self.agents[role] if current else self.past[role]
+                agent = self.actors[role] if current else self.past[role]
                 states = self.state[role] if current else self.past_state[role]
                 o, before, starts, mine = (_rows(role_obs, ids, self.obs_keys[role]), states.index(ids),
                                            self.fresh[role][ids], acting[ids])
@@ -404,9 +461,35 @@ class Trainer:
         trained when any rank has steps for it, with the minibatch count all can split into, and
         a rank with none runs the same steps on an empty storage (zero gradient).
         """
-        out: dict[str, float] = {}
+        work = self._prepare_update()
+        return self._finish_update(work, _learn(work))
+
+    def start_update(self) -> None:
+        """--async-update: this rollout's update, on a thread (and CUDA stream) of its own, while the next rollout
+        is collected with the weights it had (finish_update waits for it)."""
+        work = self._prepare_update()
+        self._pending = (work, _Background(lambda: _learn(work), self.device))
+
+    def finish_update(self) -> dict[str, float]:
+        """Wait for start_update's update, then act with its weights from the next step on; its metrics."""
+        work, background = self._pending
+        self._pending = None
+        out = self._finish_update(work, background.join())
+        self._sync_actors()
+        return out
+
+    def _sync_actors(self) -> None:
+        """--async-update's acting copies take the agents' weights (after an update, and a checkpoint's load)."""
+        for role, actor in self.actors.items():
+            if actor is not self.agents[role]:
+                actor.load_state_dict(self.agents[role].state_dict())
+
+    def _prepare_update(self) -> list[_RoleUpdate]:
+        """Each role's storage, minibatch count and demos for this update, with the buffers moved past them (so that
+        collection may go on while the update runs)."""
         self._flush_demos()
-        for role, name in ((ALICE, "alice"), (BOB, "bob")):
+        work = []
+        for role in (ALICE, BOB):
             ppo, buf = self.ppo[role], self.buffers[role]
             storage = buf.storage(ppo.config.gamma, ppo.config.gae_lambda)
             columns = self.ctx.min(None if storage is None else storage.num_envs)
@@ -416,24 +499,35 @@ class Trainer:
             batches = max(1, min(self._minibatches(steps), columns))
             demos = self._demo_storage() if role == BOB else None
             abc_scale = self.ctx.world_size / max(1, self.ctx.count(demos is not None)) if role == BOB else 1.0
-            trained = storage if storage is not None else buf.empty_storage(batches)
-            metrics = ppo.update(trained, demos, abc_scale, batches)
-            if storage is None:
+            lost = float(buf.lost_steps) if buf.turn_obs else None
+            work.append(_RoleUpdate(role, ppo, storage if storage is not None else buf.empty_storage(batches),
+                                    storage is not None, steps, demos, abc_scale, batches, lost))
+            if storage is not None:
+                shift = buf.advance()
+                if role == ALICE:
+                    self.alice_turn_start -= shift
+        demos = float(sum(d.actions.shape[1] for d in self._demos))
+        self._demos = []
+        self._demo_count = demos
+        return work
+
+    def _finish_update(self, work: list[_RoleUpdate], results: list[dict[str, float]]) -> dict[str, float]:
+        """The update's metrics and what follows it: the counters, the pool, the next opponents."""
+        out: dict[str, float] = {}
+        for job, metrics in zip(work, results, strict=True):
+            if not job.own:
                 continue
-            shift = buf.advance()
-            if role == ALICE:
-                self.alice_turn_start -= shift
+            name = ("alice", "bob")[job.role]
             self.adam_steps[name] += int(metrics["adam_steps"])
             out.update({f"{name}/{k}": v for k, v in metrics.items()})
-            out[f"{name}/steps"] = float(steps)
-            out[f"{name}/reward_per_step"] = float(storage.rewards[storage.mask].mean())
-            if buf.turn_obs:
-                out[f"{name}/steps_without_goal_image"] = float(buf.lost_steps)
+            out[f"{name}/steps"] = float(job.steps)
+            out[f"{name}/reward_per_step"] = float(job.storage.rewards[job.storage.mask].mean())
+            if job.lost_steps is not None:
+                out[f"{name}/steps_without_goal_image"] = job.lost_steps
         if self.cfg.abc or self.cfg.hindsight:
-            out["bob/demos"] = float(sum(d.actions.shape[1] for d in self._demos))
+            out["bob/demos"] = self._demo_count
         if self.cfg.hindsight:
             out["bob/hindsight_demos"], self._hindsight_demos = float(self._hindsight_demos), 0
-        self._demos = []
         self.update_count += 1
         if self.cfg.pool_every and self.update_count % self.cfg.pool_every == 0:
             self.pool.append({r: _acting_weights(a) for r, a in self.agents.items()})
@@ -518,6 +612,7 @@ class Trainer:
         """
         for r, p in self.ppo.items():
             p.load_state_dict(state["ppo"][r])
+        self._sync_actors()
         self.pool = [{r: _acting(w) for r, w in pair.items()} for pair in state["pool"]]
         self.update_count = int(state["update_count"])
         self.env_steps = int(state["env_steps"])
@@ -612,16 +707,30 @@ def _run(cfg: TrainConfig, ctx: Context, run_dir: Path, entry: float, changes: l
     saved_at = trainer.update_count if cfg.resume else -1
     adam_at_start = dict(trainer.adam_steps)
     finished = False
+
+    def collect() -> None:
+        for _ in range(cfg.rollout_steps):
+            trainer.collect_step()
+
+    collected = False  # --async-update: a rollout waits for its update (none at the start, nor after a checkpoint)
     try:
         while trainer.env_steps < cfg.total_env_steps:
-            t0 = time.perf_counter()
-            for _ in range(cfg.rollout_steps):
-                trainer.collect_step()
-            t1 = time.perf_counter()
-            row = trainer.update()
+            t0, before = time.perf_counter(), trainer.env_steps
+            if cfg.async_update:
+                if not collected:
+                    collect()
+                trainer.start_update()
+                collect()  # beside that update, with the weights from before it
+                collected = True
+                t1 = time.perf_counter()
+                row = trainer.finish_update()
+            else:
+                collect()
+                t1 = time.perf_counter()
+                row = trainer.update()
             probe(ctx, run_dir, trainer.update_count, trainer.agents)
             t2 = time.perf_counter()
-            steps = cfg.rollout_steps * cfg.num_envs * ctx.world_size
+            steps = trainer.env_steps - before
             row.update({f"game/{k}": v for k, v in trainer.game.metrics(ctx.reduce).items()})
             row.update({"time/collect_s": t1 - t0, "time/update_s": t2 - t1,
                         "time/collect_steps_per_s": steps / (t1 - t0), "time/steps_per_s": steps / (t2 - t0),
@@ -643,6 +752,7 @@ def _run(cfg: TrainConfig, ctx: Context, run_dir: Path, entry: float, changes: l
                 _save(trainer, run_dir)
                 saved_at = trainer.update_count
                 trainer.start_episodes()
+                collected = False
             if out_of_time or signalled:
                 logger.note(f"time limit of {cfg.time_limit:.0f} s reached" if out_of_time else
                             f"stopped by {stop.name or 'another rank'}: checkpoint at update {saved_at}")

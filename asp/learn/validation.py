@@ -102,6 +102,8 @@ def train_config_problems(cfg: TrainConfig) -> list[str]:
     if cfg.eval_every:
         _holdouts(p, "--eval-holdouts", cfg.eval_holdouts)
     p.real("--dist-timeout", cfg.dist_timeout, 0.0, open_low=True, open_high=True)
+    if cfg.async_update and cfg.distributed:
+        p.append("--async-update runs the update beside the collection in one process: not with --distributed")
     p.choice("--preset", cfg.preset, ("custom", *PRESETS))
     if cfg.init_from and not cfg.resume:
         _init_from(p, cfg)
