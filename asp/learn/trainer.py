@@ -506,9 +506,8 @@ class Trainer:
                 shift = buf.advance()
                 if role == ALICE:
                     self.alice_turn_start -= shift
-        demos = float(sum(d.actions.shape[1] for d in self._demos))
+        self._demo_count = float(sum(d.actions.shape[1] for d in self._demos))
         self._demos = []
-        self._demo_count = demos
         return work
 
     def _finish_update(self, work: list[_RoleUpdate], results: list[dict[str, float]]) -> dict[str, float]:
