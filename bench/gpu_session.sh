@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One device call for issues 10 and 11: bench/gpu_session.sh LIMIT_S
 #   TEST_S: seconds for the CUDA-only tests first (0: skip); BENCH_S: seconds for the self-play bench
-#   (0: skip) at BENCH_ENVS worlds (4096,16384; 16-step rollouts as the presets); TAIL_S: seconds kept for the runs' final evaluation and export (170); MJ_BENCH=1: the mujoco backend on 1 and 16 threads; CALLS=1: bench/selfplay_calls.py at 4096 worlds; PROFILE=1: bench/update_profile.py at 16384; OVERLAP=1: bench/overlap_bench.py at 16384; SOLO=1: the ABC run alone; SNAP=old: train from the old snapshot; TRAIN_ARGS: overrides for new runs (e.g. --eval-every 0);
+#   (0: skip) at BENCH_ENVS worlds (4096,16384; 16-step rollouts as the presets); TAIL_S: seconds kept for the runs' final evaluation and export (170); MJ_BENCH=1: the mujoco backend on 1 and 16 threads; CALLS=1: bench/selfplay_calls.py at 4096 worlds; PROFILE=1: bench/update_profile.py at 16384; OVERLAP=1: bench/overlap_bench.py at 16384 (on OVERLAP_AGENTS, default INIT); SOLO=1: the ABC run alone; SNAP=old: train from the old snapshot; TRAIN_ARGS: overrides for new runs (e.g. --eval-every 0);
 #   B_NAME, B_ARGS: the second run's name and its own overrides (noabc, --no-abc; e.g. bob200 and
 #   "--game.bob-steps-per-object 200" to set 200-step turns against blocks1's 50 from the same INIT).
 # Trains blocks1 with ABC and a second run (default: without ABC), concurrently on the one GPU (the same budget for both), from the
@@ -58,8 +58,10 @@ if [ -n "${PROFILE:-}" ]; then  # issue 11: where a 16,384-world update's time a
     ${INIT:+--agents "$INIT"} 2>&1 | grep -v "^Module\|^USDT" > "$OUT/update_profile.txt"
 fi
 if [ -n "${OVERLAP:-}" ]; then  # issue 11: does the update run beside the collection? (bench/overlap_bench.py)
+  # OVERLAP_AGENTS (default INIT): trained agents, so that Bob's update with its ABC demos is in what it times
+  agents=${OVERLAP_AGENTS:-${INIT:-}}
   new_src 240 python bench/overlap_bench.py --backend warp --device cuda --num-envs 16384 \
-    ${INIT:+--agents "$INIT"} 2>&1 | grep -v "^Module" > "$OUT/overlap.txt"
+    ${agents:+--agents "$agents"} 2>&1 | grep -v "^Module" > "$OUT/overlap.txt"
 fi
 if [ -n "${MJ_BENCH:-}" ]; then  # issue 12: the mujoco backend on this host's 16 cores
   new_src 90 python -m asp bench --backend mujoco --num-envs 1024 --threads 1,16 --steps 10 > "$OUT/bench_mujoco.txt" 2>&1
