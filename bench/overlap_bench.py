@@ -1,22 +1,20 @@
-"""Issue 11's first lever, measured before it is built: does the learner's update, on a thread and a CUDA stream of
-its own, run beside the next rollout's collection on one card, or do the two take turns?
+"""Issue 11: does the learner's update, on a thread and a CUDA stream of its own (as `--async-update` runs it), go
+beside the next rollout's collection on one card, or do the two take turns?
 
 `PYTHONPATH=. python bench/overlap_bench.py [--backend warp --device cuda --num-envs 16384] [--agents FILE]
 [--warmup 3] [--reps 3]` trains blocks1 for `warmup` updates (so that turns end in their waves), keeps one update's
 storages (both roles, Bob's ABC demos) and copies of both agents with their own Adam, then times, `reps` times
-each: a rollout's collection alone, the copies' update on the kept storages alone, and the two at once (the update
-on its own thread and stream; the run's own state never meets the copies). It prints the medians and the overlap,
-(collection + update) / both at once: 1.0 means they take turns, 2.0 that the shorter one is hidden entirely.
+each: a rollout's collection alone, the copies' update on the kept storages alone, and the two at once (the run's
+own state never meets the copies). It prints the medians and the overlap, (collection + update) / both at once:
+1.0 means they take turns, 2.0 that the shorter one is hidden entirely.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import copy
 import dataclasses
 import statistics
-import threading
 import time
 from collections.abc import Callable
 
@@ -25,7 +23,7 @@ import torch
 from asp.game import ALICE, BOB
 from asp.learn.config import preset
 from asp.learn.ppo import PPO
-from asp.learn.trainer import Trainer
+from asp.learn.trainer import Trainer, _Background
 
 
 def main() -> None:
@@ -58,7 +56,7 @@ def main() -> None:
     learner = _learner(trainer)
     trainer.update()  # the kept storages are copies: the run goes on as it would
 
-    def timed(work: Callable[[], None], then_update: bool) -> float:
+    def timed(work: Callable[[], object], then_update: bool) -> float:
         sync()
         start = time.perf_counter()
         work()
@@ -69,24 +67,10 @@ def main() -> None:
         return seconds
 
     def both() -> None:
-        side = torch.cuda.Stream() if cuda else None
-        if side is not None:
-            side.wait_stream(torch.cuda.current_stream())
-        failed: list[BaseException] = []
-
-        def learn() -> None:
-            try:
-                with torch.cuda.stream(side) if side is not None else contextlib.nullcontext():
-                    learner()
-            except BaseException as e:  # re-raised on the main thread
-                failed.append(e)
-
-        thread = threading.Thread(target=learn)
-        thread.start()
+        """The trainer's own way (`--async-update`): the update on its thread and stream, a rollout meanwhile."""
+        update = _Background(learner, trainer.device)
         collect()
-        thread.join()
-        if failed:
-            raise failed[0]
+        update.join()
 
     rows: dict[str, list[float]] = {"collection": [], "update": [], "both": []}
     learner()  # the copies' Adam state is made on its first step
@@ -105,7 +89,7 @@ def main() -> None:
           f"{steps / med['both']:,.0f} at once")
 
 
-def _learner(trainer: Trainer) -> Callable[[], None]:
+def _learner(trainer: Trainer) -> Callable[[], list[dict[str, float]]]:
     """One update of both roles as Trainer.update runs it, on copies of this update's storages and of the agents
     (each with its own Adam), repeatable; it prints what one such update holds."""
     trainer._flush_demos()
@@ -120,11 +104,13 @@ def _learner(trainer: Trainer) -> Callable[[], None]:
         work.append((role, PPO(copy.deepcopy(trainer.agents[role]), ppo.config), copy.deepcopy(storage),
                      copy.deepcopy(demos) if role == BOB else None, batches))
 
-    def learn() -> None:
+    def learn() -> list[dict[str, float]]:
+        rows = []
         for _, ppo, storage, role_demos, batches in work:
             if role_demos is not None:
                 role_demos.logp = None  # recorded afresh, as each update's new demos are
-            ppo.update(storage, role_demos, 1.0, batches)
+            rows.append(ppo.update(storage, role_demos, 1.0, batches))
+        return rows
 
     print("the update: " + "; ".join(
         f"{('Alice', 'Bob')[role]} {int(storage.mask.sum())} steps, {batches} minibatches an epoch"
