@@ -62,10 +62,6 @@ def test_an_async_run_resumes_exactly(tmp_path: Path) -> None:
     train(tiny_config(async_update=True, run_dir=str(whole), total_env_steps=120, checkpoint_every=2))
     train(tiny_config(async_update=True, run_dir=str(parted), total_env_steps=72, checkpoint_every=2))
     train(tiny_config(async_update=True, resume=str(parted), total_env_steps=120, checkpoint_every=2))
-    plain = tmp_path / "plain"  # a plain run may go on with the update beside its collection
-    train(tiny_config(run_dir=str(plain), total_env_steps=48))
-    train(tiny_config(resume=str(plain), async_update=True, total_env_steps=96))
-    assert load_checkpoint(plain)["config"]["async_update"]
     rows = {run: [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
             for run in (whole, parted)}
     assert [r["update"] for r in rows[whole]] == [r["update"] for r in rows[parted]] == [1, 2, 3]
@@ -76,6 +72,10 @@ def test_an_async_run_resumes_exactly(tmp_path: Path) -> None:
     for role in (0, 1):
         for name, value in a["ppo"][role]["agent"].items():
             assert torch.equal(value, b["ppo"][role]["agent"][name]), f"role {role} {name} differs after resume"
+    plain = tmp_path / "plain"  # a plain run may go on with the update beside its collection
+    train(tiny_config(run_dir=str(plain), total_env_steps=48))
+    train(tiny_config(resume=str(plain), async_update=True, total_env_steps=96))
+    assert load_checkpoint(plain)["config"]["async_update"]
 
 
 def test_async_update_is_for_one_process() -> None:
