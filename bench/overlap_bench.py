@@ -20,10 +20,9 @@ from collections.abc import Callable
 
 import torch
 
-from asp.game import ALICE, BOB
 from asp.learn.config import preset
 from asp.learn.ppo import PPO
-from asp.learn.trainer import Trainer, _Background
+from asp.learn.trainer import Trainer, _Background, _learn
 
 
 def main() -> None:
@@ -54,7 +53,7 @@ def main() -> None:
         trainer.update()
     collect()
     learner = _learner(trainer)
-    trainer.update()  # the kept storages are copies: the run goes on as it would
+    trainer.update()  # the counters, opponents and prefetch after the update the copies took
 
     def timed(work: Callable[[], object], then_update: bool) -> float:
         sync()
@@ -90,32 +89,21 @@ def main() -> None:
 
 
 def _learner(trainer: Trainer) -> Callable[[], list[dict[str, float]]]:
-    """One update of both roles as Trainer.update runs it, on copies of this update's storages and of the agents
-    (each with its own Adam), repeatable; it prints what one such update holds."""
-    trainer._flush_demos()
-    demos = trainer._demo_storage()
-    work = []
-    for role in (ALICE, BOB):
-        ppo = trainer.ppo[role]
-        storage = trainer.buffers[role].storage(ppo.config.gamma, ppo.config.gae_lambda)
-        if storage is None:
-            continue
-        batches = max(1, min(trainer._minibatches(int(storage.mask.sum())), storage.num_envs))
-        work.append((role, PPO(copy.deepcopy(trainer.agents[role]), ppo.config), copy.deepcopy(storage),
-                     copy.deepcopy(demos) if role == BOB else None, batches))
+    """This rollout's update as the trainer prepares it (its storages and demos, the buffers moved past them), run by
+    copies of the agents, each with its own Adam, repeatably; it prints what the update holds."""
+    jobs = [job._replace(ppo=PPO(copy.deepcopy(job.ppo.agent), job.ppo.config)) for job in trainer._prepare_update()[0]]
+    if not jobs:
+        raise SystemExit("no turn ended in the kept rollout, so there is no update to time: give more --num-envs or --warmup")
 
     def learn() -> list[dict[str, float]]:
-        rows = []
-        for _, ppo, storage, role_demos, batches in work:
-            if role_demos is not None:
-                role_demos.logp = None  # recorded afresh, as each update's new demos are
-            rows.append(ppo.update(storage, role_demos, 1.0, batches))
-        return rows
+        for job in jobs:
+            if job.demos is not None:
+                job.demos.logp = None  # recorded afresh, as each update's new demos are
+        return _learn(jobs)
 
     print("the update: " + "; ".join(
-        f"{('Alice', 'Bob')[role]} {int(storage.mask.sum())} steps, {batches} minibatches an epoch"
-        + (f", {role_demos.actions.shape[1]} demos" if role_demos is not None else "")
-        for role, _, storage, role_demos, batches in work))
+        f"{('Alice', 'Bob')[job.role]} {job.steps} steps, {job.batches} minibatches an epoch"
+        + (f", {job.demos.actions.shape[1]} demos" if job.demos is not None else "") for job in jobs))
     return learn
 
 

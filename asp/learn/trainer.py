@@ -188,8 +188,7 @@ class Trainer:
         self.pool: list[dict[int, dict[str, Tensor]]] = []
         # What collection acts with: the agents, or under --async-update copies that take the weights after each update
         self.actors = {r: copy.deepcopy(a) for r, a in self.agents.items()} if cfg.async_update else self.agents
-        self._pending: tuple[list[_RoleUpdate], _Background] | None = None
-        self._demo_count = 0.0
+        self._pending: tuple[list[_RoleUpdate], float, _Background] | None = None
         for agent in (*self.past.values(), *(self.actors.values() if cfg.async_update else ())):
             _flatten_lstms(agent)  # a deep copy's LSTM weights lie apart: cuDNN would compact them at every call
         self.rng = np.random.default_rng(seed)
@@ -461,20 +460,20 @@ class Trainer:
         trained when any rank has steps for it, with the minibatch count all can split into, and
         a rank with none runs the same steps on an empty storage (zero gradient).
         """
-        work = self._prepare_update()
-        return self._finish_update(work, _learn(work))
+        work, demos = self._prepare_update()
+        return self._finish_update(work, demos, _learn(work))
 
     def start_update(self) -> None:
         """--async-update: this rollout's update, on a thread (and CUDA stream) of its own, while the next rollout
         is collected with the weights it had (finish_update waits for it)."""
-        work = self._prepare_update()
-        self._pending = (work, _Background(lambda: _learn(work), self.device))
+        work, demos = self._prepare_update()
+        self._pending = (work, demos, _Background(lambda: _learn(work), self.device))
 
     def finish_update(self) -> dict[str, float]:
         """Wait for start_update's update, then act with its weights from the next step on; its metrics."""
-        work, background = self._pending
+        work, demos, background = self._pending
         self._pending = None
-        out = self._finish_update(work, background.join())
+        out = self._finish_update(work, demos, background.join())
         self._sync_actors()
         return out
 
@@ -484,9 +483,9 @@ class Trainer:
             if actor is not self.agents[role]:
                 actor.load_state_dict(self.agents[role].state_dict())
 
-    def _prepare_update(self) -> list[_RoleUpdate]:
+    def _prepare_update(self) -> tuple[list[_RoleUpdate], float]:
         """Each role's storage, minibatch count and demos for this update, with the buffers moved past them (so that
-        collection may go on while the update runs)."""
+        collection may go on while the update runs), and the count of Bob's demos."""
         self._flush_demos()
         work = []
         for role in (ALICE, BOB):
@@ -506,11 +505,11 @@ class Trainer:
                 shift = buf.advance()
                 if role == ALICE:
                     self.alice_turn_start -= shift
-        self._demo_count = float(sum(d.actions.shape[1] for d in self._demos))
-        self._demos = []
-        return work
+        demos, self._demos = float(sum(d.actions.shape[1] for d in self._demos)), []
+        return work, demos
 
-    def _finish_update(self, work: list[_RoleUpdate], results: list[dict[str, float]]) -> dict[str, float]:
+    def _finish_update(self, work: list[_RoleUpdate], demos: float, results: list[dict[str, float]]
+                       ) -> dict[str, float]:
         """The update's metrics and what follows it: the counters, the pool, the next opponents."""
         out: dict[str, float] = {}
         for job, metrics in zip(work, results, strict=True):
@@ -524,7 +523,7 @@ class Trainer:
             if job.lost_steps is not None:
                 out[f"{name}/steps_without_goal_image"] = job.lost_steps
         if self.cfg.abc or self.cfg.hindsight:
-            out["bob/demos"] = self._demo_count
+            out["bob/demos"] = demos
         if self.cfg.hindsight:
             out["bob/hindsight_demos"], self._hindsight_demos = float(self._hindsight_demos), 0
         self.update_count += 1

@@ -291,3 +291,43 @@ def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: in
                   f"kl {metrics['approx_kl']:.4f} ev {metrics['explained_variance']:.2f}", flush=True)
     return rates
 
+
+
+def alice_validity_windows(seed: int = 0, async_update: bool = False, updates: int = 160, window: int = 20
+                           ) -> list[float]:
+    """Gate (c)'s run: the real self-play trainer on 64 mujoco worlds, Alice's goal validity over each `window`
+    updates (with `async_update` each update runs beside the next rollout's collection, as `--async-update` does)."""
+    from asp.game import GameConfig
+    from asp.learn.config import TrainConfig
+    from asp.learn.trainer import Trainer
+
+    cfg = dataclasses.replace(
+        TrainConfig(), num_envs=64, rollout_steps=16, bptt=16, seed=seed, async_update=async_update,
+        game=GameConfig(alice_steps=50, bob_steps_per_object=5, goals_per_episode=1), eval_every=0, progress=False,
+        opponent_share=0.0, pool_every=0, abc=False,
+        network=NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1, lstm_size=64),
+        ppo=PPOConfig(lr=1e-3, num_minibatches=4))
+    trainer = Trainer(cfg)
+
+    def collect() -> None:
+        for _ in range(cfg.rollout_steps):
+            trainer.collect_step()
+
+    if async_update:
+        collect()
+    valid = turns = 0.0
+    windows = []
+    for update in range(1, updates + 1):
+        if async_update:
+            trainer.start_update()
+            collect()
+            trainer.finish_update()
+        else:
+            collect()
+            trainer.update()
+        m = trainer.game.metrics()
+        valid, turns = valid + m["goal_validity"] * m["episodes"], turns + m["episodes"]
+        if update % window == 0:
+            windows.append(valid / max(turns, 1.0))
+            valid = turns = 0.0
+    return windows

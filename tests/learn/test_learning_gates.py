@@ -8,16 +8,9 @@ They print their numbers (pytest -s shows them).
 
 from __future__ import annotations
 
-import dataclasses
-
 import pytest
 
-from asp.game import GameConfig
-from asp.learn.config import TrainConfig
-from asp.learn.networks import NetworkConfig
-from asp.learn.ppo import PPOConfig
-from asp.learn.trainer import Trainer
-from tests.learn.tasks import NearBlockPush, small_bob, success_rate, train_bob
+from tests.learn.tasks import NearBlockPush, alice_validity_windows, small_bob, success_rate, train_bob
 
 pytestmark = pytest.mark.slow
 
@@ -36,24 +29,7 @@ def test_a_ppo_lifts_bob_on_the_near_block_push_from_random_to_at_least_0_4() ->
 
 def test_c_alice_learns_to_set_valid_goals_in_the_real_self_play_trainer() -> None:
     """Alice's valid-goal rate over windows of 20 updates: near random at first, well above it at the end."""
-    cfg = dataclasses.replace(
-        TrainConfig(), num_envs=64, rollout_steps=16, bptt=16,
-        game=GameConfig(alice_steps=50, bob_steps_per_object=5, goals_per_episode=1), eval_every=0, progress=False,
-        opponent_share=0.0, pool_every=0, abc=False,
-        network=NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1, lstm_size=64),
-        ppo=PPOConfig(lr=1e-3, num_minibatches=4))
-    trainer = Trainer(cfg)
-    valid = turns = 0.0
-    windows = []
-    for update in range(1, 161):
-        for _ in range(cfg.rollout_steps):
-            trainer.collect_step()
-        trainer.update()
-        m = trainer.game.metrics()
-        valid, turns = valid + m["goal_validity"] * m["episodes"], turns + m["episodes"]
-        if update % 20 == 0:
-            windows.append(valid / max(turns, 1.0))
-            valid = turns = 0.0
+    windows = alice_validity_windows()
     print("Alice's goal validity per 20 updates: " + ", ".join(f"{w:.3f}" for w in windows))
     assert windows[0] < 0.1
     assert windows[-1] >= 0.3 and windows[-1] > 4 * windows[0]
