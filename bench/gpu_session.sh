@@ -43,7 +43,9 @@ nvidia-smi --query-gpu=timestamp,clocks.sm,clocks.mem,power.draw,temperature.gpu
   --format=csv -l 15 > "$OUT/gpu_clocks.csv" 2>&1 &
 CLOCKS=$!
 if [ "${TEST_S:-0}" -gt 0 ]; then
-  new_src "$TEST_S" python -m pytest -q -rs tests/backends/test_warp.py tests/learn/test_no_sync.py tests/learn/test_distributed.py tests/learn/test_async_update.py -k cuda \
+  # warp's tests last: on a machine with no kernel cache their compile would leave the others no time; each test's
+  # name and outcome unbuffered, so that a timeout still shows which ran (session 21's file came back empty)
+  PYTHONUNBUFFERED=1 new_src "$TEST_S" python -m pytest -v -rs tests/learn/test_async_update.py tests/learn/test_distributed.py tests/learn/test_no_sync.py tests/backends/test_warp.py -k cuda \
     > "$OUT/tests_cuda.txt" 2>&1
 fi
 if [ "${BENCH_S:-100}" -gt 0 ]; then
@@ -62,6 +64,17 @@ if [ -n "${OVERLAP:-}" ]; then  # issue 11: does the update run beside the colle
   agents=${OVERLAP_AGENTS:-${INIT:-}}
   new_src 240 python bench/overlap_bench.py --backend warp --device cuda --num-envs 16384 \
     ${agents:+--agents "$agents"} 2>&1 | grep -v "^Module" > "$OUT/overlap.txt"
+fi
+# ASYNC_AUTO=1: new runs take --async-update when its CUDA test passed above and the overlap bench measured the update
+# at least OVERLAP_MIN (1.05: session 21 measured 1.12x in training on an H200) faster beside the collection; the choice and its reasons go to $OUT/async.txt.
+if [ -n "${ASYNC_AUTO:-}" ]; then
+  gain=$(grep -o "update) / both: [0-9.]*" "$OUT/overlap.txt" 2>/dev/null | grep -o "[0-9.]*$")
+  tested=$(grep "test_async_update.py::" "$OUT/tests_cuda.txt" 2>/dev/null | grep -c "PASSED")
+  if [ -n "$gain" ] && awk -v g="$gain" -v m="${OVERLAP_MIN:-1.05}" 'BEGIN { exit !(g >= m) }' && [ "${tested:-0}" -gt 0 ] \
+     && ! grep "test_async_update.py::" "$OUT/tests_cuda.txt" | grep -q "FAILED\|ERROR"; then
+    TRAIN_ARGS="${TRAIN_ARGS:-} --async-update"
+  fi
+  echo "overlap ${gain:-none}, async CUDA tests passed ${tested:-0}: TRAIN_ARGS=${TRAIN_ARGS:-}" > "$OUT/async.txt"
 fi
 if [ -n "${MJ_BENCH:-}" ]; then  # issue 12: the mujoco backend on this host's 16 cores
   new_src 90 python -m asp bench --backend mujoco --num-envs 1024 --threads 1,16 --steps 10 > "$OUT/bench_mujoco.txt" 2>&1
