@@ -11,14 +11,9 @@ OUT=${OUT:-/tmp/out}; RUN=/tmp/runs/$NAME; DEST=$OUT/$NAME
 mkdir -p "$DEST" /tmp/runs
 export MUJOCO_GL=disable
 if [ -f ".gpu/run/$NAME/checkpoint.pt" ] && [ ! -d "$RUN" ]; then cp -r ".gpu/run/$NAME" "$RUN"; fi
-# A checkpoint brought back in parts by an earlier session (CKPT_BACK=1 below), carried in over several calls, each
-# stashed by bench/gpu_stash.sh: joined and checked against its digest; a part missing or damaged stops the call, so
-# that a continuation never starts over silently.
-PARTS=/tmp/carried_run/$NAME
-if [ ! -d "$RUN" ] && [ -f "$PARTS/checkpoint.sha256" ]; then
-  mkdir -p "$RUN" && cat "$PARTS"/ckpt.part* > "$RUN/checkpoint.pt" && cp "$PARTS/config.json" "$PARTS/metrics.jsonl" "$RUN/"
-  (cd "$RUN" && sha256sum -c "$PARTS/checkpoint.sha256") || { echo "checkpoint parts of $NAME do not join" >&2; rm -rf "$RUN"; exit 4; }
-fi
+# A checkpoint brought back in parts by an earlier session (CKPT_BACK=1 below), carried in over several calls:
+# joined and checked; a part missing or damaged stops the call, so that a continuation never starts over silently.
+if [ ! -d "$RUN" ]; then bash bench/gpu_join.sh "$NAME" "$RUN" || exit 4; fi
 if [ -d "$RUN" ] && [ ! -f "$RUN/checkpoint.pt" ]; then  # a run killed before its first checkpoint: start over
   mv "$RUN" "$RUN.killed.$(date +%s)"
 fi
@@ -40,7 +35,5 @@ python -m asp export --checkpoint "$RUN" --out "$DEST/bob-u$UPDATE.pt" --with-al
 cp "$RUN/metrics.jsonl" "$RUN/config.json" "$DEST/"
 # CKPT_BACK=1: the whole checkpoint in parts of 15 MiB (a file that comes back holds 16 MiB at most), with its
 # digest, so that the next session resumes this run exactly instead of restarting Adam and the pool (--init-from).
-if [ -n "${CKPT_BACK:-}" ]; then
-  split -b 15M -d -a 2 "$RUN/checkpoint.pt" "$DEST/ckpt.part" && (cd "$RUN" && sha256sum checkpoint.pt) > "$DEST/checkpoint.sha256"
-fi
+if [ -n "${CKPT_BACK:-}" ]; then bash bench/gpu_split.sh "$RUN" "$DEST"; fi
 tail -3 "$DEST/train.log"
