@@ -3,6 +3,7 @@
 # one contact kernel, the first training update 67 s on an H100, 2026-12-21), the cache makes that a load.
 #   bench/gpu_cache.sh save DIR   the cache as DIR/warpcache.partNN, 15 MiB each (a call brings back 8 files of 16)
 #   bench/gpu_cache.sh load DIR   unpack DIR/warpcache.part* into ~/.cache (a mismatched warp or card recompiles)
+# ../shared/gpu/stage begins with rm -rf .gpu, .gpu/cache with it: copy a saved cache there after staging.
 set -euo pipefail
 CACHE=${WARP_CACHE_ROOT:-$HOME/.cache}
 case "${1:-}" in

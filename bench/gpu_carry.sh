@@ -4,7 +4,8 @@
 # RUN/config.json, metrics.jsonl and checkpoint.sha256 (a later DIR's win), checks the joined parts against the
 # digest, and spreads them over .gpu/run1/RUN, .gpu/run2/RUN, ... of at most CARRY_MIB (48) each, so that each fits
 # a call beside the working tree. It prints the calls that take them to the machine; then bench/gpu_session.sh
-# with RUN_TAG set as before resumes RUN exactly.
+# with RUN_TAG set as before resumes RUN exactly. ../shared/gpu/stage begins with rm -rf .gpu: stage the engine parts
+# first, then run this (the DIRs under /work/.device outlive it).
 set -euo pipefail
 RUN=$1; shift
 WORK=$(mktemp -d); trap 'rm -rf "$WORK"' EXIT
