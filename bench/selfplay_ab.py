@@ -18,7 +18,8 @@ The levers: `--step` (the scene's TCP position step, `ControlSpec.pos_step`, def
 `--abc-weight` (the paper's 0.5), `--no-demo-filter` (clone all of Alice's goals, not only those Bob failed),
 `--hindsight` (the training aid `TrainConfig.hindsight`: Bob also clones his own timed-out turns), `--beta2` (Adam's
 second-moment decay, `PPOConfig.adam_beta2`), and
-`--rot-threshold` (training's rotation threshold, a diagnosis: the holdouts keep their own test). With several goals an
+`--rot-threshold` (training's rotation threshold, a diagnosis: the holdouts keep their own test), and `--async-update`
+(each update beside the next rollout's collection, as `asp train --async-update` runs it: a policy lag of one). With several goals an
 episode it also prints how many of Bob's demos start from his memory of the episode's earlier goals (a later goal's
 demo starts from his policy's LSTM state as his turn on it began) and what that memory changes: his demo
 log-likelihood per step from that memory against from a fresh state, before each update. `--save PATH` writes the
@@ -51,12 +52,12 @@ from tests.learn.tasks import outward_cosine
 def main(updates: int, step: float | None, time_left: bool, start_near: bool, abc: bool, seed: int,
          episodes: int, rot_threshold: float | None = None, worlds: int = 64, probes: tuple[str, ...] = (),
          bob_steps: int = 50, abc_weight: float = 0.5, demo_filter: bool = True, hindsight: bool = False,
-         beta2: float = 0.999, goals: int = 1, save: str = "", resume: str = "") -> None:
+         beta2: float = 0.999, goals: int = 1, save: str = "", resume: str = "", async_update: bool = False) -> None:
     """Train and print one row per 20 updates."""
     torch.set_num_threads(1)
     cfg = dataclasses.replace(
         TrainConfig(), num_envs=worlds, rollout_steps=16, bptt=16, eval_every=0, progress=False, opponent_share=0.0,
-        pool_every=0, seed=seed, abc=abc, demo_filter=demo_filter, hindsight=hindsight,
+        pool_every=0, seed=seed, abc=abc, demo_filter=demo_filter, hindsight=hindsight, async_update=async_update,
         game=GameConfig(alice_steps=50, bob_steps_per_object=bob_steps, goals_per_episode=goals, bob_time_left=time_left,
                         bob_starts_near=start_near),
         network=NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1, lstm_size=64),
@@ -83,10 +84,22 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
     if tasks and not resume:
         print(f"before training:{probed()}", flush=True)
     sums = dict.fromkeys(("valid", "episodes", "successes", "goals", "entropy", "ev", "rows", "demos", "hindsight"), 0.0)
-    for update in range(trainer.update_count + 1, updates + 1):
+    def collect() -> None:
         for _ in range(cfg.rollout_steps):
             trainer.collect_step()
-        row = trainer.update()
+
+    collected = False
+    for update in range(trainer.update_count + 1, updates + 1):
+        if async_update:  # as asp train's loop: the next rollout is collected while this one's update runs
+            if not collected:
+                collect()
+            trainer.start_update()
+            collect()
+            collected = True
+            row = trainer.finish_update()
+        else:
+            collect()
+            row = trainer.update()
         m = trainer.game.metrics()
         sums["valid"] += m["goal_validity"] * m["episodes"]
         sums["episodes"] += m["episodes"]
@@ -207,6 +220,7 @@ if __name__ == "__main__":
     parser.add_argument("--hindsight", action="store_true", help="Bob also clones his own timed-out turns (an aid)")
     parser.add_argument("--beta2", type=float, default=0.999, help="Adam's second-moment decay (torch's 0.999)")
     parser.add_argument("--goals", type=int, default=1, help="goals an episode (the paper: 5)")
+    parser.add_argument("--async-update", action="store_true", help="each update beside the next rollout's collection")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--save", default="", help="write the trainer's checkpoint here at every printed row")
     parser.add_argument("--resume", default="", help="continue from this checkpoint (the same options)")
@@ -214,4 +228,4 @@ if __name__ == "__main__":
     main(args.updates, args.step, args.time_left, args.start_near, not args.no_abc, args.seed, args.eval,
          args.rot_threshold, args.worlds, tuple(args.probe),
          args.bob_steps, args.abc_weight, not args.no_demo_filter, args.hindsight, args.beta2, args.goals, args.save,
-         args.resume)
+         args.resume, args.async_update)
