@@ -2,7 +2,8 @@
 beside the next rollout's collection on one card, or do the two take turns?
 
 `PYTHONPATH=. python bench/overlap_bench.py [--backend warp --device cuda --num-envs 16384] [--agents FILE]
-[--warmup 3] [--reps 3]` trains blocks1 for `warmup` updates (so that turns end in their waves), keeps one update's
+[--warmup 12] [--reps 3]` trains blocks1 for `warmup` updates (so that turns end in their waves, and the kept update
+holds about a rollout's steps, as a steady run's does: after 3 it held a ninth of them, session 21), keeps one update's
 storages (both roles, Bob's ABC demos) and copies of both agents with their own Adam, then times, `reps` times
 each: a rollout's collection alone, the copies' update on the kept storages alone, and the two at once (the run's
 own state never meets the copies). It prints the medians and the overlap, (collection + update) / both at once:
@@ -22,7 +23,7 @@ import torch
 
 from asp.learn.config import preset
 from asp.learn.ppo import PPO
-from asp.learn.trainer import Trainer, _Background, _learn
+from asp.learn.trainer import Trainer, _Background, _flatten_lstms, _learn
 
 
 def main() -> None:
@@ -31,7 +32,7 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--num-envs", type=int, default=64)
     parser.add_argument("--agents", default="", help="start from these agents (asp export --with-alice)")
-    parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--warmup", type=int, default=12)
     parser.add_argument("--reps", type=int, default=3)
     args = parser.parse_args()
     blocks1 = preset("blocks1")
@@ -92,6 +93,8 @@ def _learner(trainer: Trainer) -> Callable[[], list[dict[str, float]]]:
     """This rollout's update as the trainer prepares it (its storages and demos, the buffers moved past them), run by
     copies of the agents, each with its own Adam, repeatably; it prints what the update holds."""
     jobs = [job._replace(ppo=PPO(copy.deepcopy(job.ppo.agent), job.ppo.config)) for job in trainer._prepare_update()[0]]
+    for job in jobs:
+        _flatten_lstms(job.ppo.agent)  # as the trainer's own copies: else cuDNN compacts the weights at every call
     if not jobs:
         raise SystemExit("no turn ended in the kept rollout, so there is no update to time: give more --num-envs or --warmup")
 
@@ -101,9 +104,12 @@ def _learner(trainer: Trainer) -> Callable[[], list[dict[str, float]]]:
                 job.demos.logp = None  # recorded afresh, as each update's new demos are
         return _learn(jobs)
 
+    rollout = trainer.cfg.rollout_steps * trainer.cfg.num_envs
     print("the update: " + "; ".join(
         f"{('Alice', 'Bob')[job.role]} {job.steps} steps, {job.batches} minibatches an epoch"
-        + (f", {job.demos.actions.shape[1]} demos" if job.demos is not None else "") for job in jobs))
+        + (f", {job.demos.actions.shape[1]} demos" if job.demos is not None else "") for job in jobs)
+        + f" ({sum(job.steps for job in jobs) / rollout:.2f} of the rollout's {rollout} env steps; a steady run's"
+          " update holds about all: give more --warmup where it holds much less)")
     return learn
 
 
