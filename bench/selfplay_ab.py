@@ -84,22 +84,8 @@ def main(updates: int, step: float | None, time_left: bool, start_near: bool, ab
     if tasks and not resume:
         print(f"before training:{probed()}", flush=True)
     sums = dict.fromkeys(("valid", "episodes", "successes", "goals", "entropy", "ev", "rows", "demos", "hindsight"), 0.0)
-    def collect() -> None:
-        for _ in range(cfg.rollout_steps):
-            trainer.collect_step()
-
-    collected = False
     for update in range(trainer.update_count + 1, updates + 1):
-        if async_update:  # as asp train's loop: the next rollout is collected while this one's update runs
-            if not collected:
-                collect()
-            trainer.start_update()
-            collect()
-            collected = True
-            row = trainer.finish_update()
-        else:
-            collect()
-            row = trainer.update()
+        row, _ = trainer.rollout_and_update()
         m = trainer.game.metrics()
         sums["valid"] += m["goal_validity"] * m["episodes"]
         sums["episodes"] += m["episodes"]

@@ -245,6 +245,7 @@ class Trainer:
         self.fresh = {r: torch.ones(n, dtype=torch.bool, device=dev) for r in (ALICE, BOB)}
         self.alice_turn_start = torch.zeros(n, dtype=torch.long, device=dev)
         self.pending_goal = torch.zeros(n, dtype=torch.bool, device=dev)
+        self._rollout_ready = False  # --async-update: a collected rollout that waits for its update
         self._demos: list[Demo] = []
         self._hindsight_demos = 0
         self.bob_memory = self.agents[BOB].policy.initial_state(n, dev)
@@ -462,6 +463,28 @@ class Trainer:
         """
         work, demos = self._prepare_update()
         return self._finish_update(work, demos, _learn(work))
+
+    def collect_rollout(self) -> None:
+        """cfg.rollout_steps steps of every world, with the acting weights."""
+        for _ in range(self.cfg.rollout_steps):
+            self.collect_step()
+
+    def rollout_and_update(self) -> tuple[dict[str, float], float]:
+        """One rollout and one update, as `asp train`'s loop runs them: (the update's metrics, the seconds until the
+        rollout was collected). Under --async-update the rollout is collected beside the update of the one before
+        (after fresh episodes, one rollout is collected first)."""
+        start = time.perf_counter()
+        if not self.cfg.async_update:
+            self.collect_rollout()
+            collected = time.perf_counter() - start
+            return self.update(), collected
+        if not self._rollout_ready:
+            self.collect_rollout()
+        self.start_update()
+        self.collect_rollout()  # beside that update, with the weights from before it
+        self._rollout_ready = True
+        collected = time.perf_counter() - start
+        return self.finish_update(), collected
 
     def start_update(self) -> None:
         """--async-update: this rollout's update, on a thread (and CUDA stream) of its own, while the next rollout
@@ -706,26 +729,11 @@ def _run(cfg: TrainConfig, ctx: Context, run_dir: Path, entry: float, changes: l
     adam_at_start = dict(trainer.adam_steps)
     finished = False
 
-    def collect() -> None:
-        for _ in range(cfg.rollout_steps):
-            trainer.collect_step()
-
-    collected = False  # --async-update: a rollout waits for its update (none at the start, nor after a checkpoint)
     try:
         while trainer.env_steps < cfg.total_env_steps:
             t0, before = time.perf_counter(), trainer.env_steps
-            if cfg.async_update:
-                if not collected:
-                    collect()
-                trainer.start_update()
-                collect()  # beside that update, with the weights from before it
-                collected = True
-                t1 = time.perf_counter()
-                row = trainer.finish_update()
-            else:
-                collect()
-                t1 = time.perf_counter()
-                row = trainer.update()
+            row, collect_s = trainer.rollout_and_update()
+            t1 = t0 + collect_s
             probe(ctx, run_dir, trainer.update_count, trainer.agents)
             t2 = time.perf_counter()
             steps = trainer.env_steps - before
@@ -750,7 +758,6 @@ def _run(cfg: TrainConfig, ctx: Context, run_dir: Path, entry: float, changes: l
                 _save(trainer, run_dir)
                 saved_at = trainer.update_count
                 trainer.start_episodes()
-                collected = False
             if out_of_time or signalled:
                 logger.note(f"time limit of {cfg.time_limit:.0f} s reached" if out_of_time else
                             f"stopped by {stop.name or 'another rank'}: checkpoint at update {saved_at}")

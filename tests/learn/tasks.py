@@ -309,22 +309,10 @@ def alice_validity_windows(seed: int = 0, async_update: bool = False, updates: i
         ppo=PPOConfig(lr=1e-3, num_minibatches=4))
     trainer = Trainer(cfg)
 
-    def collect() -> None:
-        for _ in range(cfg.rollout_steps):
-            trainer.collect_step()
-
-    if async_update:
-        collect()
     valid = turns = 0.0
     windows = []
     for update in range(1, updates + 1):
-        if async_update:
-            trainer.start_update()
-            collect()
-            trainer.finish_update()
-        else:
-            collect()
-            trainer.update()
+        trainer.rollout_and_update()
         m = trainer.game.metrics()
         valid, turns = valid + m["goal_validity"] * m["episodes"], turns + m["episodes"]
         if update % window == 0:
