@@ -45,9 +45,7 @@ def main() -> None:
         if cuda:
             torch.cuda.synchronize()
 
-    def collect() -> None:
-        for _ in range(cfg.rollout_steps):
-            trainer.collect_step()
+    collect = trainer.collect_rollout
 
     for _ in range(args.warmup):
         collect()

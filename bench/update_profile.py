@@ -46,9 +46,7 @@ def main() -> None:
     trainer = Trainer(cfg)
     cuda = trainer.device.type == "cuda"
 
-    def collect() -> None:
-        for _ in range(cfg.rollout_steps):
-            trainer.collect_step()
+    collect = trainer.collect_rollout
 
     for _ in range(args.warmup):
         collect()

@@ -728,7 +728,6 @@ def _run(cfg: TrainConfig, ctx: Context, run_dir: Path, entry: float, changes: l
     saved_at = trainer.update_count if cfg.resume else -1
     adam_at_start = dict(trainer.adam_steps)
     finished = False
-
     try:
         while trainer.env_steps < cfg.total_env_steps:
             t0, before = time.perf_counter(), trainer.env_steps

@@ -292,7 +292,6 @@ def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: in
     return rates
 
 
-
 def alice_validity_windows(seed: int = 0, async_update: bool = False, updates: int = 160, window: int = 20
                            ) -> list[float]:
     """Gate (c)'s run: the real self-play trainer on 64 mujoco worlds, Alice's goal validity over each `window`
@@ -308,7 +307,6 @@ def alice_validity_windows(seed: int = 0, async_update: bool = False, updates: i
         network=NetworkConfig(embed_size=64, hidden_size=64, mlp_layers=1, lstm_size=64),
         ppo=PPOConfig(lr=1e-3, num_minibatches=4))
     trainer = Trainer(cfg)
-
     valid = turns = 0.0
     windows = []
     for update in range(1, updates + 1):

@@ -15,11 +15,6 @@ from asp.learn.validation import train_config_problems
 from tests.learn.test_trainer import teleporting_alice, tiny_config
 
 
-def _collect(trainer: Trainer) -> None:
-    for _ in range(trainer.cfg.rollout_steps):
-        trainer.collect_step()
-
-
 def _weights(trainer: Trainer, which: str) -> dict[int, dict[str, torch.Tensor]]:
     return {r: {k: v.clone() for k, v in a.state_dict().items()} for r, a in getattr(trainer, which).items()}
 
@@ -42,11 +37,11 @@ def test_an_update_beside_the_collection_trains_as_the_plain_one_while_collectio
     exact = device == "cpu"  # cuDNN's and the index kernels' sums may differ in their last bits between two runs
     for trainer in (plain, beside):
         teleporting_alice(trainer)  # valid goals, so that Bob plays and trains too
-        _collect(trainer)
+        trainer.collect_rollout()
     start = _weights(beside, "actors")
     plain_row = plain.update()
     beside.start_update()
-    _collect(beside)  # the next rollout, while the update runs on its own thread
+    beside.collect_rollout()  # the next rollout, while the update runs on its own thread
     assert _same(_weights(beside, "actors"), start), "collection acted with weights the update had changed"
     row = beside.finish_update()
     assert beside.update_count == plain.update_count == 1
