@@ -19,6 +19,7 @@ import torch
 from asp.actions import ACTION_DIM
 from asp.objects import sample_placement
 from asp.robot.controller import ControlTargets, TCPController
+from asp.robot.ik import SCALAR_MAX
 from asp.scene import SceneSpec
 
 MAX_SPEED = 50.0
@@ -177,8 +178,8 @@ def host_checks(device: torch.device) -> bool:
 
 def check_action(action: torch.Tensor, num_envs: int, device: torch.device,
                  read: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """The action clamped to [-1, 1], and which rows were not finite; ValueError unless it is a float32 (N, 6)
-    tensor on `device`.
+    """The action (the controller clamps it), and which rows were not finite; ValueError unless it is a float32
+    (N, 6) tensor on `device`.
 
     With `read` (host_checks) a NaN or inf also raises; without, those rows become zeros and come back
     flagged (N,) bool, for the caller to report as faults, and nothing is read on the host.
@@ -193,11 +194,13 @@ def check_action(action: torch.Tensor, num_envs: int, device: torch.device,
         raise ValueError(f"action must be on device {device}, got {action.device}")
     action = action.detach()
     if read:
-        if not torch.isfinite(action).all():
+        # A few rows are tested as floats: a fifth of the time of one torch reduction.
+        small = num_envs <= SCALAR_MAX
+        if not (all(map(math.isfinite, action.reshape(-1).tolist())) if small else torch.isfinite(action).all()):
             raise ValueError("action contains NaN or inf")
-        return action.clamp(-1.0, 1.0), None
+        return action, None
     bad = ~torch.isfinite(action).all(1)
-    return torch.where(bad.unsqueeze(-1), 0.0, action).clamp(-1.0, 1.0), bad
+    return torch.where(bad.unsqueeze(-1), 0.0, action), bad
 
 
 def check_mask(mask: torch.Tensor, num_envs: int, device: torch.device) -> torch.Tensor:

@@ -9,9 +9,11 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
-from asp.robot.ik import ClosedFormIK, home_qpos
+from asp.robot.ik import SCALAR_MAX, ClosedFormIK, home_qpos, solve_floats
+from asp.robot.kinematics import tcp_rotation_floats
 from asp.scene import SceneSpec
 
 
@@ -62,6 +64,9 @@ class TCPController:
         self.rot_low = -self.rot_high
         self.max_joint_step = torch.tensor(spec.arm.max_joint_speed, device=self.device) * spec.timing.control_dt
         self.min_joint_step = -self.max_joint_step
+        self._floats = (self.low.tolist(), self.high.tolist(), self.rot_step.tolist(), self.rot_high.tolist(),
+                        self.max_joint_step.tolist())
+        """the limits and steps as Python floats, for the small-batch path"""
 
     def home(self, n: int) -> ControlTargets:
         """Targets of the home pose: TCP over the placement area, pointing down, gripper open."""
@@ -78,11 +83,15 @@ class TCPController:
         return pos.clamp(self.low, self.high)
 
     def apply(self, action: torch.Tensor, prev: ControlTargets) -> ControlTargets:
-        """New targets after one relative action; the IK takes the branch nearest the previous targets.
+        """New targets after one relative action (clamped to [-1, 1]); the IK takes the branch nearest the previous
+        targets.
 
-        A handful of fused torch ops and the closed-form IK: at one world on a CPU the whole call
-        is tens of microseconds (bench/ik_cost.py).
+        A handful of fused torch ops and the closed-form IK; a few worlds on the CPU take the same steps in
+        plain floats, where each torch op's fixed cost would outweigh the work (bench/ik_cost.py).
         """
+        if action.device.type == "cpu" and action.shape[0] <= SCALAR_MAX:
+            return self._apply_floats(action, prev)
+        action = action.clamp(-1.0, 1.0)
         pos = self.clip_pos(torch.add(prev.tcp_target_pos, action[:, 0:3], alpha=self.spec.control.pos_step))
         rot = torch.addcmul(prev.tcp_target_rot, action[:, 3:5], self.rot_step)
         rot = rot.clamp(self.rot_low, self.rot_high)
@@ -92,3 +101,23 @@ class TCPController:
         # branch, a wrap, an out-of-reach target) the arm would otherwise whip and fling what it holds.
         q = prev.arm_target + (q - prev.arm_target).clamp(self.min_joint_step, self.max_joint_step)
         return ControlTargets(pos, rot, grip, q)
+
+    def _apply_floats(self, action: torch.Tensor, prev: ControlTargets) -> ControlTargets:
+        """`apply` world by world in Python floats, the targets rounded to float32 as the torch path keeps them."""
+        low, high, rot_step, rot_high, max_step = self._floats
+        step, grip_step, travel = self.spec.control.pos_step, self.grip_step, self.travel
+        pos, rot, grip = [], [], []
+        for a, p, r, g in zip(action.tolist(), prev.tcp_target_pos.tolist(), prev.tcp_target_rot.tolist(),
+                              prev.gripper_target.tolist(), strict=True):
+            a = [min(1.0, max(-1.0, x)) for x in a]
+            pos.append([min(h, max(lo, x + step * d)) for x, d, lo, h in zip(p, a[:3], low, high, strict=True)])
+            rot.append([min(h, max(-h, x + s * d)) for x, d, s, h in zip(r, a[3:5], rot_step, rot_high, strict=True)])
+            grip.append(min(travel, max(0.0, g + grip_step * a[5])))
+        pos32, rot32 = np.array(pos, dtype=np.float32), np.array(rot, dtype=np.float32)
+        prev_q = prev.arm_target.tolist()
+        rots = [tcp_rotation_floats(y, p) for y, p in rot32.tolist()]
+        solved = solve_floats(self.ik.geometry, pos32.tolist(), rots, prev_q)
+        q = [[p + min(m, max(-m, x - p)) for x, p, m in zip(qs, ps, max_step, strict=True)]
+             for qs, ps in zip(solved, prev_q, strict=True)]
+        return ControlTargets(*(torch.from_numpy(x) for x in (pos32, rot32, np.array(grip, dtype=np.float32),
+                                                               np.array(q, dtype=np.float32))))

@@ -7,6 +7,7 @@ chunks of worlds then uses every core.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -28,6 +29,7 @@ from asp.backends.base import (
 )
 from asp.backends.mujoco.model import ROBOT_GROUP, build_model, engine_fields, model_index, state_columns
 from asp.robot.controller import ControlTargets
+from asp.robot.ik import SCALAR_MAX
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -79,6 +81,7 @@ class MujocoBackend(BackendBase):
         self._chunks = np.array_split(np.arange(num_envs), self.num_threads)
         self._renderer: mujoco.Renderer | None = None
         self._obj_pos_cols, self._obj_quat_cols = self.cols.obj_q[:, :3], self.cols.obj_q[:, 3:]
+        self._obj_pos_list, self._obj_quat_list = self._obj_pos_cols.ravel().tolist(), self._obj_quat_cols.tolist()
         # Which object owns each geom, and which finger (0 left, 1 right): -1 for none.
         self._geom_owner = np.full(self.model.ngeom, -1)
         self._geom_owner[self.idx.obj_geom] = np.arange(spec.num_objects)
@@ -90,32 +93,41 @@ class MujocoBackend(BackendBase):
 
     def _advance(self, targets: ControlTargets) -> None:
         """`substeps` physics steps of every world, the gripper law inside them, chunks of worlds on threads."""
-        t = host_arrays(targets, ("arm_target", "gripper_target"))
-        fingers = len(self.idx.finger_ctrl)
-        grip = np.broadcast_to(t["gripper_target"].reshape(self.num_envs, -1), (self.num_envs, fingers))
-        controls = np.concatenate([t["arm_target"], grip], 1)
+        grip = targets.gripper_target.numpy().reshape(self.num_envs, 1)
+        # float32 (numpy's ops cost a third of torch's on a few worlds), written exactly into float64 ctrl
+        controls = np.concatenate([targets.arm_target.numpy(), np.repeat(grip, len(self.idx.finger_ctrl), 1)], 1)
         if self._pool is None:
             self._step_chunk(self._chunks[0], controls)
         else:
             list(self._pool.map(self._step_chunk, self._chunks, [controls] * len(self._chunks)))
-        qpos, qvel = self._stacked()
-        if not self._plainly_sound(qpos, qvel):
-            self.fault_log.add(state_fault_kinds(self._engine_fields(qpos, qvel)))
+        if not self._plainly_sound():
+            self.fault_log.add(state_fault_kinds(self._engine_fields()))
 
     def _stacked(self) -> tuple[np.ndarray, np.ndarray]:
         """(N, nq) qpos and (N, nv) qvel of every world, copied once for the checks and reads of one call."""
         return np.stack(self._qpos), np.stack(self._qvel)
 
-    def _plainly_sound(self, qpos: np.ndarray, qvel: np.ndarray) -> bool:
+    def _plainly_sound(self) -> bool:
         """Whether no world can break `unsimulable`, from a few whole-batch bounds (a tenth of its cost).
 
         Stricter than the rule (component speeds to half MAX_SPEED bound the object speed norms), so
-        False only means the full check must run.
+        False only means the full check must run. A few worlds are tested as Python floats.
         """
+        if self.num_envs <= SCALAR_MAX:
+            return all(self._world_sound(q.tolist(), v.tolist()) for q, v in zip(self._qpos, self._qvel, strict=True))
+        qpos, qvel = self._stacked()
         quat = qpos[:, self._obj_quat_cols]
         return bool(np.isfinite(qpos).all() and np.abs(qvel).max() <= MAX_SPEED / 2
                     and np.abs(qpos[:, self._obj_pos_cols]).max(initial=0.0) <= WORLD_EXTENT
                     and ((quat * quat).sum(-1) >= MIN_QUAT_NORM**2).all())
+
+    def _world_sound(self, q: list[float], v: list[float]) -> bool:
+        """_plainly_sound's bounds on one world's qpos and qvel (a sum is finite only if every term is)."""
+        speed, extent = MAX_SPEED / 2, WORLD_EXTENT
+        return (math.isfinite(sum(q) + sum(v)) and -speed <= min(v) and max(v) <= speed
+                and all(-extent <= q[i] <= extent for i in self._obj_pos_list)
+                and all(q[w] * q[w] + q[x] * q[x] + q[y] * q[y] + q[z] * q[z] >= MIN_QUAT_NORM**2
+                        for w, x, y, z in self._obj_quat_list))
 
     def _step_chunk(self, envs: np.ndarray, controls: np.ndarray) -> None:
         """One control step of each world in envs: its controls (N, arm + fingers), then one GIL-free mj_step call
@@ -130,10 +142,9 @@ class MujocoBackend(BackendBase):
 
     # -- state ----------------------------------------------------------------------------
 
-    def _engine_fields(self, qpos: np.ndarray | None = None, qvel: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    def _engine_fields(self) -> dict[str, np.ndarray]:
         """ENGINE_FIELDS of every world as MuJoCo holds them (object angular velocity in the body frame)."""
-        if qpos is None or qvel is None:
-            qpos, qvel = self._stacked()
+        qpos, qvel = self._stacked()
         return engine_fields(qpos, qvel, np.stack([d.act for d in self.datas])[:, self.idx.finger_act], self.cols)
 
     def _read(self) -> dict[str, torch.Tensor]:
