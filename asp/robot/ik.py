@@ -46,8 +46,10 @@ ELBOW_EDGE = 1 - 1e-12
 so the two elbow branches stay apart and the stretched arm remembers its side"""
 LIMIT_COST = 1e6
 """Added to a branch's cost when an angle has no representative inside the joint limits"""
-SCALAR_MAX = 6
-"""Largest CPU batch solved world by world in plain Python (measured by bench/ik_cost.py)"""
+SCALAR_MAX = 8
+"""Largest CPU batch solved world by world in plain Python, and the controller's and checks' float paths' too
+(bench/ik_cost.py at 8 worlds: the IK 210-232 us as floats against 258-266 in numpy, the controller step 338
+against 418)"""
 NUMPY_MAX = 256
 """Largest CPU batch solved in numpy; larger ones (or any on a GPU) go through torch"""
 
