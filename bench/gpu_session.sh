@@ -25,9 +25,11 @@ for v in new old; do
   if [ -f ".gpu/src/$v.tar" ]; then mkdir -p "/tmp/src_$v" && tar -xf ".gpu/src/$v.tar" -C "/tmp/src_$v"
   elif [ "$v" = new ]; then rm -rf /tmp/src_new && ln -s "$PWD" /tmp/src_new; fi
 done
+# pybullet_data's meshes, where bench/gpu_meshdata.sh's .gpu/pbd came with the call (the machine has no pybullet)
+PBD=$([ -d .gpu/pbd ] && echo "$PWD/.gpu/pbd" || true)
 new_src() {  # new_src SECONDS CMD...: CMD in the new snapshot, on its own modules, for at most SECONDS
   local limit=$1; shift
-  ( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site" MUJOCO_GL=disable timeout "$limit" "$@" )
+  ( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site${PBD:+:$PBD}" MUJOCO_GL=disable timeout "$limit" "$@" )
 }
 # A kernel cache brought back by an earlier session (bench/gpu_cache.sh save $OUT/cache, in a call of its own, then
 # copied to .gpu/cache and carried): a fresh machine loads MuJoCo Warp's kernels instead of compiling them.
