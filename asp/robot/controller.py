@@ -12,8 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from asp.robot.ik import SCALAR_MAX, ClosedFormIK, home_qpos, solve_floats
-from asp.robot.kinematics import tcp_rotation_floats
+from asp.robot.ik import ClosedFormIK, few_on_cpu, home_qpos, solve_yaw_pitch_floats
 from asp.scene import SceneSpec
 
 
@@ -89,7 +88,7 @@ class TCPController:
         A handful of fused torch ops and the closed-form IK; a few worlds on the CPU take the same steps in
         plain floats, where each torch op's fixed cost would outweigh the work (bench/ik_cost.py).
         """
-        if action.device.type == "cpu" and action.shape[0] <= SCALAR_MAX:
+        if few_on_cpu(action):
             return self._apply_floats(action, prev)
         action = action.clamp(-1.0, 1.0)
         pos = self.clip_pos(torch.add(prev.tcp_target_pos, action[:, 0:3], alpha=self.spec.control.pos_step))
@@ -115,8 +114,7 @@ class TCPController:
             grip.append(min(travel, max(0.0, g + grip_step * a[5])))
         pos32, rot32 = np.array(pos, dtype=np.float32), np.array(rot, dtype=np.float32)
         prev_q = prev.arm_target.tolist()
-        rots = [tcp_rotation_floats(y, p) for y, p in rot32.tolist()]
-        solved = solve_floats(self.ik.geometry, pos32.tolist(), rots, prev_q)
+        solved = solve_yaw_pitch_floats(self.ik.geometry, pos32.tolist(), rot32.tolist(), prev_q)
         q = [[p + min(m, max(-m, x - p)) for x, p, m in zip(qs, ps, max_step, strict=True)]
              for qs, ps in zip(solved, prev_q, strict=True)]
         return ControlTargets(*(torch.from_numpy(x) for x in (pos32, rot32, np.array(grip, dtype=np.float32),

@@ -176,6 +176,18 @@ def solve_floats(
     return [_solve_one(g, p, r, q) for p, r, q in zip(pos, rot, prev, strict=True)]
 
 
+def solve_yaw_pitch_floats(
+    g: URGeometry, pos: list[list[float]], yaw_pitch: list[list[float]], prev: list[list[float]]
+) -> list[list[float]]:
+    """solve_floats for the controller's (yaw, pitch) targets."""
+    return solve_floats(g, pos, [tcp_rotation_floats(y, p) for y, p in yaw_pitch], prev)
+
+
+def few_on_cpu(x: torch.Tensor) -> bool:
+    """Whether a batch is a few CPU worlds (at most SCALAR_MAX rows), which the float paths take."""
+    return x.device.type == "cpu" and x.shape[0] <= SCALAR_MAX
+
+
 # Branch signs over the flat branch axis: shoulder, wrist and elbow, 2 x 2 x 2.
 BRANCH_SIGNS = tuple(
     tuple(float(1 - 2 * ((b >> k) & 1)) for b in range(8)) for k in (2, 1, 0)
@@ -271,18 +283,18 @@ class ClosedFormIK:
 
     def __call__(self, pos: torch.Tensor, rot: torch.Tensor, prev: torch.Tensor) -> torch.Tensor:
         """Float64 joint targets (N, 6) for TCP positions (N, 3) and rotations (N, 3, 3) in the world."""
-        if prev.device.type == "cpu" and prev.shape[0] <= SCALAR_MAX:
+        if few_on_cpu(prev):
             q = solve_floats(self.geometry, pos.tolist(), rot.tolist(), prev.tolist())
             return torch.tensor(q, dtype=torch.float64)
         return self._arrays(pos, rot, prev)
 
     def yaw_pitch(self, pos: torch.Tensor, yaw_pitch: torch.Tensor, prev: torch.Tensor) -> torch.Tensor:
         """Float32 joint targets for the controller's TCP targets: positions and (yaw, pitch) (N, 2)."""
-        g, cpu, n = self.geometry, prev.device.type == "cpu", prev.shape[0]
-        if cpu and n <= SCALAR_MAX:
-            rot = [tcp_rotation_floats(y, p) for y, p in yaw_pitch.tolist()]
-            return torch.tensor(solve_floats(g, pos.tolist(), rot, prev.tolist()), dtype=torch.float32)
-        if cpu and n <= NUMPY_MAX:
+        g = self.geometry
+        if few_on_cpu(prev):
+            q = solve_yaw_pitch_floats(g, pos.tolist(), yaw_pitch.tolist(), prev.tolist())
+            return torch.tensor(q, dtype=torch.float32)
+        if prev.device.type == "cpu" and prev.shape[0] <= NUMPY_MAX:
             return torch.from_numpy(solve_yaw_pitch(np, g, pos.numpy(), yaw_pitch.numpy(), prev.numpy()))
         return solve_yaw_pitch(torch, g, pos, yaw_pitch, prev)
 

@@ -93,9 +93,10 @@ class MujocoBackend(BackendBase):
 
     def _advance(self, targets: ControlTargets) -> None:
         """`substeps` physics steps of every world, the gripper law inside them, chunks of worlds on threads."""
-        grip = targets.gripper_target.numpy().reshape(self.num_envs, 1)
-        # float32 (numpy's ops cost a third of torch's on a few worlds), written exactly into float64 ctrl
-        controls = np.concatenate([targets.arm_target.numpy(), np.repeat(grip, len(self.idx.finger_ctrl), 1)], 1)
+        # float32 (numpy's ops cost a third of torch's on a few worlds), written exactly into float64 ctrl; .cpu()
+        # for a run whose tensors live on a GPU (asp train --backend mujoco --device cuda)
+        arm, grip = targets.arm_target.cpu().numpy(), targets.gripper_target.cpu().numpy().reshape(self.num_envs, 1)
+        controls = np.concatenate([arm, np.repeat(grip, len(self.idx.finger_ctrl), 1)], 1)
         if self._pool is None:
             self._step_chunk(self._chunks[0], controls)
         else:
