@@ -21,7 +21,7 @@ import torch
 
 import asp.scene
 from asp.robot.controller import ControlTargets, TCPController
-from asp.robot.ik import solve_arrays, solve_floats
+from asp.robot.ik import solve_arrays, solve_compiled
 from asp.robot.kinematics import ArmKinematics, rotation_error, tcp_rotation
 
 F64 = torch.float64
@@ -67,9 +67,7 @@ def costs(ctl: TCPController, kin: ArmKinematics, n: int) -> dict[str, float]:
     cpu = pos.device.type == "cpu"
     out = {
         "closed form": best_us(lambda: ctl.ik(pos, rot, prev)),
-        "floats": best_us(lambda: solve_floats(g, pos.tolist(), rot.tolist(), prev.tolist()))
-        if cpu and n <= 64
-        else math.nan,
+        "compiled": best_us(lambda: solve_compiled(g, pos.numpy(), rot.numpy(), prev.numpy())) if cpu else math.nan,
         "numpy": best_us(lambda: solve_arrays(np, g, pos.numpy(), rot.numpy(), prev.numpy())) if cpu else math.nan,
         "torch": best_us(lambda: solve_arrays(torch, g, pos, rot, prev)),
         "controller step": best_us(lambda: ctl.apply(action, targets)),
@@ -110,7 +108,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     spec = asp.scene.blocks(num_objects=2)
     ctl, kin = TCPController(spec, args.device), ArmKinematics(spec.arm, spec.gripper, args.device)
-    cols = ["closed form", "floats", "numpy", "torch", "DLS", "controller step"]
+    cols = ["closed form", "compiled", "numpy", "torch", "DLS", "controller step"]
     print(f"device {args.device}, torch threads {args.threads}; us per call (best of 7)\n")
     print("| N | " + " | ".join(cols) + " |")
     print("|---" * (len(cols) + 1) + "|")

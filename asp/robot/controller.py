@@ -1,7 +1,8 @@
 """TCP pose control: relative actions move a clipped TCP target, IK turns it into joint targets.
 
 Backend-agnostic and batched: every backend calls `TCPController.apply` once per control step
-and only servos its joints to the returned targets.
+and only servos its joints to the returned targets. CPU batches take the step world by world in
+compiled code; a GPU's take it in a handful of fused torch ops.
 """
 
 from __future__ import annotations
@@ -12,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from asp.robot.ik import ClosedFormIK, few_on_cpu, home_qpos, solve_yaw_pitch_floats
+from asp.robot.ik import ClosedFormIK, home_qpos, solve_one, yaw_pitch_rotation
+from asp.robot.jit import njit
 from asp.scene import SceneSpec
 
 
@@ -63,9 +65,10 @@ class TCPController:
         self.rot_low = -self.rot_high
         self.max_joint_step = torch.tensor(spec.arm.max_joint_speed, device=self.device) * spec.timing.control_dt
         self.min_joint_step = -self.max_joint_step
-        self._floats = (self.low.tolist(), self.high.tolist(), self.rot_step.tolist(), self.rot_high.tolist(),
-                        self.max_joint_step.tolist())
-        """the limits and steps as Python floats, for the small-batch path"""
+        self._limits = np.array([*self.low.tolist(), *self.high.tolist(), *self.rot_step.tolist(),
+                                 *self.rot_high.tolist(), *self.max_joint_step.tolist(), c.pos_step, self.grip_step,
+                                 self.travel], dtype=np.float64)
+        """the limits and steps as _control_rows reads them"""
 
     def home(self, n: int) -> ControlTargets:
         """Targets of the home pose: TCP over the placement area, pointing down, gripper open."""
@@ -83,13 +86,13 @@ class TCPController:
 
     def apply(self, action: torch.Tensor, prev: ControlTargets) -> ControlTargets:
         """New targets after one relative action (clamped to [-1, 1]); the IK takes the branch nearest the previous
-        targets.
+        targets. A CPU batch is stepped in compiled code, a GPU's in torch (bench/ik_cost.py)."""
+        if action.device.type == "cpu":
+            return self._apply_compiled(action, prev)
+        return self._apply_tensors(action, prev)
 
-        A handful of fused torch ops and the closed-form IK; a few worlds on the CPU take the same steps in
-        plain floats, where each torch op's fixed cost would outweigh the work (bench/ik_cost.py).
-        """
-        if few_on_cpu(action):
-            return self._apply_floats(action, prev)
+    def _apply_tensors(self, action: torch.Tensor, prev: ControlTargets) -> ControlTargets:
+        """`apply` in a handful of fused torch ops and the batched IK, for any device."""
         action = action.clamp(-1.0, 1.0)
         pos = self.clip_pos(torch.add(prev.tcp_target_pos, action[:, 0:3], alpha=self.spec.control.pos_step))
         rot = torch.addcmul(prev.tcp_target_rot, action[:, 3:5], self.rot_step)
@@ -101,21 +104,38 @@ class TCPController:
         q = prev.arm_target + (q - prev.arm_target).clamp(self.min_joint_step, self.max_joint_step)
         return ControlTargets(pos, rot, grip, q)
 
-    def _apply_floats(self, action: torch.Tensor, prev: ControlTargets) -> ControlTargets:
-        """`apply` world by world in Python floats, the targets rounded to float32 as the torch path keeps them."""
-        low, high, rot_step, rot_high, max_step = self._floats
-        step, grip_step, travel = self.spec.control.pos_step, self.grip_step, self.travel
-        pos, rot, grip = [], [], []
-        for a, p, r, g in zip(action.tolist(), prev.tcp_target_pos.tolist(), prev.tcp_target_rot.tolist(),
-                              prev.gripper_target.tolist(), strict=True):
-            a = [min(1.0, max(-1.0, x)) for x in a]
-            pos.append([min(h, max(lo, x + step * d)) for x, d, lo, h in zip(p, a[:3], low, high, strict=True)])
-            rot.append([min(h, max(-h, x + s * d)) for x, d, s, h in zip(r, a[3:5], rot_step, rot_high, strict=True)])
-            grip.append(min(travel, max(0.0, g + grip_step * a[5])))
-        pos32, rot32 = np.array(pos, dtype=np.float32), np.array(rot, dtype=np.float32)
-        prev_q = prev.arm_target.tolist()
-        solved = solve_yaw_pitch_floats(self.ik.geometry, pos32.tolist(), rot32.tolist(), prev_q)
-        q = [[p + min(m, max(-m, x - p)) for x, p, m in zip(qs, ps, max_step, strict=True)]
-             for qs, ps in zip(solved, prev_q, strict=True)]
-        return ControlTargets(*(torch.from_numpy(x) for x in (pos32, rot32, np.array(grip, dtype=np.float32),
-                                                               np.array(q, dtype=np.float32))))
+    def _apply_compiled(self, action: torch.Tensor, prev: ControlTargets) -> ControlTargets:
+        """`apply` world by world in float64 (_control_rows), the targets rounded to float32 as the torch path keeps
+        them."""
+        n = action.shape[0]
+        out = (np.empty((n, 3), np.float32), np.empty((n, 2), np.float32), np.empty(n, np.float32),
+               np.empty((n, 6), np.float32))
+        _control_rows(action.detach().numpy(), *(getattr(prev, f.name).detach().numpy()
+                                                 for f in dataclasses.fields(prev)),
+                      self.ik.geometry.packed, self._limits, *out)
+        return ControlTargets(*(torch.from_numpy(x) for x in out))
+
+
+@njit
+def _control_rows(action: np.ndarray, pos: np.ndarray, rot: np.ndarray, grip: np.ndarray, q: np.ndarray,
+                  geo: np.ndarray, lim: np.ndarray, out_pos: np.ndarray, out_rot: np.ndarray, out_grip: np.ndarray,
+                  out_q: np.ndarray) -> None:
+    """TCPController.apply for N worlds: the previous targets (pos, rot, grip, q) and lim (TCPController._limits)
+    in, the new targets out; each step clamped as in _apply_tensors, the IK solved in float64."""
+    a, prev, sol, rotation = np.empty(6), np.empty(6), np.empty(6), np.empty((3, 3))
+    step, grip_step, travel = lim[16], lim[17], lim[18]
+    for i in range(action.shape[0]):
+        for k in range(6):
+            a[k] = min(1.0, max(-1.0, np.float64(action[i, k])))
+        for k in range(3):
+            out_pos[i, k] = min(lim[3 + k], max(lim[k], np.float64(pos[i, k]) + step * a[k]))
+        for k in range(2):
+            out_rot[i, k] = min(lim[8 + k], max(-lim[8 + k], np.float64(rot[i, k]) + lim[6 + k] * a[3 + k]))
+        out_grip[i] = min(travel, max(0.0, np.float64(grip[i]) + grip_step * a[5]))
+        yaw_pitch_rotation(np.float64(out_rot[i, 0]), np.float64(out_rot[i, 1]), rotation)
+        for k in range(6):
+            prev[k] = q[i, k]
+        solve_one(geo, np.float64(out_pos[i, 0]), np.float64(out_pos[i, 1]), np.float64(out_pos[i, 2]), rotation,
+                  prev, sol)
+        for k in range(6):
+            out_q[i, k] = prev[k] + min(lim[10 + k], max(-lim[10 + k], sol[k] - prev[k]))

@@ -5,9 +5,9 @@ it is the UR's last link lengthened: d6 + tcp_offset. Of the 8 solutions (should
 elbow branches) the one nearest the previous joint targets is taken, each angle moved by 2*pi to
 its representative nearest the previous targets inside the joint limits; switching the elbow's or
 the wrist's side costs extra (SIDE_COST). Out of reach, the nearest clamped branch is taken; with
-no branch inside the limits (or NaN input) the previous targets stay. The same math runs as
-plain Python floats (one world: fewest interpreter steps), numpy (small batches on the CPU) or
-torch (large batches, any device); `ClosedFormIK` picks by batch size.
+no branch inside the limits (or NaN input) the previous targets stay. The same math runs world by
+world in compiled code (every CPU batch: no GIL, no per-op cost) or as about a hundred array ops
+in torch (a GPU's batches; numpy runs the same ops, as a reference); `ClosedFormIK` picks by device.
 """
 
 from __future__ import annotations
@@ -20,14 +20,8 @@ from types import ModuleType
 import numpy as np
 import torch
 
-from asp.robot.kinematics import (
-    ArmKinematics,
-    Array,
-    rotation_error,
-    tcp_rotation,
-    tcp_rotation_arrays,
-    tcp_rotation_floats,
-)
+from asp.robot.jit import njit
+from asp.robot.kinematics import ArmKinematics, Array, rotation_error, tcp_rotation, tcp_rotation_arrays
 from asp.scene import ArmSpec, GripperSpec
 
 TAU = 2 * math.pi
@@ -46,12 +40,6 @@ ELBOW_EDGE = 1 - 1e-12
 so the two elbow branches stay apart and the stretched arm remembers its side"""
 LIMIT_COST = 1e6
 """Added to a branch's cost when an angle has no representative inside the joint limits"""
-SCALAR_MAX = 8
-"""Largest CPU batch solved world by world in plain Python, and the controller's and checks' float paths' too
-(bench/ik_cost.py at 8 worlds: the IK 210-232 us as floats against 258-266 in numpy, the controller step 338
-against 418)"""
-NUMPY_MAX = 256
-"""Largest CPU batch solved in numpy; larger ones (or any on a GPU) go through torch"""
 
 
 @dataclass(frozen=True)
@@ -83,10 +71,28 @@ class URGeometry:
             tuple(arm.base_pos), arm.base_yaw, tuple(arm.joint_low), tuple(arm.joint_high),
         )  # fmt: skip
 
+    @functools.cached_property
+    def packed(self) -> np.ndarray:
+        """The geometry as the compiled solver reads it: d1, a2, a3, d4, d5, d6, base xyz, base yaw, low, high."""
+        return np.array([self.d1, self.a2, self.a3, self.d4, self.d5, self.d6, *self.base_pos, self.base_yaw,
+                         *self.low, *self.high], dtype=np.float64)
 
+
+@njit
+def _remainder_tau(x: float) -> float:
+    """math.remainder(x, TAU) (exact, as both are; ties aside) from an exact fmod, which numba compiles."""
+    r = np.fmod(x, TAU)
+    if r > math.pi:
+        r -= TAU
+    elif r < -math.pi:
+        r += TAU
+    return r
+
+
+@njit
 def _nearest(q: float, p: float, lo: float, hi: float) -> float:
     """The representative of q (mod 2*pi) nearest p, moved by 2*pi back inside [lo, hi] if it can be."""
-    q = p + math.remainder(q - p, TAU)
+    q = p + _remainder_tau(q - p)
     if q > hi:
         q -= TAU
     elif q < lo:
@@ -94,98 +100,111 @@ def _nearest(q: float, p: float, lo: float, hi: float) -> float:
     return q
 
 
+@njit
 def _limit_cost(q: float, lo: float, hi: float) -> float:
     """LIMIT_COST when q is outside [lo, hi], else 0."""
     return 0.0 if lo <= q <= hi else LIMIT_COST
 
 
-def _base_frame(g: URGeometry, pos: list[float], rot: list[list[float]]) -> tuple[float, ...]:
-    """The TCP axes n, o, a and the wrist centre w (12 floats) in the arm's DH base frame."""
-    cy, sy = math.cos(g.base_yaw), math.sin(g.base_yaw)
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rot
-    ax, ay = cy * r02 + sy * r12, cy * r12 - sy * r02
-    bx, by, bz = pos[0] - g.base_pos[0], pos[1] - g.base_pos[1], pos[2] - g.base_pos[2]
-    return (
-        cy * r00 + sy * r10, cy * r10 - sy * r00, r20,
-        cy * r01 + sy * r11, cy * r11 - sy * r01, r21,
-        ax, ay, r22,
-        cy * bx + sy * by - g.d6 * ax, cy * by - sy * bx - g.d6 * ay, bz - g.d6 * r22,
-    )  # fmt: skip
+@njit
+def yaw_pitch_rotation(yaw: float, pitch: float, out: np.ndarray) -> None:
+    """tcp_rotation of one world written into out (3, 3), for the compiled paths."""
+    cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
+    out[0, 0], out[0, 1], out[0, 2] = cy * cp, sy, -cy * sp
+    out[1, 0], out[1, 1], out[1, 2] = sy * cp, -cy, -sy * sp
+    out[2, 0], out[2, 1], out[2, 2] = -sp, 0.0, -cp
 
 
-def _solve_one(g: URGeometry, pos: list[float], rot: list[list[float]], prev: list[float]) -> list[float]:
-    """All 8 branches for one world in plain floats; the one nearest prev, or prev if none is usable.
+@njit
+def solve_one(geo: np.ndarray, px: float, py: float, pz: float, rot: np.ndarray, prev: np.ndarray,
+              out: np.ndarray) -> None:
+    """All 8 branches for one world (geometry packed as URGeometry.packed); the one nearest prev, or prev if none
+    is usable, into out (6,).
 
     At the wrist singularity the two wrist branches coincide, so one keeps q6 at its previous
     target and the other keeps q2 + q3 + q4 (the elbow's wrist position) at its previous value.
     """
-    asin, atan2, cos, sin, sqrt = math.asin, math.atan2, math.cos, math.sin, math.sqrt
-    lo, hi = g.low, g.high
-    nx, ny, nz, ox, oy, oz, ax, ay, az, wx, wy, wz = _base_frame(g, pos, rot)
+    d1, a2, a3, d4, d5, d6 = geo[0], geo[1], geo[2], geo[3], geo[4], geo[5]
+    lo, hi = geo[10:16], geo[16:22]
+    cy, sy = math.cos(geo[9]), math.sin(geo[9])
+    ax, ay, az = cy * rot[0, 2] + sy * rot[1, 2], cy * rot[1, 2] - sy * rot[0, 2], rot[2, 2]
+    nx, ny, nz = cy * rot[0, 0] + sy * rot[1, 0], cy * rot[1, 0] - sy * rot[0, 0], rot[2, 0]
+    ox, oy, oz = cy * rot[0, 1] + sy * rot[1, 1], cy * rot[1, 1] - sy * rot[0, 1], rot[2, 1]
+    bx, by, bz = px - geo[6], py - geo[7], pz - geo[8]
+    wx, wy, wz = cy * bx + sy * by - d6 * ax, cy * by - sy * bx - d6 * ay, bz - d6 * az
     r = math.hypot(wx, wy)
-    t1 = g.d4 / r if r > 0 else math.inf
+    t1 = d4 / r if r > 0 else math.inf
     miss1 = UNREACHED_COST if t1 > 1 + REACH_TOL else 0.0
-    phi, shoulder = atan2(wy, wx), asin(min(t1, 1.0))
-    p1, p2, p3, p4, p5, p6 = prev
-    k3, l3 = 2 * g.a2 * g.a3, g.a2 * g.a2 + g.a3 * g.a3
-    side3, side5 = sin(p3), sin(p5)
-    best, best_cost = prev, LIMIT_COST
+    phi, shoulder = math.atan2(wy, wx), math.asin(min(t1, 1.0))
+    p1, p2, p3, p4, p5, p6 = prev[0], prev[1], prev[2], prev[3], prev[4], prev[5]
+    k3, l3 = 2 * a2 * a3, a2 * a2 + a3 * a3
+    side3, side5 = math.sin(p3), math.sin(p5)
+    best_cost = LIMIT_COST
+    out[:] = prev
     for q1 in (phi + shoulder, phi + math.pi - shoulder):
         q1 = _nearest(q1, p1, lo[0], hi[0])
-        s1, c1 = sin(q1), cos(q1)
+        s1, c1 = math.sin(q1), math.cos(q1)
         cost1 = miss1 + (q1 - p1) ** 2 + _limit_cost(q1, lo[0], hi[0])
         c5 = max(-1.0, min(1.0, s1 * ax - c1 * ay))
         zx, zy = s1 * nx - c1 * ny, s1 * ox - c1 * oy
         s5a = math.hypot(zx, zy)
-        x5, y5 = c1 * wx + s1 * wy, wz - g.d1
+        x5, y5 = c1 * wx + s1 * wy, wz - d1
         for wrist in (1.0, -1.0):
             s5 = wrist * s5a
-            q6 = p6 if s5a < WRIST_EPS else atan2(-wrist * zy, wrist * zx)
+            q6 = p6 if s5a < WRIST_EPS else math.atan2(-wrist * zy, wrist * zx)
             flip5 = SIDE_COST if wrist * side5 < 0 else 0.0
-            c5c6, c5s6 = c5 * cos(q6), c5 * sin(q6)
+            c5c6, c5s6 = c5 * math.cos(q6), c5 * math.sin(q6)
             ux, uy = c5c6 * nx - c5s6 * ox - s5 * ax, c5c6 * ny - c5s6 * oy - s5 * ay
-            theta = atan2(c5c6 * nz - c5s6 * oz - s5 * az, c1 * ux + s1 * uy)
+            theta = math.atan2(c5c6 * nz - c5s6 * oz - s5 * az, c1 * ux + s1 * uy)
             if s5a < WRIST_EPS and wrist < 0:
                 q6, theta = q6 + c5 * (theta - p2 - p3 - p4), p2 + p3 + p4
-            q5, q6 = _nearest(atan2(s5, c5), p5, lo[4], hi[4]), _nearest(q6, p6, lo[5], hi[5])
+            q5, q6 = _nearest(math.atan2(s5, c5), p5, lo[4], hi[4]), _nearest(q6, p6, lo[5], hi[5])
             cost5 = cost1 + flip5 + (q5 - p5) ** 2 + (q6 - p6) ** 2
             cost5 += _limit_cost(q5, lo[4], hi[4]) + _limit_cost(q6, lo[5], hi[5])
-            x, y = x5 - g.d5 * sin(theta), y5 + g.d5 * cos(theta)
+            x, y = x5 - d5 * math.sin(theta), y5 + d5 * math.cos(theta)
             c3 = (x * x + y * y - l3) / k3
             miss3 = UNREACHED_COST if abs(c3) > 1 + REACH_TOL else 0.0
             c3 = max(-ELBOW_EDGE, min(ELBOW_EDGE, c3))
-            s3a = sqrt(1 - c3 * c3)
-            reach = atan2(y, x)
+            s3a = math.sqrt(1 - c3 * c3)
+            reach = math.atan2(y, x)
             for elbow in (1.0, -1.0):
                 s3 = elbow * s3a
-                q3 = _nearest(atan2(s3, c3), p3, lo[2], hi[2])
-                q2 = _nearest(reach - atan2(g.a3 * s3, g.a2 + g.a3 * c3), p2, lo[1], hi[1])
+                q3 = _nearest(math.atan2(s3, c3), p3, lo[2], hi[2])
+                q2 = _nearest(reach - math.atan2(a3 * s3, a2 + a3 * c3), p2, lo[1], hi[1])
                 q4 = _nearest(theta - q2 - q3, p4, lo[3], hi[3])
                 cost = cost5 + miss3 + (SIDE_COST if elbow * side3 < 0 else 0.0) + (q2 - p2) ** 2 + (q3 - p3) ** 2 + (q4 - p4) ** 2
                 cost += _limit_cost(q2, lo[1], hi[1]) + _limit_cost(q3, lo[2], hi[2])
                 cost += _limit_cost(q4, lo[3], hi[3])
                 if cost < best_cost:
-                    best, best_cost = [q1, q2, q3, q4, q5, q6], cost
-    return best
+                    best_cost = cost
+                    out[0], out[1], out[2], out[3], out[4], out[5] = q1, q2, q3, q4, q5, q6
 
 
-def solve_floats(
-    g: URGeometry, pos: list[list[float]], rot: list[list[list[float]]], prev: list[list[float]]
-) -> list[list[float]]:
-    """Joint targets for a few worlds given as nested lists (the cheapest path at N=1)."""
-    return [_solve_one(g, p, r, q) for p, r, q in zip(pos, rot, prev, strict=True)]
+@njit
+def _solve_rows(geo: np.ndarray, pos: np.ndarray, rot: np.ndarray, prev: np.ndarray, out: np.ndarray) -> None:
+    """solve_one over N worlds: pos (N, 3), rot (N, 3, 3), prev and out (N, 6), float64."""
+    for i in range(pos.shape[0]):
+        solve_one(geo, pos[i, 0], pos[i, 1], pos[i, 2], rot[i], prev[i], out[i])
 
 
-def solve_yaw_pitch_floats(
-    g: URGeometry, pos: list[list[float]], yaw_pitch: list[list[float]], prev: list[list[float]]
-) -> list[list[float]]:
-    """solve_floats for the controller's (yaw, pitch) targets."""
-    return solve_floats(g, pos, [tcp_rotation_floats(y, p) for y, p in yaw_pitch], prev)
+@njit
+def _solve_yaw_pitch_rows(geo: np.ndarray, pos: np.ndarray, yaw_pitch: np.ndarray, prev: np.ndarray,
+                          out: np.ndarray) -> None:
+    """solve_one over N worlds from (yaw, pitch) targets (N, 2); float32 in and out, float64 inside."""
+    rot, p, q = np.empty((3, 3)), np.empty(6), np.empty(6)
+    for i in range(pos.shape[0]):
+        yaw_pitch_rotation(np.float64(yaw_pitch[i, 0]), np.float64(yaw_pitch[i, 1]), rot)
+        p[:] = prev[i]
+        solve_one(geo, np.float64(pos[i, 0]), np.float64(pos[i, 1]), np.float64(pos[i, 2]), rot, p, q)
+        out[i] = q
 
 
-def few_on_cpu(x: torch.Tensor) -> bool:
-    """Whether a batch is a few CPU worlds (at most SCALAR_MAX rows), which the float paths take."""
-    return x.device.type == "cpu" and x.shape[0] <= SCALAR_MAX
+def solve_compiled(g: URGeometry, pos: np.ndarray, rot: np.ndarray, prev: np.ndarray) -> np.ndarray:
+    """Joint targets (N, 6) world by world in compiled code (every CPU batch): float64 pos (N, 3), rot (N, 3, 3),
+    prev (N, 6)."""
+    out = np.empty(prev.shape)
+    _solve_rows(g.packed, *(np.ascontiguousarray(a, dtype=np.float64) for a in (pos, rot, prev)), out)
+    return out
 
 
 # Branch signs over the flat branch axis: shoulder, wrist and elbow, 2 x 2 x 2.
@@ -283,27 +302,20 @@ class ClosedFormIK:
 
     def __call__(self, pos: torch.Tensor, rot: torch.Tensor, prev: torch.Tensor) -> torch.Tensor:
         """Float64 joint targets (N, 6) for TCP positions (N, 3) and rotations (N, 3, 3) in the world."""
-        if few_on_cpu(prev):
-            q = solve_floats(self.geometry, pos.tolist(), rot.tolist(), prev.tolist())
-            return torch.tensor(q, dtype=torch.float64)
-        return self._arrays(pos, rot, prev)
+        if prev.device.type == "cpu":
+            return torch.from_numpy(solve_compiled(self.geometry, pos.detach().numpy(), rot.detach().numpy(),
+                                                            prev.detach().numpy()))
+        pos, rot, prev = pos.to(torch.float64), rot.to(torch.float64), prev.to(torch.float64)
+        return solve_arrays(torch, self.geometry, pos, rot, prev)
 
     def yaw_pitch(self, pos: torch.Tensor, yaw_pitch: torch.Tensor, prev: torch.Tensor) -> torch.Tensor:
         """Float32 joint targets for the controller's TCP targets: positions and (yaw, pitch) (N, 2)."""
-        g = self.geometry
-        if few_on_cpu(prev):
-            q = solve_yaw_pitch_floats(g, pos.tolist(), yaw_pitch.tolist(), prev.tolist())
-            return torch.tensor(q, dtype=torch.float32)
-        if prev.device.type == "cpu" and prev.shape[0] <= NUMPY_MAX:
-            return torch.from_numpy(solve_yaw_pitch(np, g, pos.numpy(), yaw_pitch.numpy(), prev.numpy()))
-        return solve_yaw_pitch(torch, g, pos, yaw_pitch, prev)
-
-    def _arrays(self, pos: torch.Tensor, rot: torch.Tensor, prev: torch.Tensor) -> torch.Tensor:
-        """The batched path: numpy for CPU batches up to NUMPY_MAX, torch beyond or on a GPU."""
-        pos, rot, prev = pos.to(torch.float64), rot.to(torch.float64), prev.to(torch.float64)
-        if prev.device.type == "cpu" and prev.shape[0] <= NUMPY_MAX:
-            return torch.from_numpy(solve_arrays(np, self.geometry, pos.numpy(), rot.numpy(), prev.numpy()))
-        return solve_arrays(torch, self.geometry, pos, rot, prev)
+        if prev.device.type == "cpu":
+            out = np.empty(prev.shape, dtype=np.float32)
+            _solve_yaw_pitch_rows(self.geometry.packed, pos.detach().numpy(), yaw_pitch.detach().numpy(),
+                                  prev.detach().numpy(), out)
+            return torch.from_numpy(out)
+        return solve_yaw_pitch(torch, self.geometry, pos, yaw_pitch, prev)
 
 
 def solve_yaw_pitch(xp: ModuleType, g: URGeometry, pos: Array, yaw_pitch: Array, prev: Array) -> Array:

@@ -6,7 +6,6 @@ where the TCP is for given joint angles, on any engine and device.
 
 from __future__ import annotations
 
-import math
 from types import ModuleType
 
 import numpy as np
@@ -51,12 +50,6 @@ def tcp_rotation(yaw: torch.Tensor, pitch: torch.Tensor) -> torch.Tensor:
     """Gripper orientation for a wrist yaw (about world z) and tilt, pointing down at zero."""
     down = torch.tensor(R_DOWN, dtype=yaw.dtype, device=yaw.device)
     return rot_z(yaw) @ rot_y(pitch) @ down
-
-
-def tcp_rotation_floats(yaw: float, pitch: float) -> list[list[float]]:
-    """tcp_rotation of one world in plain floats, for the controller's small-batch CPU path."""
-    cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
-    return [[cy * cp, sy, -cy * sp], [sy * cp, -cy, -sy * sp], [-sp, 0.0, -cp]]
 
 
 def tcp_rotation_arrays(xp: ModuleType, yaw: Array, pitch: Array) -> Array:

@@ -7,8 +7,7 @@ import math
 import pytest
 
 import asp
-from asp.backends.base import MAX_SPEED, WORLD_EXTENT
-from asp.robot.ik import SCALAR_MAX
+from asp.backends.base import MAX_SPEED, SCALAR_MAX, WORLD_EXTENT
 
 SPEC = asp.scene.blocks(num_objects=2)
 N = SCALAR_MAX + 2

@@ -12,22 +12,15 @@ import torch
 import asp.scene
 from asp.robot.controller import ControlTargets, TCPController
 from asp.robot.ik import (
-    NUMPY_MAX,
-    SCALAR_MAX,
     ClosedFormIK,
     URGeometry,
     _nearest,
     home_qpos,
     solve_arrays,
-    solve_floats,
+    solve_compiled,
+    yaw_pitch_rotation,
 )
-from asp.robot.kinematics import (
-    ArmKinematics,
-    rotation_error,
-    tcp_rotation,
-    tcp_rotation_arrays,
-    tcp_rotation_floats,
-)
+from asp.robot.kinematics import ArmKinematics, rotation_error, tcp_rotation, tcp_rotation_arrays
 
 SPEC = asp.scene.blocks(num_objects=1)
 KIN = ArmKinematics(SPEC.arm, SPEC.gripper)
@@ -46,10 +39,9 @@ def random_joints(n: int, seed: int, margin: float = 0.0, away: float = 1e-3) ->
 
 
 def solve_all_paths(pos: torch.Tensor, rot: torch.Tensor, prev: torch.Tensor) -> dict[str, torch.Tensor]:
-    """The same problem through the plain-float, numpy and torch paths."""
-    floats = solve_floats(GEOM, pos.tolist(), rot.tolist(), prev.tolist())
+    """The same problem through the compiled, numpy and torch paths."""
     return {
-        "floats": torch.tensor(floats, dtype=F64),
+        "compiled": torch.from_numpy(solve_compiled(GEOM, pos.numpy(), rot.numpy(), prev.numpy())),
         "numpy": torch.from_numpy(solve_arrays(np, GEOM, pos.numpy(), rot.numpy(), prev.numpy())),
         "torch": solve_arrays(torch, GEOM, pos, rot, prev),
     }
@@ -61,7 +53,7 @@ def pose_error(q: torch.Tensor, pos: torch.Tensor, rot: torch.Tensor) -> tuple[f
     return (p - pos).norm(dim=-1).max().item(), rotation_error(rot, r).norm(dim=-1).max().item()
 
 
-@pytest.mark.parametrize("path", ["floats", "numpy", "torch"])
+@pytest.mark.parametrize("path", ["compiled", "numpy", "torch"])
 def test_round_trip_random_reachable_poses(path: str) -> None:
     """FK(IK(FK(q))) is the pose FK(q) to 1e-9 m and 1e-9 rad, from any previous targets."""
     q = random_joints(500, seed=0)
@@ -75,12 +67,12 @@ def test_round_trip_random_reachable_poses(path: str) -> None:
 
 
 def test_paths_agree() -> None:
-    """Plain floats, numpy and torch give the same joints (to rounding)."""
+    """The compiled loop, numpy and torch give the same joints (to rounding)."""
     q = random_joints(300, seed=2)
     pos, rot = KIN.tcp(q)
     out = solve_all_paths(pos, rot, q + 0.1)
-    assert (out["floats"] - out["numpy"]).abs().max() < 1e-9
-    assert (out["floats"] - out["torch"]).abs().max() < 1e-9
+    assert (out["compiled"] - out["numpy"]).abs().max() < 1e-9
+    assert (out["compiled"] - out["torch"]).abs().max() < 1e-9
 
 
 def test_nearest_branch_recovers_the_joints_it_came_from() -> None:
@@ -188,30 +180,35 @@ def test_agrees_with_dls_where_it_converges() -> None:
     assert (closed - dls)[converged].abs().max() < 1e-6
 
 
-def test_tcp_rotation_floats_and_numpy_match_torch() -> None:
-    """The controller's float and numpy paths build the same rotation as tcp_rotation."""
+def test_tcp_rotation_compiled_and_numpy_match_torch() -> None:
+    """The controller's compiled and numpy paths build the same rotation as tcp_rotation."""
     yaw, pitch = torch.tensor([0.3, -2.9], dtype=F64), torch.tensor([-0.7, 0.2], dtype=F64)
     ref = tcp_rotation(yaw, pitch)
     assert (torch.from_numpy(tcp_rotation_arrays(np, yaw.numpy(), pitch.numpy())) - ref).abs().max() < 1e-15
     assert (tcp_rotation_arrays(torch, yaw, pitch) - ref).abs().max() < 1e-15
     for i in range(2):
-        got = torch.tensor(tcp_rotation_floats(yaw[i].item(), pitch[i].item()), dtype=F64)
+        got = np.empty((3, 3))
+        yaw_pitch_rotation(yaw[i].item(), pitch[i].item(), got)
+        got = torch.from_numpy(got)
         assert (got - ref[i]).abs().max() < 1e-15
 
 
 def test_controller_same_targets_at_any_batch_size() -> None:
-    """The per-world float path (small N) and the batched path (large N) give one controller."""
+    """The compiled CPU step and the torch step (a GPU's, run here on the CPU) give one controller, and a world's
+    targets do not depend on the batch it is stepped in."""
     ctl = TCPController(SPEC)
     gen = torch.Generator().manual_seed(6)
     n = 300
     prev = ctl.home(n)
-    assert n > NUMPY_MAX and SCALAR_MAX < 30 <= NUMPY_MAX
     for _ in range(5):
         action = torch.rand(n, 6, generator=gen) * 2 - 1
         batch = ctl.apply(action, prev)
+        tensors = ctl._apply_tensors(action, prev)
+        for f in dataclasses.fields(batch):
+            assert (getattr(batch, f.name) - getattr(tensors, f.name)).abs().max() < 1e-5
         for size in (1, 30):
             parts = [ctl.apply(action[i : i + size], rows(prev, i, size)).arm_target for i in range(0, n, size)]
-            assert (torch.cat(parts) - batch.arm_target).abs().max() < 1e-5
+            assert torch.equal(torch.cat(parts), batch.arm_target)
         prev = batch
 
 

@@ -20,6 +20,7 @@ from asp.backends.base import (
     ENGINE_FIELDS,
     MAX_SPEED,
     MIN_QUAT_NORM,
+    SCALAR_MAX,
     WORLD_EXTENT,
     BackendBase,
     Contacts,
@@ -29,7 +30,6 @@ from asp.backends.base import (
 )
 from asp.backends.mujoco.model import ROBOT_GROUP, build_model, engine_fields, model_index, state_columns
 from asp.robot.controller import ControlTargets
-from asp.robot.ik import SCALAR_MAX
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:

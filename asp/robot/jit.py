@@ -1,0 +1,24 @@
+"""numba's `njit` for the controller's per-world loops, which then run as machine code without the GIL.
+
+Where numba is missing (a machine whose image lacks it) the same functions run interpreted: the same
+numbers, many times slower, with a warning.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from typing import TypeVar
+
+try:
+    import numba
+except ImportError:  # the fallback is exercised only where numba cannot be installed
+    numba = None
+    warnings.warn("numba is not installed: the CPU controller runs interpreted, many times slower", stacklevel=1)
+
+F = TypeVar("F", bound=Callable)
+
+
+def njit(fn: F) -> F:
+    """fn compiled on its first call (cached on disk) and releasing the GIL, or fn itself without numba."""
+    return fn if numba is None else numba.njit(nogil=True, cache=True)(fn)
