@@ -1,5 +1,5 @@
 """What --async-update's policy lag does to learning, on the CPU: gate (c) of tests/learn/test_learning_gates.py
-(Alice learns to set valid goals in the real self-play trainer, 160 updates of 64 mujoco worlds) run plainly and with
+(Alice learns to set valid goals in the real self-play trainer, 200 updates of 64 mujoco worlds) run plainly and with
 the update beside the collection, for each seed given.
 
 `MUJOCO_GL=egl PYTHONPATH=. python bench/async_gate_c.py [SEED ...]` prints Alice's goal validity per 20 updates and

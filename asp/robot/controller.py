@@ -8,6 +8,7 @@ compiled code; a GPU's take it in a handful of fused torch ops.
 from __future__ import annotations
 
 import dataclasses
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +17,10 @@ import torch
 from asp.robot.ik import ClosedFormIK, home_qpos, solve_one, yaw_pitch_rotation
 from asp.robot.jit import njit
 from asp.scene import SceneSpec
+
+THREADED_MIN = 128
+"""Smallest CPU batch whose compiled step is split over the backend's threads (a pool's dispatch costs about as
+much as 30 worlds' steps)"""
 
 
 @dataclass(frozen=True)
@@ -69,6 +74,13 @@ class TCPController:
                                  *self.rot_high.tolist(), *self.max_joint_step.tolist(), c.pos_step, self.grip_step,
                                  self.travel], dtype=np.float64)
         """the limits and steps as _control_rows reads them"""
+        self._pool: Executor | None = None
+        self._parts = 1
+
+    def use_threads(self, pool: Executor, parts: int) -> None:
+        """Step CPU batches of THREADED_MIN worlds or more in `parts` row ranges on `pool` (the compiled step
+        releases the GIL, so they run side by side)."""
+        self._pool, self._parts = pool, max(1, int(parts))
 
     def home(self, n: int) -> ControlTargets:
         """Targets of the home pose: TCP over the placement area, pointing down, gripper open."""
@@ -110,9 +122,17 @@ class TCPController:
         n = action.shape[0]
         out = (np.empty((n, 3), np.float32), np.empty((n, 2), np.float32), np.empty(n, np.float32),
                np.empty((n, 6), np.float32))
-        _control_rows(action.detach().numpy(), *(getattr(prev, f.name).detach().numpy()
-                                                 for f in dataclasses.fields(prev)),
-                      self.ik.geometry.packed, self._limits, *out)
+        ins = (action.detach().numpy(), *(getattr(prev, f.name).detach().numpy() for f in dataclasses.fields(prev)))
+        geo, lim = self.ik.geometry.packed, self._limits
+
+        def rows(r: slice) -> None:
+            _control_rows(*(x[r] for x in ins), geo, lim, *(x[r] for x in out))
+
+        if self._pool is None or n < THREADED_MIN:
+            rows(slice(None))
+        else:
+            bounds = np.linspace(0, n, self._parts + 1).astype(int).tolist()
+            list(self._pool.map(rows, [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]))
         return ControlTargets(*(torch.from_numpy(x) for x in out))
 
 

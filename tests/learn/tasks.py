@@ -292,7 +292,7 @@ def train_bob(task: NearBlockPush, agent: ActorCritic, updates: int, rollout: in
     return rates
 
 
-def alice_validity_windows(seed: int = 0, async_update: bool = False, updates: int = 160, window: int = 20
+def alice_validity_windows(seed: int = 0, async_update: bool = False, updates: int = 200, window: int = 20
                            ) -> list[float]:
     """Gate (c)'s run: the real self-play trainer on 64 mujoco worlds, Alice's goal validity over each `window`
     updates (with `async_update` each update runs beside the next rollout's collection, as `--async-update` does)."""

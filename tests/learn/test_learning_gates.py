@@ -28,7 +28,10 @@ def test_a_ppo_lifts_bob_on_the_near_block_push_from_random_to_at_least_0_4() ->
 
 
 def test_c_alice_learns_to_set_valid_goals_in_the_real_self_play_trainer() -> None:
-    """Alice's valid-goal rate over windows of 20 updates: near random at first, well above it at the end."""
+    """Alice's valid-goal rate over windows of 20 updates: near random at first, well above it at the end.
+
+    200 updates: at 160 the last window ranged 0.24-0.50 over seeds 0-3 (it climbs steeply there), at 200 0.59-0.76
+    (docs/results.md, "Gate (c)'s length")."""
     windows = alice_validity_windows()
     print("Alice's goal validity per 20 updates: " + ", ".join(f"{w:.3f}" for w in windows))
     assert windows[0] < 0.1

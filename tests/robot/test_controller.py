@@ -1,14 +1,15 @@
-"""The TCP controller: joint targets never move faster than the arm's rated joint speeds."""
+"""The TCP controller: joint targets never move faster than the arm's rated joint speeds, on any threads."""
 
 from __future__ import annotations
 
 import dataclasses
+from concurrent.futures import ThreadPoolExecutor
 
 import torch
 
 import asp.scene
 from asp.backends import make_backend
-from asp.robot.controller import TCPController
+from asp.robot.controller import THREADED_MIN, TCPController
 
 
 def test_joint_targets_move_at_most_the_rated_speed_even_where_the_ik_jumps() -> None:
@@ -42,3 +43,20 @@ def test_random_actions_no_longer_fling_blocks_out_of_the_speed_limit() -> None:
         assert not sim.faults().any()
         fastest = max(fastest, float(sim.get_state().arm_qvel.abs().max()))
     assert fastest < 4 * max(asp.scene.blocks(1).arm.max_joint_speed)
+
+
+def test_threaded_step_gives_the_serial_targets() -> None:
+    """A batch split over threads (unequal row ranges, more than the pool's workers) steps every world as alone."""
+    spec = asp.scene.blocks(1)
+    serial, threaded = TCPController(spec), TCPController(spec)
+    n = THREADED_MIN + 45
+    gen = torch.Generator().manual_seed(3)
+    with ThreadPoolExecutor(2) as pool:
+        threaded.use_threads(pool, 3)
+        prev = serial.home(n)
+        for _ in range(4):
+            action = torch.rand(n, 6, generator=gen) * 2.4 - 1.2
+            a, b = serial.apply(action, prev), threaded.apply(action, prev)
+            for f in dataclasses.fields(a):
+                assert torch.equal(getattr(a, f.name), getattr(b, f.name))
+            prev = a

@@ -79,6 +79,8 @@ class MujocoBackend(BackendBase):
         self.num_threads = max(1, min(threads, num_envs))
         self._pool = ThreadPoolExecutor(self.num_threads) if self.num_threads > 1 else None
         self._chunks = np.array_split(np.arange(num_envs), self.num_threads)
+        if self._pool is not None:
+            self.controller.use_threads(self._pool, self.num_threads)
         self._renderer: mujoco.Renderer | None = None
         self._obj_pos_cols, self._obj_quat_cols = self.cols.obj_q[:, :3], self.cols.obj_q[:, 3:]
         self._obj_pos_list, self._obj_quat_list = self._obj_pos_cols.ravel().tolist(), self._obj_quat_cols.tolist()
