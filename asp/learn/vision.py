@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
+from torch.utils.checkpoint import checkpoint
 
 
 @dataclass(frozen=True)
@@ -30,6 +31,11 @@ class VisionConfig:
     """run the convolutions in channels-last memory (NHWC images are already laid out that way)"""
     mixed_precision: bool = False
     """run the CNN under bfloat16 autocast (its embedding comes back float32); for the GPU, where it is to be measured"""
+    checkpoint_images: int = 0
+    """with gradients on, encode images in chunks of this many and keep none of a chunk's activations for the
+    backward pass, which encodes each chunk again (0: keep them all). The update's peak then holds one chunk's
+    activations instead of the minibatch's: at 96x96 those are about 2.6 MB an image (bench/vision_memory.py), and
+    blocks1's minibatches hold 49,152 of Bob's images"""
 
 
 class _Residual(nn.Module):
@@ -74,6 +80,8 @@ class ImpalaEncoder(nn.Module):
         config = config or VisionConfig()
         if not config.channels or min(config.channels) < 1:
             raise ValueError(f"VisionConfig.channels must be positive integers, got {config.channels}")
+        if config.checkpoint_images < 0:
+            raise ValueError(f"VisionConfig.checkpoint_images must be 0 (off) or positive, got {config.checkpoint_images}")
         height, width = int(image_size[0]), int(image_size[1])
         if height < 1 or width < 1:
             raise ValueError(f"image_size must be positive (H, W), got {image_size}")
@@ -102,7 +110,17 @@ class ImpalaEncoder(nn.Module):
         if tuple(images.shape[-3:]) != (*self.image_size, 3):
             raise ValueError(f"images must end in {(*self.image_size, 3)}, got shape {tuple(images.shape)}")
         lead = images.shape[:-3]
-        x = images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2)
+        flat = images.reshape(-1, *images.shape[-3:])
+        chunk = self.config.checkpoint_images
+        if chunk > 0 and torch.is_grad_enabled() and flat.shape[0] > chunk:
+            out = torch.cat([checkpoint(self._embed, part, use_reentrant=False) for part in flat.split(chunk)])
+        else:
+            out = self._embed(flat)
+        return out.reshape(*lead, self.embed_size)
+
+    def _embed(self, images: Tensor) -> Tensor:
+        """(B, H, W, 3) uint8 -> (B, embed) in the weights' dtype."""
+        x = images.permute(0, 3, 1, 2)
         dtype = self.fc.weight.dtype
         x = x.to(dtype) * (1.0 / 255.0)
         x = x.contiguous(memory_format=torch.channels_last if self.config.channels_last
@@ -110,7 +128,7 @@ class ImpalaEncoder(nn.Module):
         with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.config.mixed_precision):
             x = torch.relu(self.stages(x)).flatten(1)
             out = torch.relu(self.fc(x))
-        return out.to(dtype).reshape(*lead, self.embed_size)
+        return out.to(dtype)
 
 
 class CameraFusion(nn.Module):

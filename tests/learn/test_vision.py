@@ -83,3 +83,19 @@ def test_mixed_precision_gives_a_float32_embedding_close_to_the_full_one() -> No
     torch.testing.assert_close(out, full(x), atol=0.05, rtol=0.05)
     out.sum().backward()
     assert half.fc.weight.grad is not None and half.fc.weight.grad.dtype == torch.float32
+
+
+def test_checkpointed_chunks_give_the_same_embedding_and_gradients() -> None:
+    """checkpoint_images re-encodes chunks in the backward pass: the same outputs and parameter gradients."""
+    base, chunked = _twin(checkpoint_images=3)
+    x = _images(2, 4, seed=3)  # 8 images: chunks of 3, 3 and 2
+    out_base, out_chunked = base(x), chunked(x)
+    assert out_chunked.shape == (2, 4, 6)
+    assert torch.allclose(out_base, out_chunked, atol=1e-6)
+    weights = torch.arange(48, dtype=torch.float32).reshape(2, 4, 6)
+    (out_base * weights).sum().backward()
+    (out_chunked * weights).sum().backward()
+    for (name, p), q in zip(base.named_parameters(), chunked.parameters(), strict=True):
+        assert torch.allclose(p.grad, q.grad, rtol=1e-5, atol=1e-6), name
+    with pytest.raises(ValueError, match="checkpoint_images"):
+        ImpalaEncoder((12, 10), dataclasses.replace(SMALL, checkpoint_images=-1))
