@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
 # One device call for issues 10 and 11: bench/gpu_session.sh LIMIT_S
+# Stage the engine parts with `../shared/gpu/stage numba` (6 parts): the CPU controller's compiled step needs numba,
+# which the machine's image lacks; without it that step runs interpreted (a warning, and gpu.txt says so).
 #   TEST_S: seconds for the CUDA-only tests first (0: skip); BENCH_S: seconds for the self-play bench
 #   (0: skip) at BENCH_ENVS worlds (4096,16384; 16-step rollouts as the presets); TAIL_S: seconds kept for the runs' final evaluation and export (170); MJ_BENCH=1: the mujoco backend on 1 and 16 threads; CALLS=1: bench/selfplay_calls.py at 4096 worlds; PROFILE=1: bench/update_profile.py at 16384; OVERLAP=1: bench/overlap_bench.py at 16384 (on OVERLAP_AGENTS, default INIT); SOLO=1: the ABC run alone; SNAP=old: train from the old snapshot; TRAIN_ARGS: overrides for new runs (e.g. --eval-every 0);
 #   B_NAME, B_ARGS: the second run's name and its own overrides (noabc, --no-abc; e.g. bob200 and
@@ -39,6 +41,7 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
 # The host's CPU too: an Adam step is bound by the host (session 18's profile), and session 20's were a fifth slower
 # than session 19's on the same card model and code path, with nothing logged to tell the two hosts apart.
 { grep -m1 "model name" /proc/cpuinfo; nproc; } >> "$OUT/gpu.txt" 2>/dev/null
+python -c "import numba; print('numba', numba.__version__)" >> "$OUT/gpu.txt" 2>&1 || echo "numba missing" >> "$OUT/gpu.txt"
 # The card's clocks, power and temperature every 15 s: session 18's run slowed by a third at one update, collection
 # and learner together, with nothing logged to tell whether the card did.
 nvidia-smi --query-gpu=timestamp,clocks.sm,clocks.mem,power.draw,temperature.gpu,utilization.gpu \
