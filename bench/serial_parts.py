@@ -1,10 +1,10 @@
 """Issue 12's thread ceiling: the parts of a mujoco control step that no worker thread can take over.
 
 `python bench/serial_parts.py WORLDS [REPEATS]` times, at WORLDS worlds of one block on one thread, a whole
-control step, the controller (`TCPController.apply`), the stacked state and the fault screen (`_plainly_sound`),
-and each world's Python around its `mj_step` (its controls written, its warnings read; it holds the GIL), against
-bare `mj_step` over the same states. The first three run on the calling thread before or after the pool's work, so
-with T threads a step cannot take less than they do plus the engine's share.
+control step, the controller (`TCPController.apply`), the stacked state, the fault screen (`_plainly_sound`) and
+the controls' and warnings' loops around the engine (asp.backends.mujoco.kernels), against bare `mj_step` over the
+same states. All but the controller's share (split over the threads from 128 worlds) run on the calling thread
+before or after the pool's work, so with T threads a step cannot take less than they do plus the engine's share.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from asp.backends import make_backend
-from asp.backends.mujoco.backend import take_warnings
+from asp.backends.mujoco.kernels import scatter_controls, take_all_warnings
 from asp.scene import blocks
 
 
@@ -26,9 +26,9 @@ def main(worlds: int, repeats: int) -> None:
     sim = make_backend("mujoco", blocks(1), num_envs=worlds, num_threads=1)
     action = torch.rand(worlds, 6, generator=torch.Generator().manual_seed(0)) * 2 - 1
     controls = np.zeros((worlds, len(sim.idx.arm_ctrl) + len(sim.idx.finger_ctrl)), dtype=np.float32)
-    ctrl, cols, warnings = sim._ctrl, sim._ctrl_cols, sim._warnings
+    ctrls, cols, warnings, warned = sim._lists["_ctrl"], sim._ctrl_cols, sim._lists["_warnings"], np.zeros(worlds, bool)
     pc = time.perf_counter
-    print("| worlds | step | controller | stacked state | fault screen (its own stack in it) | per-world Python | bare mj_step |")
+    print("| worlds | step | controller | stacked state | fault screen | controls and warnings | bare mj_step |")
     print("|---|---|---|---|---|---|---|")
     for _ in range(repeats):
         t0 = pc()
@@ -40,9 +40,8 @@ def main(worlds: int, repeats: int) -> None:
         t3 = pc()
         sim._plainly_sound()
         t4 = pc()
-        for e in range(worlds):
-            ctrl[e][cols] = controls[e]
-            take_warnings(warnings[e])
+        scatter_controls(controls, cols, ctrls)
+        take_all_warnings(warnings, warned)
         t5 = pc()
         raw = worlds * sim.spec.timing.substeps / sim.engine_rate(1)
         parts = (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, raw)

@@ -7,11 +7,14 @@ numbers, many times slower, with a warning.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import TypeVar
+
+import numpy as np
 
 try:
     import numba
+    from numba.typed import List as TypedList
 except ImportError:  # the fallback is exercised only where numba cannot be installed
     numba = None
     warnings.warn("numba is not installed: the CPU controller runs interpreted, many times slower", stacklevel=1)
@@ -22,3 +25,9 @@ F = TypeVar("F", bound=Callable)
 def njit(fn: F) -> F:
     """fn compiled on its first call (cached on disk) and releasing the GIL, or fn itself without numba."""
     return fn if numba is None else numba.njit(nogil=True, cache=True)(fn)
+
+
+def array_list(arrays: Iterable[np.ndarray]) -> list:
+    """The arrays as a list compiled functions take at no cost per call (numba's typed List; a list without it)."""
+    arrays = list(arrays)
+    return arrays if numba is None else TypedList(arrays)

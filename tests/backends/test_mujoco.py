@@ -1,17 +1,16 @@
-"""The mujoco backend's two forms of one check: a few worlds tested as floats, more as whole numpy batches."""
+"""The mujoco backend's compiled fault screen against the same bounds written in numpy, at a few worlds and more."""
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 import asp
-from asp.backends.base import MAX_SPEED, SCALAR_MAX, WORLD_EXTENT
+from asp.backends.base import MAX_SPEED, MIN_QUAT_NORM, WORLD_EXTENT
 
 SPEC = asp.scene.blocks(num_objects=2)
-N = SCALAR_MAX + 2
-"""worlds enough for the numpy form"""
 
 
 def breaks(sim, env: int, kind: str) -> None:
@@ -23,20 +22,31 @@ def breaks(sim, env: int, kind: str) -> None:
         v[1] = -0.51 * MAX_SPEED
     elif kind == "nan_qpos":
         q[2] = math.nan
-    elif kind == "inf_qvel":
-        v[3] = math.inf
+    elif kind == "nan_qvel":
+        v[3] = math.nan
     elif kind == "far":
-        q[sim._obj_pos_list[4]] = -1.01 * WORLD_EXTENT
+        q[sim._obj_pos_cols.ravel()[4]] = -1.01 * WORLD_EXTENT
     else:
-        q[sim._obj_quat_list[1]] = 0.0
+        q[sim._obj_quat_cols[1]] = 0.0
 
 
-@pytest.mark.parametrize("kind", ["none", "fast", "nan_qpos", "inf_qvel", "far", "zero_quat"])
-def test_float_and_numpy_soundness_bounds_agree(kind: str) -> None:
-    sim = asp.make_backend("mujoco", SPEC, num_envs=N)
-    assert sim._plainly_sound()
-    breaks(sim, 3, kind)
-    whole = sim._plainly_sound()
-    per_world = [sim._world_sound(q.tolist(), v.tolist()) for q, v in zip(sim._qpos, sim._qvel, strict=True)]
-    assert whole == all(per_world) == (kind == "none")
-    assert per_world.count(False) == (kind != "none") and per_world[3] == (kind == "none")
+def numpy_sound(sim) -> list[bool]:
+    """_plainly_sound's bounds world by world, in numpy."""
+    qpos, qvel = np.stack(sim._qpos), np.stack(sim._qvel)
+    quat = qpos[:, sim._obj_quat_cols]
+    return list(np.isfinite(qpos).all(1) & (np.abs(qvel) <= MAX_SPEED / 2).all(1)
+                & (np.abs(qpos[:, sim._obj_pos_cols.ravel()]) <= WORLD_EXTENT).all(1)
+                & ((quat * quat).sum(-1) >= MIN_QUAT_NORM**2).all(1))
+
+
+@pytest.mark.parametrize("num_envs", [1, 10])
+@pytest.mark.parametrize("kind", ["none", "fast", "nan_qpos", "nan_qvel", "far", "zero_quat"])
+def test_compiled_screen_keeps_the_numpy_bounds(kind: str, num_envs: int) -> None:
+    sim = asp.make_backend("mujoco", SPEC, num_envs=num_envs)
+    assert sim._plainly_sound() and all(numpy_sound(sim))
+    env = num_envs // 2
+    breaks(sim, env, kind)
+    per_world = numpy_sound(sim)
+    assert sim._plainly_sound() == all(per_world) == (kind == "none")
+    assert per_world.count(False) == (kind != "none") and per_world[env] == (kind == "none")
+    np.testing.assert_array_equal(sim._stacked()[0], np.stack(sim._qpos))

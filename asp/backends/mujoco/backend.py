@@ -7,7 +7,6 @@ chunks of worlds then uses every core.
 
 from __future__ import annotations
 
-import math
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -20,7 +19,6 @@ from asp.backends.base import (
     ENGINE_FIELDS,
     MAX_SPEED,
     MIN_QUAT_NORM,
-    SCALAR_MAX,
     WORLD_EXTENT,
     BackendBase,
     Contacts,
@@ -28,8 +26,10 @@ from asp.backends.base import (
     host_arrays,
     state_fault_kinds,
 )
+from asp.backends.mujoco.kernels import gather_rows, plainly_sound, scatter_controls, take_all_warnings
 from asp.backends.mujoco.model import ROBOT_GROUP, build_model, engine_fields, model_index, state_columns
 from asp.robot.controller import ControlTargets
+from asp.robot.jit import array_list
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -72,8 +72,9 @@ class MujocoBackend(BackendBase):
         self._ctrl = [d.ctrl for d in self.datas]
         self._warnings = [d.warning.number for d in self.datas]
         self._qpos, self._qvel = [d.qpos for d in self.datas], [d.qvel for d in self.datas]
-        cols = np.concatenate([self.idx.arm_ctrl, self.idx.finger_ctrl])
-        self._ctrl_cols = slice(cols[0], cols[-1] + 1) if (np.diff(cols) == 1).all() else cols
+        # ... and the same views as the compiled loops take them (asp.backends.mujoco.kernels)
+        self._lists = {name: array_list(getattr(self, name)) for name in ("_ctrl", "_warnings", "_qpos", "_qvel")}
+        self._ctrl_cols = np.concatenate([self.idx.arm_ctrl, self.idx.finger_ctrl])
         # A world's control step holds the GIL only to enter mj_step, so every core helps from 2 worlds.
         threads = num_threads or min(os.cpu_count() or 1, num_envs)
         self.num_threads = max(1, min(threads, num_envs))
@@ -83,7 +84,6 @@ class MujocoBackend(BackendBase):
             self.controller.use_threads(self._pool, self.num_threads)
         self._renderer: mujoco.Renderer | None = None
         self._obj_pos_cols, self._obj_quat_cols = self.cols.obj_q[:, :3], self.cols.obj_q[:, 3:]
-        self._obj_pos_list, self._obj_quat_list = self._obj_pos_cols.ravel().tolist(), self._obj_quat_cols.tolist()
         # Which object owns each geom, and which finger (0 left, 1 right): -1 for none.
         self._geom_owner = np.full(self.model.ngeom, -1)
         self._geom_owner[self.idx.obj_geom] = np.arange(spec.num_objects)
@@ -99,49 +99,34 @@ class MujocoBackend(BackendBase):
         # for a run whose tensors live on a GPU (asp train --backend mujoco --device cuda)
         arm, grip = targets.arm_target.cpu().numpy(), targets.gripper_target.cpu().numpy().reshape(self.num_envs, 1)
         controls = np.concatenate([arm, np.repeat(grip, len(self.idx.finger_ctrl), 1)], 1)
+        scatter_controls(controls, self._ctrl_cols, self._lists["_ctrl"])
         if self._pool is None:
-            self._step_chunk(self._chunks[0], controls)
+            self._step_chunk(self._chunks[0])
         else:
-            list(self._pool.map(self._step_chunk, self._chunks, [controls] * len(self._chunks)))
+            list(self._pool.map(self._step_chunk, self._chunks))
+        take_all_warnings(self._lists["_warnings"], self.fault_log.flags["engine"])  # MuJoCo warned (and maybe reset)
         if not self._plainly_sound():
             self.fault_log.add(state_fault_kinds(self._engine_fields()))
 
     def _stacked(self) -> tuple[np.ndarray, np.ndarray]:
         """(N, nq) qpos and (N, nv) qvel of every world, copied once for the checks and reads of one call."""
-        return np.stack(self._qpos), np.stack(self._qvel)
+        qpos, qvel = np.empty((self.num_envs, self.model.nq)), np.empty((self.num_envs, self.model.nv))
+        gather_rows(self._lists["_qpos"], qpos)
+        gather_rows(self._lists["_qvel"], qvel)
+        return qpos, qvel
 
     def _plainly_sound(self) -> bool:
-        """Whether no world can break `unsimulable`, from a few whole-batch bounds (a tenth of its cost).
+        """Whether no world can break `unsimulable`, from a few bounds on every world's qpos and qvel (a tenth of its
+        cost). Stricter than the rule (component speeds to half MAX_SPEED bound the object speed norms), so False only
+        means the full check must run."""
+        return plainly_sound(self._lists["_qpos"], self._lists["_qvel"], self._obj_pos_cols.ravel(),
+                             self._obj_quat_cols, MAX_SPEED / 2, WORLD_EXTENT, MIN_QUAT_NORM**2)
 
-        Stricter than the rule (component speeds to half MAX_SPEED bound the object speed norms), so
-        False only means the full check must run. A few worlds are tested as Python floats.
-        """
-        if self.num_envs <= SCALAR_MAX:
-            return all(self._world_sound(q.tolist(), v.tolist()) for q, v in zip(self._qpos, self._qvel, strict=True))
-        qpos, qvel = self._stacked()
-        quat = qpos[:, self._obj_quat_cols]
-        return bool(np.isfinite(qpos).all() and np.abs(qvel).max() <= MAX_SPEED / 2
-                    and np.abs(qpos[:, self._obj_pos_cols]).max(initial=0.0) <= WORLD_EXTENT
-                    and ((quat * quat).sum(-1) >= MIN_QUAT_NORM**2).all())
-
-    def _world_sound(self, q: list[float], v: list[float]) -> bool:
-        """_plainly_sound's bounds on one world's qpos and qvel (a sum is finite only if every term is)."""
-        speed, extent = MAX_SPEED / 2, WORLD_EXTENT
-        return (math.isfinite(sum(q) + sum(v)) and -speed <= min(v) and max(v) <= speed
-                and all(-extent <= q[i] <= extent for i in self._obj_pos_list)
-                and all(q[w] * q[w] + q[x] * q[x] + q[y] * q[y] + q[z] * q[z] >= MIN_QUAT_NORM**2
-                        for w, x, y, z in self._obj_quat_list))
-
-    def _step_chunk(self, envs: np.ndarray, controls: np.ndarray) -> None:
-        """One control step of each world in envs: its controls (N, arm + fingers), then one GIL-free mj_step call
-        (on the worker thread, so one chunk's writes overlap the others' stepping)."""
-        m, n, cols, datas, ctrl, warnings = (self.model, self.spec.timing.substeps, self._ctrl_cols, self.datas,
-                                             self._ctrl, self._warnings)
+    def _step_chunk(self, envs: np.ndarray) -> None:
+        """One control step of each world in envs: one GIL-free mj_step call each, on a worker thread."""
+        m, n, datas = self.model, self.spec.timing.substeps, self.datas
         for e in envs.tolist():
-            ctrl[e][cols] = controls[e]
             mujoco.mj_step(m, datas[e], n)
-            if take_warnings(warnings[e]):
-                self.fault_log.flags["engine"][e] = True  # MuJoCo warned about (and maybe reset) this world
 
     # -- state ----------------------------------------------------------------------------
 
