@@ -22,8 +22,8 @@ from asp.robot.controller import ControlTargets, TCPController
 from asp.scene import SceneSpec
 
 SCALAR_MAX = 8
-"""Largest CPU batch whose action check and soundness screen run as Python floats (a fifth of the time of one
-torch reduction at one world)"""
+"""Largest CPU batch whose action check tests finiteness as Python floats (a fifth of the time of one torch
+reduction at one world)"""
 MAX_SPEED = 50.0
 """m/s or rad/s: a world whose joints or objects move faster than this is unstable and reported by faults()"""
 MAX_SPIN = 300.0

@@ -73,7 +73,8 @@ class TCPController:
         self._limits = np.array([*self.low.tolist(), *self.high.tolist(), *self.rot_step.tolist(),
                                  *self.rot_high.tolist(), *self.max_joint_step.tolist(), c.pos_step, self.grip_step,
                                  self.travel], dtype=np.float64)
-        """the limits and steps as _control_rows reads them"""
+        """what _control_rows reads: TCP low (3) and high (3), yaw and pitch steps (2) and limits (2), joint steps (6),
+        then the TCP step, the gripper step and the finger travel"""
         self._pool: Executor | None = None
         self._parts = 1
 

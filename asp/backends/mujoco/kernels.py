@@ -28,20 +28,17 @@ def scatter_controls(controls: np.ndarray, cols: np.ndarray, ctrls: list) -> Non
 
 
 @njit
-def take_all_warnings(counts: list, warned: np.ndarray) -> bool:
-    """warned[i] |= whether world i's MuJoCo warning counters moved since the last call, which are zeroed; whether
-    any did. MuJoCo answers a bad position, velocity or acceleration by resetting the world to the model's default
+def take_all_warnings(counts: list, warned: np.ndarray) -> None:
+    """warned[i] |= whether world i's MuJoCo warning counters moved since the last call, which are zeroed. MuJoCo
+    answers a bad position, velocity or acceleration by resetting the world to the model's default
     pose and counting a warning: without this, that world teleports unseen."""
-    any_warned = False
     for i in range(len(counts)):
         c = counts[i]
         for k in range(c.shape[0]):
             if c[k] != 0:
                 warned[i] = True
-                any_warned = True
                 c[:] = 0
                 break
-    return any_warned
 
 
 @njit
