@@ -1,8 +1,12 @@
-"""The mujoco backend's compiled fault screen against the same bounds written in numpy, at a few worlds and more."""
+"""The mujoco backend's compiled loops: the fault screen against the same bounds in numpy, and the whole step
+without numba."""
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -50,3 +54,26 @@ def test_compiled_screen_keeps_the_numpy_bounds(kind: str, num_envs: int) -> Non
     assert sim._plainly_sound() == all(per_world) == (kind == "none")
     assert per_world.count(False) == (kind != "none") and per_world[env] == (kind == "none")
     np.testing.assert_array_equal(sim._stacked()[0], np.stack(sim._qpos))
+
+
+STEPS_SCRIPT = """
+import sys
+if sys.argv[1] == "without":
+    sys.modules["numba"] = None  # import numba now fails, as on a machine without it
+import json, torch, asp
+sim = asp.make_backend("mujoco", asp.scene.blocks(num_objects=2), num_envs=3, seed=0)
+gen = torch.Generator().manual_seed(0)
+for _ in range(5):
+    sim.step(torch.rand(3, 6, generator=gen) * 2 - 1)
+print(json.dumps({"qpos": sim.get_state().arm_qpos.tolist(), "faults": sim.faults().tolist()}))
+"""
+
+
+def test_without_numba_the_same_steps_run_interpreted() -> None:
+    """Where numba cannot be imported, the controller and the mujoco loops run as Python, to the same states."""
+    runs = {}
+    for mode in ("with", "without"):
+        out = subprocess.run([sys.executable, "-c", STEPS_SCRIPT, mode], capture_output=True, text=True, check=True)
+        runs[mode] = json.loads(out.stdout.strip().splitlines()[-1])
+        assert ("numba is not installed" in out.stderr) == (mode == "without")
+    assert runs["with"] == runs["without"]
