@@ -86,6 +86,23 @@ def test_a_vision_update_trains_the_shared_encoder_by_ppo_and_abc() -> None:
         assert any(not torch.equal(before[role][k], after[k]) for k in after), f"role {role}'s CNN did not train"
 
 
+def test_checkpointed_images_train_as_the_plain_pass() -> None:
+    """VisionConfig.checkpoint_images in real updates (PPO and ABC through the packed LSTM): the weights after them
+    are the plain pass's, to float rounding."""
+    trainers = []
+    for chunk in (0, 5):
+        network = dataclasses.replace(NETWORK, vision=dataclasses.replace(NETWORK.vision, checkpoint_images=chunk))
+        trainer = Trainer(tiny_config(vision=True, image_size=SIZE, network=network))
+        teleporting_alice(trainer)
+        _run(trainer, 2)
+        trainers.append(trainer)
+    plain, chunked = trainers
+    for role in plain.agents:
+        sa, sb = plain.agents[role].state_dict(), chunked.agents[role].state_dict()
+        for name, value in sa.items():
+            assert torch.allclose(value.float(), sb[name].float(), atol=1e-5), f"role {role} {name}"
+
+
 def test_a_resumed_vision_trainer_takes_the_same_next_update(tmp_path: Path) -> None:
     cfg = vision_config()
     a = Trainer(cfg)
