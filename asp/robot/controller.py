@@ -14,8 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from asp.robot.ik import ClosedFormIK, home_qpos, solve_one, yaw_pitch_rotation
-from asp.robot.jit import njit
+from asp.robot.ik import ClosedFormIK, control_rows, home_qpos
 from asp.scene import SceneSpec
 
 THREADED_MIN = 128
@@ -73,7 +72,7 @@ class TCPController:
         self._limits = np.array([*self.low.tolist(), *self.high.tolist(), *self.rot_step.tolist(),
                                  *self.rot_high.tolist(), *self.max_joint_step.tolist(), c.pos_step, self.grip_step,
                                  self.travel], dtype=np.float64)
-        """what _control_rows reads: TCP low (3) and high (3), yaw and pitch steps (2) and limits (2), joint steps (6),
+        """what ik.control_rows reads: TCP low (3) and high (3), yaw and pitch steps (2) and limits (2), joint steps (6),
         then the TCP step, the gripper step and the finger travel"""
         self._pool: Executor | None = None
         self._parts = 1
@@ -118,7 +117,7 @@ class TCPController:
         return ControlTargets(pos, rot, grip, q)
 
     def _apply_compiled(self, action: torch.Tensor, prev: ControlTargets) -> ControlTargets:
-        """`apply` world by world in float64 (_control_rows), the targets rounded to float32 as the torch path keeps
+        """`apply` world by world in float64 (ik.control_rows), the targets rounded to float32 as the torch path keeps
         them."""
         n = action.shape[0]
         out = (np.empty((n, 3), np.float32), np.empty((n, 2), np.float32), np.empty(n, np.float32),
@@ -127,7 +126,7 @@ class TCPController:
         geo, lim = self.ik.geometry.packed, self._limits
 
         def rows(r: slice) -> None:
-            _control_rows(*(x[r] for x in ins), geo, lim, *(x[r] for x in out))
+            control_rows(*(x[r] for x in ins), geo, lim, *(x[r] for x in out))
 
         if self._pool is None or n < THREADED_MIN:
             rows(slice(None))
@@ -135,28 +134,3 @@ class TCPController:
             bounds = np.linspace(0, n, self._parts + 1).astype(int).tolist()
             list(self._pool.map(rows, [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]))
         return ControlTargets(*(torch.from_numpy(x) for x in out))
-
-
-@njit
-def _control_rows(action: np.ndarray, pos: np.ndarray, rot: np.ndarray, grip: np.ndarray, q: np.ndarray,
-                  geo: np.ndarray, lim: np.ndarray, out_pos: np.ndarray, out_rot: np.ndarray, out_grip: np.ndarray,
-                  out_q: np.ndarray) -> None:
-    """TCPController.apply for N worlds: the previous targets (pos, rot, grip, q) and lim (TCPController._limits)
-    in, the new targets out; each step clamped as in _apply_tensors, the IK solved in float64."""
-    a, prev, sol, rotation = np.empty(6), np.empty(6), np.empty(6), np.empty((3, 3))
-    step, grip_step, travel = lim[16], lim[17], lim[18]
-    for i in range(action.shape[0]):
-        for k in range(6):
-            a[k] = min(1.0, max(-1.0, np.float64(action[i, k])))
-        for k in range(3):
-            out_pos[i, k] = min(lim[3 + k], max(lim[k], np.float64(pos[i, k]) + step * a[k]))
-        for k in range(2):
-            out_rot[i, k] = min(lim[8 + k], max(-lim[8 + k], np.float64(rot[i, k]) + lim[6 + k] * a[3 + k]))
-        out_grip[i] = min(travel, max(0.0, np.float64(grip[i]) + grip_step * a[5]))
-        yaw_pitch_rotation(np.float64(out_rot[i, 0]), np.float64(out_rot[i, 1]), rotation)
-        for k in range(6):
-            prev[k] = q[i, k]
-        solve_one(geo, np.float64(out_pos[i, 0]), np.float64(out_pos[i, 1]), np.float64(out_pos[i, 2]), rotation,
-                  prev, sol)
-        for k in range(6):
-            out_q[i, k] = prev[k] + min(lim[10 + k], max(-lim[10 + k], sol[k] - prev[k]))

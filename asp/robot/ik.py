@@ -199,6 +199,32 @@ def _solve_yaw_pitch_rows(geo: np.ndarray, pos: np.ndarray, yaw_pitch: np.ndarra
         out[i] = q
 
 
+@njit
+def control_rows(action: np.ndarray, pos: np.ndarray, rot: np.ndarray, grip: np.ndarray, q: np.ndarray,
+                 geo: np.ndarray, lim: np.ndarray, out_pos: np.ndarray, out_rot: np.ndarray, out_grip: np.ndarray,
+                 out_q: np.ndarray) -> None:
+    """TCPController.apply for N worlds: the previous targets (pos, rot, grip, q) and lim (TCPController._limits)
+    in, the new targets out; each step clamped as in its torch form, the IK solved in float64. It lives beside the
+    IK it calls because numba's disk cache is not rebuilt when a function in another file changes."""
+    a, prev, sol, rotation = np.empty(6), np.empty(6), np.empty(6), np.empty((3, 3))
+    step, grip_step, travel = lim[16], lim[17], lim[18]
+    for i in range(action.shape[0]):
+        for k in range(6):
+            a[k] = min(1.0, max(-1.0, np.float64(action[i, k])))
+        for k in range(3):
+            out_pos[i, k] = min(lim[3 + k], max(lim[k], np.float64(pos[i, k]) + step * a[k]))
+        for k in range(2):
+            out_rot[i, k] = min(lim[8 + k], max(-lim[8 + k], np.float64(rot[i, k]) + lim[6 + k] * a[3 + k]))
+        out_grip[i] = min(travel, max(0.0, np.float64(grip[i]) + grip_step * a[5]))
+        yaw_pitch_rotation(np.float64(out_rot[i, 0]), np.float64(out_rot[i, 1]), rotation)
+        for k in range(6):
+            prev[k] = q[i, k]
+        solve_one(geo, np.float64(out_pos[i, 0]), np.float64(out_pos[i, 1]), np.float64(out_pos[i, 2]), rotation,
+                  prev, sol)
+        for k in range(6):
+            out_q[i, k] = prev[k] + min(lim[10 + k], max(-lim[10 + k], sol[k] - prev[k]))
+
+
 def solve_compiled(g: URGeometry, pos: np.ndarray, rot: np.ndarray, prev: np.ndarray) -> np.ndarray:
     """Joint targets (N, 6) world by world in compiled code (every CPU batch): float64 pos (N, 3), rot (N, 3, 3),
     prev (N, 6)."""

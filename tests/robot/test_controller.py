@@ -10,7 +10,8 @@ import torch
 
 import asp.scene
 from asp.backends import make_backend
-from asp.robot.controller import THREADED_MIN, TCPController, _control_rows
+from asp.robot.controller import THREADED_MIN, TCPController
+from asp.robot.ik import control_rows
 
 
 def test_joint_targets_move_at_most_the_rated_speed_even_where_the_ik_jumps() -> None:
@@ -72,7 +73,7 @@ def test_interpreted_step_gives_the_compiled_targets() -> None:
     ins = (action.numpy(), *(getattr(prev, f.name).numpy() for f in dataclasses.fields(prev)))
     out = (np.empty((3, 3), np.float32), np.empty((3, 2), np.float32), np.empty(3, np.float32),
            np.empty((3, 6), np.float32))
-    _control_rows.py_func(*ins, ctl.ik.geometry.packed, ctl._limits, *out)
+    control_rows.py_func(*ins, ctl.ik.geometry.packed, ctl._limits, *out)
     compiled = ctl.apply(action, prev)
     for f, x in zip(dataclasses.fields(compiled), out, strict=True):
         assert torch.equal(getattr(compiled, f.name), torch.from_numpy(x)), f.name
