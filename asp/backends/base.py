@@ -17,13 +17,11 @@ import numpy as np
 import torch
 
 from asp.actions import ACTION_DIM
+from asp.jit import all_finite
 from asp.objects import sample_placement
 from asp.robot.controller import ControlTargets, TCPController
 from asp.scene import SceneSpec
 
-SCALAR_MAX = 8
-"""Largest CPU batch whose action check tests finiteness as Python floats (a fifth of the time of one torch
-reduction at one world)"""
 MAX_SPEED = 50.0
 """m/s or rad/s: a world whose joints or objects move faster than this is unstable and reported by faults()"""
 MAX_SPIN = 300.0
@@ -196,9 +194,9 @@ def check_action(action: torch.Tensor, num_envs: int, device: torch.device,
         raise ValueError(f"action must be on device {device}, got {action.device}")
     action = action.detach()
     if read:
-        # A few rows are tested as floats: a fifth of the time of one torch reduction.
-        small = num_envs <= SCALAR_MAX
-        if not (all(map(math.isfinite, action.reshape(-1).tolist())) if small else torch.isfinite(action).all()):
+        # on the CPU one compiled pass: a fifth of the time of one torch reduction at one world
+        finite = all_finite(action.numpy()) if action.device.type == "cpu" else bool(torch.isfinite(action).all())
+        if not finite:
             raise ValueError("action contains NaN or inf")
         return action, None
     bad = ~torch.isfinite(action).all(1)

@@ -20,7 +20,7 @@ from types import ModuleType
 import numpy as np
 import torch
 
-from asp.robot.jit import njit
+from asp.jit import njit
 from asp.robot.kinematics import ArmKinematics, Array, rotation_error, tcp_rotation, tcp_rotation_arrays
 from asp.scene import ArmSpec, GripperSpec
 

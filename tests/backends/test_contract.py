@@ -89,6 +89,7 @@ def test_bad_input_raises_value_error(sim) -> None:
     bad_actions = [
         torch.zeros(3, 6), torch.zeros(2, 5), torch.zeros(2, 6, dtype=torch.float64),
         torch.full((2, 6), float("nan")), np.zeros((2, 6), dtype=np.float32),
+        torch.tensor([[0.0] * 6, [0.0] * 5 + [float("-inf")]]),  # one entry, the last, not finite
     ]
     for a in bad_actions:
         with pytest.raises(ValueError):

@@ -28,8 +28,8 @@ from asp.backends.base import (
 )
 from asp.backends.mujoco.kernels import gather_rows, plainly_sound, scatter_controls, take_all_warnings
 from asp.backends.mujoco.model import ROBOT_GROUP, build_model, engine_fields, model_index, state_columns
+from asp.jit import array_list
 from asp.robot.controller import ControlTargets
-from asp.robot.jit import array_list
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -1,6 +1,6 @@
 """Compiled loops over every world's MjData arrays (numba, GIL-free): the parts of a control step around mj_step.
 
-Each takes a list of per-world views made once (`asp.robot.jit.array_list`), so a step's reads and writes of
+Each takes a list of per-world views made once (`asp.jit.array_list`), so a step's reads and writes of
 N worlds are one call, not N Python operations holding the GIL.
 """
 
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from asp.robot.jit import njit
+from asp.jit import njit
 
 
 @njit
