@@ -3,7 +3,8 @@
 The fixture was written at commit 6c0217f, before the per-step collection went sync-free, and matched after it;
 it was regenerated for three changes of the trajectories by design: the native MuJoCo gripper law (issue 12),
 the joint-speed limit on the arm's targets, and the controller's float path for a few worlds (issue 12: the targets'
-last bits; the game metrics stayed equal, one bias moved 1.05e-4). Regenerate it only for a deliberate change of behaviour:
+last bits; the game metrics stayed equal, one bias moved 1.05e-4). The compiled controller that replaced the float
+path (session 24) computes the same bits, and matched without a change. Regenerate it only for a deliberate change of behaviour:
 `PYTHONPATH=. .venv/bin/python -m tests.learn.test_same_metrics`.
 """
 
