@@ -179,7 +179,8 @@ class RoleBuffer:
                 ("actions", self.actions), ("logp", self.logp), ("values", self.values), ("rewards", self.rewards),
                 ("starts", self.starts), ("advantages", adv), ("returns", ret))},
             mask=trains,
-            initial_state=AgentState(*(s.reshape(nc * self.num_envs, -1)[keep] for s in self.chunk_state)))
+            initial_state=AgentState(*(s.reshape(nc * self.num_envs, -1)[keep] for s in self.chunk_state)),
+            **({"turns": kept(self.turn_of), "held": tuple(self.turn_obs)} if self.turn_obs else {}))
 
     def empty_storage(self, columns: int) -> RolloutStorage:
         """Storage of `columns` sequences with no valid step: a process with nothing to train still takes

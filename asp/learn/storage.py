@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 from asp.learn.networks import AgentState, LSTMPlan, LSTMState, Obs, lstm_plan, to_device
+from asp.learn.vision import FRAME_SUFFIX
 
 
 @dataclass
@@ -54,6 +55,19 @@ def obs_buffers(num_steps: int, num_envs: int, robot_dim: int, num_objects: int,
     return obs
 
 
+def held_frames(turns: Tensor) -> tuple[Tensor, Tensor]:
+    """For host turn ids (T, B) of a held camera's steps: the flat steps t * B + b (K,) where a column's image is
+    new (its first step, or its turn changed), and each step's frame among those K (T, B)."""
+    t_len, batch = turns.shape
+    new = torch.ones_like(turns, dtype=torch.bool)
+    new[1:] = turns[1:] != turns[:-1]
+    flat = new.reshape(-1)
+    rank = flat.long().cumsum(0) - 1
+    steps = torch.arange(t_len).unsqueeze(1).expand(t_len, batch)
+    last = torch.where(new, steps, 0).cummax(0).values  # each step's latest new image in its column
+    return flat.nonzero().squeeze(1), rank[last * batch + torch.arange(batch)]
+
+
 def _env_splits(num: int, num_minibatches: int, generator: torch.Generator | None,
                 device: torch.device) -> Iterator[tuple[Tensor, Tensor]]:
     """The sequences' ids of each minibatch on the host (its LSTM plan is made there) and on `device`."""
@@ -81,6 +95,10 @@ class RolloutStorage:
     advantages: Tensor
     returns: Tensor
     initial_state: AgentState
+    turns: Tensor | None = None
+    """(T, N) the turn each step belongs to, where `held` cameras show one image a turn"""
+    held: tuple[str, ...] = ()
+    """cameras whose image is the same for all steps of a turn (Bob's goal): a minibatch carries each once"""
 
     @property
     def num_envs(self) -> int:
@@ -93,9 +111,16 @@ class RolloutStorage:
         is made from the host copy of the resets, so that the Adam steps never wait for the device."""
         dev = self.mask.device
         for host_ids, env_ids in _env_splits(self.num_envs, num_minibatches, generator, dev):
+            obs = {key: buf[:, env_ids] for key, buf in self.obs.items() if key not in self.held}
+            if self.held:
+                sel, frame = held_frames(self.host_turns[:, host_ids])
+                rows, cols = to_device(sel // len(host_ids), dev), env_ids[to_device(sel % len(host_ids), dev)]
+                frame = to_device(frame, dev)
+                for key in self.held:
+                    obs[key], obs[key + FRAME_SUFFIX] = self.obs[key][rows, cols], frame
             yield Minibatch(
                 env_ids=env_ids,
-                obs={key: buf[:, env_ids] for key, buf in self.obs.items()},
+                obs=obs,
                 actions=self.actions[:, env_ids],
                 logp=self.logp[:, env_ids],
                 values=self.values[:, env_ids],
@@ -111,6 +136,11 @@ class RolloutStorage:
     def host_starts(self) -> Tensor:
         """`starts` on the host, read once for all the update's epochs (a storage is not written after it is made)."""
         return self.starts.cpu()
+
+    @cached_property
+    def host_turns(self) -> Tensor:
+        """`turns` on the host, read once for all the update's epochs."""
+        return self.turns.cpu()
 
 
 @dataclass
@@ -136,16 +166,18 @@ class DemoStorage:
     actions. ``logp`` may be left None: ``PPO.update`` then records it with the current
     parameters before the first gradient step, which is Bob's behaviour policy when the demos
     come from the rollout just collected. ``memory`` is the policy LSTM state (h, c), each
-    (M, H), each demo starts from (None: a fresh one).
+    (M, H), each demo starts from (None: a fresh one). ``held`` names cameras whose image is one a demo
+    (its goal), as at its first step: a minibatch carries each once.
     """
 
     def __init__(self, obs: Obs, actions: Tensor, mask: Tensor, logp: Tensor | None = None,
-                 starts: Tensor | None = None, memory: LSTMState | None = None) -> None:
+                 starts: Tensor | None = None, memory: LSTMState | None = None, held: tuple[str, ...] = ()) -> None:
         """Wrap padded demo tensors; ``starts`` defaults to a reset at step 0 of each demo without ``memory``."""
         length, num = mask.shape
         if actions.shape[:2] != (length, num) or obs["robot"].shape[:2] != (length, num):
             raise ValueError(f"demo tensors must share (L, M) = {(length, num)}")
         self.obs = obs
+        self.held = tuple(held)
         self.actions = actions.to(torch.long)
         self.mask = mask.to(torch.bool)
         self.logp = logp
@@ -201,10 +233,15 @@ class DemoStorage:
             raise ValueError("demo logp (Bob's behaviour log-likelihood) is not recorded")
         dev = self.mask.device
         starts, mask = self.host_starts_mask
+        length = self.mask.shape[0]
         for host_ids, ids in _env_splits(self.num_demos, min(num_minibatches, self.num_demos), generator, dev):
+            obs = {key: buf[:, ids] for key, buf in self.obs.items() if key not in self.held}
+            frame = to_device(torch.arange(len(host_ids)).expand(length, -1), dev)
+            for key in self.held:
+                obs[key], obs[key + FRAME_SUFFIX] = self.obs[key][0, ids], frame
             yield DemoBatch(
                 demo_ids=ids,
-                obs={key: buf[:, ids] for key, buf in self.obs.items()},
+                obs=obs,
                 actions=self.actions[:, ids],
                 logp=self.logp[:, ids],
                 starts=self.starts[:, ids],

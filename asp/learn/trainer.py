@@ -571,7 +571,7 @@ class Trainer:
         mask = torch.cat([padded(torch.ones(d.actions.shape[:2], dtype=torch.bool, device=self.device))
                           for d in self._demos], 1)
         memory = tuple(torch.cat([d.memory[i] for d in self._demos]) for i in range(2))
-        return DemoStorage(obs, actions, mask, memory=memory)
+        return DemoStorage(obs, actions, mask, memory=memory, held=("goal",) if "goal" in obs else ())
 
     def _minibatches(self, steps: int) -> int:
         """Minibatches an epoch: the config's count, or with minibatch_steps the most that any process's `steps`

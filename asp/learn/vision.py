@@ -131,6 +131,10 @@ class ImpalaEncoder(nn.Module):
         return out.to(dtype)
 
 
+FRAME_SUFFIX = "_frame"
+"""obs[camera + FRAME_SUFFIX]: which of a held camera's distinct frames each step shows (CameraFusion)"""
+
+
 class CameraFusion(nn.Module):
     """One IMPALA encoder over several cameras, their embeddings concatenated in a fixed camera order.
 
@@ -155,10 +159,19 @@ class CameraFusion(nn.Module):
         return len(self.cameras) * self.encoder.embed_size
 
     def forward(self, obs: dict[str, Tensor]) -> Tensor:
-        """Fused float (..., out_size) from the uint8 images obs[camera] (..., H, W, 3)."""
+        """Fused float (..., out_size) from the uint8 images obs[camera] (..., H, W, 3).
+
+        A camera whose image is held over many steps (Bob's goal) may come as its distinct frames (K, H, W, 3) with
+        obs[camera + FRAME_SUFFIX] (...) long, the frame of each step: each frame is then encoded once.
+        """
         missing = [c for c in self.cameras if c not in obs]
         if missing:
             raise ValueError(f"observation lacks camera images {missing}; has {sorted(obs)}")
-        stacked = torch.stack([obs[c] for c in self.cameras], 0)
-        emb = self.encoder(stacked)
-        return torch.cat(emb.unbind(0), -1)
+        framed = [c + FRAME_SUFFIX in obs for c in self.cameras]
+        if not any(framed):
+            return torch.cat(self.encoder(torch.stack([obs[c] for c in self.cameras], 0)).unbind(0), -1)
+        lead = obs[self.cameras[framed.index(True)] + FRAME_SUFFIX].shape
+        flat = [obs[c] if f else obs[c].reshape(-1, *obs[c].shape[-3:]) for c, f in zip(self.cameras, framed, strict=True)]
+        embs = self.encoder(torch.cat(flat)).split([x.shape[0] for x in flat])
+        return torch.cat([e[obs[c + FRAME_SUFFIX]] if f else e.reshape(*lead, -1)
+                          for c, f, e in zip(self.cameras, framed, embs, strict=True)], -1)
