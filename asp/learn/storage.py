@@ -236,9 +236,10 @@ class DemoStorage:
         length = self.mask.shape[0]
         for host_ids, ids in _env_splits(self.num_demos, min(num_minibatches, self.num_demos), generator, dev):
             obs = {key: buf[:, ids] for key, buf in self.obs.items() if key not in self.held}
-            frame = to_device(torch.arange(len(host_ids)).repeat(length, 1), dev)
-            for key in self.held:
-                obs[key], obs[key + FRAME_SUFFIX] = self.obs[key][0, ids], frame
+            if self.held:
+                frame = to_device(torch.arange(len(host_ids)).repeat(length, 1), dev)
+                for key in self.held:
+                    obs[key], obs[key + FRAME_SUFFIX] = self.obs[key][0, ids], frame
             yield DemoBatch(
                 demo_ids=ids,
                 obs=obs,
