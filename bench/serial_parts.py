@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from asp.backends import make_backend
-from asp.backends.mujoco.kernels import scatter_controls, take_all_warnings
+from asp.backends.mujoco.kernels import take_all_warnings, write_controls
 from asp.scene import blocks
 
 
@@ -25,8 +25,8 @@ def main(worlds: int, repeats: int) -> None:
     torch.set_num_threads(1)
     sim = make_backend("mujoco", blocks(1), num_envs=worlds, num_threads=1)
     action = torch.rand(worlds, 6, generator=torch.Generator().manual_seed(0)) * 2 - 1
-    controls = np.zeros((worlds, len(sim.idx.arm_ctrl) + len(sim.idx.finger_ctrl)), dtype=np.float32)
-    ctrls, cols, warnings, warned = sim._lists["_ctrl"], sim._ctrl_cols, sim._lists["_warnings"], np.zeros(worlds, bool)
+    arm, grip = np.zeros((worlds, len(sim.idx.arm_ctrl)), np.float32), np.zeros(worlds, np.float32)
+    ctrls, warnings, warned = sim._lists["_ctrl"], sim._lists["_warnings"], np.zeros(worlds, bool)
     pc = time.perf_counter
     print("| worlds | step | controller | stacked state | fault screen | controls and warnings | bare mj_step |")
     print("|---|---|---|---|---|---|---|")
@@ -40,7 +40,7 @@ def main(worlds: int, repeats: int) -> None:
         t3 = pc()
         sim._plainly_sound()
         t4 = pc()
-        scatter_controls(controls, cols, ctrls)
+        write_controls(arm, grip, sim.idx.arm_ctrl, sim.idx.finger_ctrl, ctrls)
         take_all_warnings(warnings, warned)
         t5 = pc()
         raw = worlds * sim.spec.timing.substeps / sim.engine_rate(1)

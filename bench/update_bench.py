@@ -28,6 +28,24 @@ def synthetic_obs(steps: int, columns: int, device: torch.device, g: torch.Gener
             "obj_mask": torch.ones(steps, columns, 1, dtype=torch.bool, device=device)}
 
 
+def adam_step_ms(ppo: PPO, storage: RolloutStorage, demos: DemoStorage | None, updates: int,
+                 device: torch.device) -> tuple[list[float], dict[str, float]]:
+    """ms an Adam step of each of `updates` timed updates after an untimed one, and the last update's metrics."""
+    ms = []
+    for i in range(updates + 1):
+        if demos is not None:
+            demos.logp = None  # recorded afresh, as each update's new demos are
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        start = time.perf_counter()
+        row = ppo.update(storage, demos)
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        if i:
+            ms.append(1000 * (time.perf_counter() - start) / row["adam_steps"])
+    return ms, row
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cpu")
@@ -58,18 +76,7 @@ def main() -> None:
         mask[length // 2:, : args.demos // 5] = False
         demos = DemoStorage(synthetic_obs(length, args.demos, device, g),
                             torch.randint(0, 11, (length, args.demos, 6), generator=g).to(device), mask.to(device))
-    ms = []
-    for i in range(args.updates + 1):
-        if demos is not None:
-            demos.logp = None  # recorded afresh, as each update's new demos are
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        start = time.perf_counter()
-        row = ppo.update(storage, demos)
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        if i:
-            ms.append(1000 * (time.perf_counter() - start) / row["adam_steps"])
+    ms, row = adam_step_ms(ppo, storage, demos, args.updates, device)
     print(f"{args.columns} columns of {steps} steps, {args.minibatch_columns} a minibatch, {args.demos} demos, "
           f"{device}: {int(row['adam_steps'])} Adam steps an update, ms an Adam step median "
           f"{statistics.median(ms):.2f} (of {', '.join(f'{m:.2f}' for m in ms)})")

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import copy
 import statistics
-import time
 
 import torch
 
@@ -20,6 +19,7 @@ from asp.game.observations import BOB_OBJECT_DIM, BOB_ROBOT_DIM
 from asp.learn.networks import ActorCritic
 from asp.learn.ppo import PPO, PPOConfig
 from asp.learn.storage import DemoStorage, RolloutStorage
+from bench.update_bench import adam_step_ms
 
 CAMERAS = ("front", "wrist", "goal")
 
@@ -74,17 +74,7 @@ def main() -> None:
         storage.held, demos.held = held, held
         ppo = PPO(copy.deepcopy(agent), PPOConfig(num_minibatches=args.columns // args.minibatch_columns,
                                                   update_normalizers=False))
-        ms = []
-        for i in range(args.updates + 1):
-            demos.logp = None
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            start = time.perf_counter()
-            row = ppo.update(storage, demos)
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            if i:
-                ms.append(1000 * (time.perf_counter() - start) / row["adam_steps"])
+        ms, _ = adam_step_ms(ppo, storage, demos, args.updates, device)
         print(f"goal image {'once a turn' if held else 'every step'}: ms an Adam step median "
               f"{statistics.median(ms):.1f} (of {', '.join(f'{m:.1f}' for m in ms)})", flush=True)
 

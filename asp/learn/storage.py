@@ -114,10 +114,10 @@ class RolloutStorage:
             obs = {key: buf[:, env_ids] for key, buf in self.obs.items() if key not in self.held}
             if self.held:
                 sel, frame = held_frames(self.host_turns[:, host_ids])
-                rows, cols = to_device(sel // len(host_ids), dev), env_ids[to_device(sel % len(host_ids), dev)]
+                rows, cols = to_device(torch.stack([sel // len(host_ids), sel % len(host_ids)]), dev)
                 frame = to_device(frame, dev)
                 for key in self.held:
-                    obs[key], obs[key + FRAME_SUFFIX] = self.obs[key][rows, cols], frame
+                    obs[key], obs[key + FRAME_SUFFIX] = self.obs[key][rows, env_ids[cols]], frame
             yield Minibatch(
                 env_ids=env_ids,
                 obs=obs,

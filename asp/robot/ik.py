@@ -264,7 +264,7 @@ def _raw_branches(xp: ModuleType, g: URGeometry, pos: Array, rot: Array, prev: A
     """The 8 solutions (N, 8, 6) before wrapping, and their reach and side penalties (N, 8).
 
     At the wrist singularity the wrist branches coincide: one keeps q6 at its previous target,
-    the other keeps q2 + q3 + q4 at its previous value (as in _solve_one).
+    the other keeps q2 + q3 + q4 at its previous value (as in solve_one).
     """
     atan2, cos, sin, sqrt = xp.arctan2, xp.cos, xp.sin, xp.sqrt
     sh, wr, el = (_const(xp, pos, s) for s in BRANCH_SIGNS)

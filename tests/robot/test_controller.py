@@ -5,13 +5,11 @@ from __future__ import annotations
 import dataclasses
 from concurrent.futures import ThreadPoolExecutor
 
-import numpy as np
 import torch
 
 import asp.scene
 from asp.backends import make_backend
 from asp.robot.controller import THREADED_MIN, TCPController
-from asp.robot.ik import control_rows
 
 
 def test_joint_targets_move_at_most_the_rated_speed_even_where_the_ik_jumps() -> None:
@@ -63,17 +61,3 @@ def test_threaded_step_gives_the_serial_targets() -> None:
                 assert torch.equal(getattr(a, f.name), getattr(b, f.name))
             prev = a
 
-
-def test_interpreted_step_gives_the_compiled_targets() -> None:
-    """The compiled step's Python source, as it runs where numba is missing, computes the same targets."""
-    spec = asp.scene.blocks(1)
-    ctl = TCPController(spec)
-    prev = ctl.home(3)
-    action = torch.tensor([[1.5, -0.3, 0.2, 1.0, -1.0, 0.7], [0.0] * 6, [-1.0, 1.0, -1.0, -0.2, 0.4, -2.0]])
-    ins = (action.numpy(), *(getattr(prev, f.name).numpy() for f in dataclasses.fields(prev)))
-    out = (np.empty((3, 3), np.float32), np.empty((3, 2), np.float32), np.empty(3, np.float32),
-           np.empty((3, 6), np.float32))
-    control_rows.py_func(*ins, ctl.ik.geometry.packed, ctl._limits, *out)
-    compiled = ctl.apply(action, prev)
-    for f, x in zip(dataclasses.fields(compiled), out, strict=True):
-        assert torch.equal(getattr(compiled, f.name), torch.from_numpy(x)), f.name

@@ -26,7 +26,7 @@ from asp.backends.base import (
     host_arrays,
     state_fault_kinds,
 )
-from asp.backends.mujoco.kernels import gather_rows, plainly_sound, scatter_controls, take_all_warnings
+from asp.backends.mujoco.kernels import gather_rows, plainly_sound, take_all_warnings, write_controls
 from asp.backends.mujoco.model import ROBOT_GROUP, build_model, engine_fields, model_index, state_columns
 from asp.jit import array_list
 from asp.robot.controller import ControlTargets
@@ -42,19 +42,6 @@ def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 def quat_conj(q: np.ndarray) -> np.ndarray:
     """Conjugate (inverse) of unit quaternions (..., 4, wxyz)."""
     return q * np.array([1.0, -1.0, -1.0, -1.0])
-
-
-def take_warnings(counts: np.ndarray) -> bool:
-    """Whether MuJoCo raised any warning in a world since the last call (`counts`: its MjData's `warning.number`),
-    and zero the counters.
-
-    MuJoCo answers a bad position, velocity or acceleration by resetting the world to the
-    model's default pose and counting a warning: without this, that world teleports unseen.
-    """
-    if counts.tobytes() == bytes(counts.nbytes):  # a tenth of counts.any()'s time on 7 counters
-        return False
-    counts[:] = 0
-    return True
 
 
 class MujocoBackend(BackendBase):
@@ -74,7 +61,6 @@ class MujocoBackend(BackendBase):
         self._qpos, self._qvel = [d.qpos for d in self.datas], [d.qvel for d in self.datas]
         # ... and the same views as the compiled loops take them (asp.backends.mujoco.kernels)
         self._lists = {name: array_list(getattr(self, name)) for name in ("_ctrl", "_warnings", "_qpos", "_qvel")}
-        self._ctrl_cols = np.concatenate([self.idx.arm_ctrl, self.idx.finger_ctrl])
         # A world's control step holds the GIL only to enter mj_step, so every core helps from 2 worlds.
         threads = num_threads or min(os.cpu_count() or 1, num_envs)
         self.num_threads = max(1, min(threads, num_envs))
@@ -95,11 +81,9 @@ class MujocoBackend(BackendBase):
 
     def _advance(self, targets: ControlTargets) -> None:
         """`substeps` physics steps of every world, the gripper law inside them, chunks of worlds on threads."""
-        # float32 (numpy's ops cost a third of torch's on a few worlds), written exactly into float64 ctrl; .cpu()
-        # for a run whose tensors live on a GPU (asp train --backend mujoco --device cuda)
-        arm, grip = targets.arm_target.cpu().numpy(), targets.gripper_target.cpu().numpy().reshape(self.num_envs, 1)
-        controls = np.concatenate([arm, np.repeat(grip, len(self.idx.finger_ctrl), 1)], 1)
-        scatter_controls(controls, self._ctrl_cols, self._lists["_ctrl"])
+        # .cpu() for a run whose tensors live on a GPU (asp train --backend mujoco --device cuda)
+        write_controls(targets.arm_target.cpu().numpy(), targets.gripper_target.cpu().numpy(), self.idx.arm_ctrl,
+                       self.idx.finger_ctrl, self._lists["_ctrl"])
         if self._pool is None:
             self._step_chunk(self._chunks[0])
         else:
@@ -163,7 +147,7 @@ class MujocoBackend(BackendBase):
             d.ctrl[ix.finger_ctrl] = s["gripper_target"][j]
             d.act[ix.finger_act] = s["pid_integral"][j]
             d.time = 0.0
-            take_warnings(self._warnings[e])
+            self._warnings[e][:] = 0  # a restored world starts with no warning of its own
             mujoco.mj_forward(self.model, d)
 
     # -- sensing --------------------------------------------------------------------------

@@ -19,12 +19,16 @@ def gather_rows(arrays: list, out: np.ndarray) -> None:
 
 
 @njit
-def scatter_controls(controls: np.ndarray, cols: np.ndarray, ctrls: list) -> None:
-    """Each world's ctrl[cols] = controls[i] (float32 targets written exactly into float64)."""
+def write_controls(arm: np.ndarray, grip: np.ndarray, arm_cols: np.ndarray, finger_cols: np.ndarray,
+                   ctrls: list) -> None:
+    """Each world's ctrl: its arm targets (N, 6) at arm_cols, its gripper target (N,) at every finger's column
+    (float32 targets written exactly into float64)."""
     for i in range(len(ctrls)):
-        row, ctrl = controls[i], ctrls[i]
-        for k in range(cols.shape[0]):
-            ctrl[cols[k]] = row[k]
+        ctrl = ctrls[i]
+        for k in range(arm_cols.shape[0]):
+            ctrl[arm_cols[k]] = arm[i, k]
+        for k in range(finger_cols.shape[0]):
+            ctrl[finger_cols[k]] = grip[i]
 
 
 @njit
