@@ -212,6 +212,9 @@ class Trainer:
         self.groups = {r: [(cur, ids) for cur, ids in ((True, c.nonzero().squeeze(-1)), (False, (~c).nonzero().squeeze(-1)))
                            if ids.numel()] for r, c in self.current.items()}
         self.past_role = {r: (~c).long() for r, c in self.current.items()}
+        self.acting_rows_only = {r: bool(cams) for r, cams in self.cameras.items()}
+        """whose networks act on the rows that act alone (a device read a group, so the hybrid's CNN encodes each env's
+        images for one role, not both): a state policy runs on its whole group, masked, with no read"""
         self.update_count = 0
         self.env_steps = 0
         self.adam_steps = {"alice": 0, "bob": 0}
@@ -286,15 +289,19 @@ class Trainer:
     def collect_step(self) -> None:
         """One control step of every env: each acting role's policy (current or past) picks its action.
 
-        No device read: every network runs on its fixed group of envs, and the rows where its role is
-        not acting are masked out of the actions, LSTM states and buffers.
+        No device read for a state policy: every network runs on its fixed group of envs, and the rows where its
+        role is not acting are masked out of the actions, LSTM states and buffers. A hybrid policy's group is cut to
+        the rows that act (acting_rows_only).
         """
         obs = self.game.observe()
         noise = self._noise(obs.role)
         bins = torch.zeros(self.cfg.num_envs, ACTION_DIM, dtype=torch.long, device=self.device)
         for role, role_obs in ((ALICE, obs.alice), (BOB, obs.bob)):
             acting = obs.role == role
-            for current, ids in self.groups[role]:
+            for current, group in self.groups[role]:
+                ids = group[acting[group]] if self.acting_rows_only[role] else group  # the hybrid's device read
+                if not ids.numel():
+                    continue
                 agent = self.actors[role] if current else self.past[role]
                 states = self.state[role] if current else self.past_state[role]
                 o, before, starts, mine = (_rows(role_obs, ids, self.obs_keys[role]), states.index(ids),

@@ -162,9 +162,10 @@ def test_selfplay_bench_times_rendering_and_the_cnn_with_vision() -> None:
     assert sum(training[f"{p}_%"] for p in PHASES) == pytest.approx(100)
 
 
-def test_vision_collection_reads_the_device_only_to_render_new_goals() -> None:
-    """The sync counter of tests/learn/test_no_sync.py, also over the CNN: the one read is the game's check for
-    a new goal to render (documented there), none from the images' way into the networks and buffers."""
+def test_vision_collection_reads_the_device_only_to_render_new_goals_and_pick_the_acting_rows() -> None:
+    """The sync counter of tests/learn/test_no_sync.py, also over the CNN: the reads are the game's check for a new
+    goal to render and the trainer's choice of the rows that act (each documented there), none from the images' way
+    into the networks and buffers."""
     from tests.learn.test_no_sync import ROOT, WATCHED, _helped_trainer, count_syncs
 
     with pytest.MonkeyPatch.context() as mp:
@@ -178,5 +179,38 @@ def test_vision_collection_reads_the_device_only_to_render_new_goals() -> None:
             trainer.update()
     assert trainer.game.metrics()["bob_goals"] > 0
     lines = (ROOT / "game" / "game.py").read_text().splitlines()
-    others = [c for c in calls if not (c.startswith("game.py:") and "the one device read" in lines[int(c.split()[0][8:]) - 1])]
+    own = (ROOT / "learn" / "trainer.py").read_text().splitlines()
+    documented = {"game.py": (lines, "the one device read"), "trainer.py": (own, "the hybrid's device read")}
+
+    def allowed(call: str) -> bool:
+        name, line = call.split()[0].split(":")
+        text, mark = documented.get(name, ([], ""))
+        return bool(mark) and mark in text[int(line) - 1]
+
+    others = [c for c in calls if not allowed(c)]
     assert calls and not others, "\n".join(others)
+
+
+def test_a_hybrid_encodes_each_envs_images_for_the_role_that_acts_alone() -> None:
+    """Trainer.acting_rows_only: each step the CNNs see every env once (Alice's rows or Bob's), not twice, and the
+    actions, log-probabilities and values are those of the whole-group pass that masks the idle rows."""
+    trainers, rows = [], []
+    for alone in (True, False):
+        trainer = Trainer(vision_config(num_envs=6, opponent_share=0.5))
+        trainer.acting_rows_only = {r: alone for r in trainer.acting_rows_only}
+        teleporting_alice(trainer)
+        seen = []
+        for agent in (*trainer.agents.values(), *trainer.past.values()):
+            embed = agent.embed_images
+            agent.embed_images = lambda obs, embed=embed, seen=seen: seen.append(obs["front"].shape[0]) or embed(obs)
+        for _ in range(2 * trainer.cfg.rollout_steps):
+            trainer.collect_step()
+        trainers.append(trainer)
+        rows.append(sum(seen))
+    steps = 2 * trainers[0].cfg.rollout_steps
+    assert rows == [steps * 6, 2 * steps * 6]
+    for role in (ALICE, BOB):
+        a, b = trainers[0].buffers[role], trainers[1].buffers[role]
+        assert torch.equal(a.pos, b.pos) and a.pos.sum() > 0
+        assert torch.equal(a.actions, b.actions)
+        assert torch.allclose(a.logp, b.logp, atol=1e-5) and torch.allclose(a.values, b.values, atol=1e-5)
