@@ -33,6 +33,10 @@ class PPOConfig:
     """PPO clipping parameter epsilon_ppo (paper)"""
     lr: float = 3e-4
     """Adam learning rate (paper)"""
+    lr_warmup: int = 0
+    """Adam steps over which the rate rises linearly from lr / lr_warmup to lr, counted from the optimizer's own first
+    step: a run's start, or a warm start's (--init-from loads weights into a fresh Adam, whose first steps move every
+    weight by about lr while its second moments are unknown; docs/results.md, session 25); 0: off, the paper's"""
     adam_eps: float = 1e-5
     """Adam epsilon (CleanRL's choice; the paper gives none)"""
     adam_beta2: float = 0.999
@@ -136,6 +140,8 @@ class PPO:
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 grad_norm = nn.utils.clip_grad_norm_(self.agent.parameters(), cfg.max_grad_norm)
+                if cfg.lr_warmup > 0:
+                    self._warm_up()
                 self.optimizer.step()
                 with torch.no_grad():
                     log_ratio = logp - mb.logp
@@ -157,6 +163,14 @@ class PPO:
         out["explained_variance"] = _explained_variance(storage)
         out["update_time_s"] = time.perf_counter() - start
         return out
+
+    def _warm_up(self) -> None:
+        """Set the rate of the coming Adam step from the steps the optimizer has taken (its own count, resumed with
+        it, on the host: no device read)."""
+        first = self.optimizer.param_groups[0]["params"][0]
+        taken = int(self.optimizer.state[first]["step"]) if first in self.optimizer.state else 0
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.config.lr * min(1.0, (taken + 1) / self.config.lr_warmup)
 
     def state_dict(self) -> dict[str, Any]:
         """All needed to resume: weights and normalizers, optimizer, counters, shuffling RNG."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 
+import pytest
 import torch
 
 from asp.learn.buffer import RoleBuffer
@@ -182,3 +183,32 @@ def test_state_dict_round_trip_gives_identical_outputs_and_update(make_obs,
             assert m1[key] == m2[key] or (m1[key] != m1[key] and m2[key] != m2[key]), key
     for p, q in zip(agent.state_dict().values(), other_agent.state_dict().values(), strict=True):
         torch.testing.assert_close(p, q, rtol=0, atol=0)
+
+
+def test_lr_warmup_ramps_the_rate_over_the_optimizers_first_adam_steps(make_obs, tiny: NetworkConfig) -> None:
+    """PPOConfig.lr_warmup: the k-th Adam step of a fresh optimizer takes lr * k / lr_warmup, then lr; a resumed
+    optimizer goes on from its own step count."""
+    cfg = PPOConfig(lr=1e-3, lr_warmup=8, update_epochs=2, num_minibatches=2)
+    agent, ppo, storage = _setup(make_obs, tiny, cfg)
+    rates = []
+    step = ppo.optimizer.step
+
+    def spy(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        rates.append(ppo.optimizer.param_groups[0]["lr"])
+        return step(*args, **kwargs)
+
+    ppo.optimizer.step = spy
+    ppo.update(copy.deepcopy(storage))
+    other = PPO(ActorCritic(5, 4, tiny), cfg)
+    other.load_state_dict(copy.deepcopy(ppo.state_dict()))
+    ppo.update(copy.deepcopy(storage))
+    ppo.update(copy.deepcopy(storage))
+    assert rates == pytest.approx([1e-3 * k / 8 for k in range(1, 9)] + [1e-3] * 4)
+    other_rates = []
+    other_step = other.optimizer.step
+    other.optimizer.step = lambda *a, **k: other_rates.append(other.optimizer.param_groups[0]["lr"]) or other_step(*a, **k)
+    other.update(copy.deepcopy(storage))
+    assert other_rates == pytest.approx([1e-3 * k / 8 for k in range(5, 9)])
+    plain = PPO(ActorCritic(5, 4, tiny), PPOConfig(lr=1e-3))
+    plain.update(copy.deepcopy(storage))
+    assert plain.optimizer.param_groups[0]["lr"] == 1e-3
