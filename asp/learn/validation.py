@@ -121,6 +121,7 @@ def _ppo(p: _Problems, cfg: TrainConfig) -> None:
     p.real("--ppo.adam-beta2", c.adam_beta2, 0.0, 1.0, open_high=True)
     p.integer("--ppo.update-epochs", c.update_epochs, 1)
     p.integer("--ppo.num-minibatches", c.num_minibatches, 1)
+    p.integer("--ppo.lr-warmup", c.lr_warmup, 0)
     p.real("--ppo.clip-coef", c.clip_coef, 0.0, open_low=True, open_high=True)
     p.real("--ppo.abc-clip", c.abc_clip, 0.0, open_low=True, open_high=True)
     p.real("--ppo.max-grad-norm", c.max_grad_norm, 0.0, open_low=True, open_high=True)

@@ -53,6 +53,7 @@ BAD_TRAIN = [
     (dict(ppo=PPOConfig(adam_beta2=1.0)), "--ppo.adam-beta2"),
     (dict(ppo=PPOConfig(update_epochs=0)), "--ppo.update-epochs"),
     (dict(ppo=PPOConfig(num_minibatches=0)), "--ppo.num-minibatches"),
+    (dict(ppo=PPOConfig(lr_warmup=-1)), "--ppo.lr-warmup"),
     (dict(ppo=PPOConfig(clip_coef=0.0)), "--ppo.clip-coef"),
     (dict(ppo=PPOConfig(abc_clip=0.0)), "--ppo.abc-clip"),
     (dict(ppo=PPOConfig(max_grad_norm=0.0)), "--ppo.max-grad-norm"),
