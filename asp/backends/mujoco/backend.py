@@ -69,7 +69,9 @@ class MujocoBackend(BackendBase):
         if self._pool is not None:
             self.controller.use_threads(self._pool, self.num_threads)
         self._renderer: mujoco.Renderer | None = None
-        self._obj_pos_cols, self._obj_quat_cols = self.cols.obj_q[:, :3], self.cols.obj_q[:, 3:]
+        # qpos columns of the objects' positions (flat) and quaternions (K, 4), contiguous once for the screen
+        self._obj_pos_cols = np.ascontiguousarray(self.cols.obj_q[:, :3].ravel())
+        self._obj_quat_cols = np.ascontiguousarray(self.cols.obj_q[:, 3:])
         # Which object owns each geom, and which finger (0 left, 1 right): -1 for none.
         self._geom_owner = np.full(self.model.ngeom, -1)
         self._geom_owner[self.idx.obj_geom] = np.arange(spec.num_objects)
@@ -103,7 +105,7 @@ class MujocoBackend(BackendBase):
         """Whether no world can break `unsimulable`, from a few bounds on every world's qpos and qvel (a tenth of its
         cost). Stricter than the rule (component speeds to half MAX_SPEED bound the object speed norms), so False only
         means the full check must run."""
-        return plainly_sound(self._lists["_qpos"], self._lists["_qvel"], self._obj_pos_cols.ravel(),
+        return plainly_sound(self._lists["_qpos"], self._lists["_qvel"], self._obj_pos_cols,
                              self._obj_quat_cols, MAX_SPEED / 2, WORLD_EXTENT, MIN_QUAT_NORM**2)
 
     def _step_chunk(self, envs: np.ndarray) -> None:
