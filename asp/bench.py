@@ -59,6 +59,11 @@ class BenchConfig:
     new goal, the IMPALA CNN in both roles' networks"""
     vision_size: int = 64
     """--selfplay --vision: square image resolution of the cameras (asp train --image-size N N)"""
+    vision_checkpoint_images: int = 0
+    """--selfplay --vision: the update encodes images in chunks of this many, keeping no activations
+    (--network.vision.checkpoint-images; 0: off)"""
+    vision_bf16: bool = False
+    """--selfplay --vision: the CNN under bfloat16 autocast (--network.vision.mixed-precision)"""
 
 
 def machine() -> str:
@@ -246,9 +251,13 @@ class PhaseClock:
 def _train_config(cfg: BenchConfig, num_envs: int) -> object:
     from asp.learn.config import preset
 
-    return dataclasses.replace(preset(cfg.preset), backend=cfg.backend, device=cfg.device, num_envs=num_envs,
+    base = preset(cfg.preset)
+    vision = dataclasses.replace(base.network.vision, checkpoint_images=cfg.vision_checkpoint_images,
+                                 mixed_precision=cfg.vision_bf16)
+    return dataclasses.replace(base, backend=cfg.backend, device=cfg.device, num_envs=num_envs,
                                num_objects=cfg.num_objects, objects=cfg.objects, rollout_steps=cfg.steps, eval_every=0,
-                               progress=False, vision=cfg.vision, image_size=(cfg.vision_size, cfg.vision_size))
+                               progress=False, vision=cfg.vision, image_size=(cfg.vision_size, cfg.vision_size),
+                               network=dataclasses.replace(base.network, vision=vision))
 
 
 def _wrap_trainer(clock: PhaseClock, trainer: object) -> None:
@@ -366,6 +375,9 @@ def run(cfg: BenchConfig) -> str:
     if cfg.torch_threads and resolve_device(cfg.backend, cfg.device) == "cpu":
         torch.set_num_threads(cfg.torch_threads)
     header = f"{time.strftime('%Y-%m-%d')} · {machine()} · commit {commit()} · torch {torch.__version__}"
+    if cfg.selfplay and cfg.vision:
+        header += (f" · hybrid {cfg.vision_size}x{cfg.vision_size}, checkpoint-images {cfg.vision_checkpoint_images},"
+                   f" bf16 {cfg.vision_bf16}")
     if cfg.selfplay:
         rates, phases = bench_selfplay(cfg)
         return "\n\n".join([header, format_rows(rates), format_rows(phases)])
