@@ -430,6 +430,13 @@ class ActorCritic(nn.Module):
         """The shared vision embedding (..., F) of obs's camera images (any leading dims); None for a state policy."""
         return None if self.vision is None else self.vision(obs)
 
+    def embed_camera(self, images: Tensor) -> Tensor:
+        """The shared encoder's embedding (..., E) of one camera's uint8 images (..., H, W, 3): what collection keeps
+        of Bob's goal image for his whole turn (obs[camera + EMBEDDING_SUFFIX])."""
+        if self.vision is None:
+            raise ValueError("a state policy has no vision module to embed images with")
+        return self.vision.encoder(images)
+
     def initial_state(self, batch: int, device: torch.device | str | None = None) -> AgentState:
         """Zero recurrent state for ``batch`` envs."""
         return AgentState(*self.policy.initial_state(batch, device),

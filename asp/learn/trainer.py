@@ -53,6 +53,7 @@ from asp.learn.ppo import PPO
 from asp.learn.rundir import claim_run_dir_on_main
 from asp.learn.storage import DemoStorage, RolloutStorage
 from asp.learn.validation import validate_run_start, validate_train_config
+from asp.learn.vision import EMBEDDING_SUFFIX
 
 OBS_KEYS = ("robot", "objects", "obj_mask")
 
@@ -215,6 +216,12 @@ class Trainer:
         self.acting_rows_only = {r: bool(cams) for r, cams in self.cameras.items()}
         """whose networks act on the rows that act alone (a device read a group, so the hybrid's CNN encodes each env's
         images for one role, not both): a state policy runs on its whole group, masked, with no read"""
+        self.goal_cache = "goal" in self.cameras[BOB]
+        """Bob's goal image is encoded once a goal (and again when the weights change), its embedding kept per env
+        for the rest of his turn, not encoded at every step"""
+        self.goal_embedding = torch.zeros(n, cfg.network.vision.embed_size, device=self.device)
+        self.goal_stale = torch.ones(n, dtype=torch.bool, device=self.device)
+        """the envs whose goal_embedding is not their goal image's under their Bob's acting weights"""
         self.update_count = 0
         self.env_steps = 0
         self.adam_steps = {"alice": 0, "bob": 0}
@@ -243,6 +250,7 @@ class Trainer:
             self.game.stagger(torch.randint(0, self.game_config.alice_steps, (n,), generator=self.generator, device=dev))
         for buf in self.buffers.values():
             buf.clear()
+        self.goal_stale.fill_(True)
         self.state = {r: a.initial_state(n, dev) for r, a in self.agents.items()}
         self.past_state = {r: a.initial_state(n, dev) for r, a in self.past.items()}
         self.fresh = {r: torch.ones(n, dtype=torch.bool, device=dev) for r in (ALICE, BOB)}
@@ -306,7 +314,8 @@ class Trainer:
                 states = self.state[role] if current else self.past_state[role]
                 o, before, starts, mine = (_rows(role_obs, ids, self.obs_keys[role]), states.index(ids),
                                            self.fresh[role][ids], acting[ids])
-                a, logp, value, after = self._infer(agent, o, before, starts, noise[ids])
+                sees = self._with_goal_embedding(agent, o, ids) if role == BOB and self.goal_cache else o
+                a, logp, value, after = self._infer(agent, sees, before, starts, noise[ids])
                 if role == BOB and current and self._demo_at:
                     self._note_memory(ids, mine & (self.game.turn_step[ids] == 0), starts, before)
                 _set_rows(states, ids, AgentState(*(torch.where(mine.unsqueeze(-1), x, y) for x, y in zip(after, before,
@@ -316,8 +325,19 @@ class Trainer:
                     self.buffers[role].add_where(ids, mine, o, a, logp, value, starts, before)
             self.fresh[role] &= ~acting
         info = self.game.step(bins_to_actions(bins))
+        if self.goal_cache:
+            self.goal_stale |= info.goal_set
         self.env_steps += self.cfg.num_envs * self.ctx.world_size
         self._record(info)
+
+    def _with_goal_embedding(self, agent: ActorCritic, obs: Obs, ids: Tensor) -> Obs:
+        """Bob's rows `obs` of envs `ids` with his goal's kept embedding beside its image (so the CNN skips it),
+        encoding the goals of the envs marked stale first."""
+        new = self.goal_stale[ids].nonzero().squeeze(-1)  # the cache's device read
+        if new.numel():
+            self.goal_embedding[ids[new]] = agent.embed_camera(obs["goal"][new])
+            self.goal_stale[ids[new]] = False
+        return {**obs, "goal" + EMBEDDING_SUFFIX: self.goal_embedding[ids]}
 
     def _note_memory(self, ids: Tensor, first: Tensor, fresh: Tensor, before: AgentState) -> None:
         """Bob's policy memory in envs `ids` where his turn starts (`first`; zeros on a `fresh` episode): what the
@@ -512,6 +532,7 @@ class Trainer:
         for role, actor in self.actors.items():
             if actor is not self.agents[role]:
                 actor.load_state_dict(self.agents[role].state_dict())
+        self.goal_stale.fill_(True)
 
     def _prepare_update(self) -> tuple[list[_RoleUpdate], float]:
         """Each role's storage, minibatch count and demos for this update, with the buffers moved past them (so that
@@ -561,6 +582,7 @@ class Trainer:
             self.pool.append({r: _acting_weights(a) for r, a in self.agents.items()})
             del self.pool[: -self.cfg.pool_size]
         self._pick_opponents()
+        self.goal_stale.fill_(True)  # new weights: Bob's goals are encoded again
         self.game.prefetch()
         return out
 

@@ -133,6 +133,9 @@ class ImpalaEncoder(nn.Module):
 
 FRAME_SUFFIX = "_frame"
 """obs[camera + FRAME_SUFFIX]: which of a held camera's distinct frames each step shows (CameraFusion)"""
+EMBEDDING_SUFFIX = "_embedding"
+"""obs[camera + EMBEDDING_SUFFIX]: a camera's embedding made earlier (collection keeps Bob's goal's for his whole
+turn), taken as it is instead of encoding obs[camera] again (CameraFusion)"""
 
 
 class CameraFusion(nn.Module):
@@ -162,11 +165,18 @@ class CameraFusion(nn.Module):
         """Fused float (..., out_size) from the uint8 images obs[camera] (..., H, W, 3).
 
         A camera whose image is held over many steps (Bob's goal) may come as its distinct frames (K, H, W, 3) with
-        obs[camera + FRAME_SUFFIX] (...) long, the frame of each step: each frame is then encoded once.
+        obs[camera + FRAME_SUFFIX] (...) long, the frame of each step: each frame is then encoded once. Or as its
+        embedding already made, obs[camera + EMBEDDING_SUFFIX] (..., embed): then it is not encoded here at all.
         """
-        missing = [c for c in self.cameras if c not in obs]
+        missing = [c for c in self.cameras if c not in obs and c + EMBEDDING_SUFFIX not in obs]
         if missing:
             raise ValueError(f"observation lacks camera images {missing}; has {sorted(obs)}")
+        given = [c + EMBEDDING_SUFFIX in obs for c in self.cameras]
+        if any(given):
+            encode = [c for c, g in zip(self.cameras, given, strict=True) if not g]
+            embs = iter(self.encoder(torch.stack([obs[c] for c in encode], 0)).unbind(0) if encode else ())
+            return torch.cat([obs[c + EMBEDDING_SUFFIX] if g else next(embs)
+                              for c, g in zip(self.cameras, given, strict=True)], -1)
         framed = [c + FRAME_SUFFIX in obs for c in self.cameras]
         if not any(framed):
             return torch.cat(self.encoder(torch.stack([obs[c] for c in self.cameras], 0)).unbind(0), -1)

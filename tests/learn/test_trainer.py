@@ -41,16 +41,18 @@ def tiny_config(**kw: object) -> TrainConfig:
     return dataclasses.replace(TrainConfig(), **base)
 
 
-def teleporting_alice(trainer: Trainer) -> list[tuple[int, torch.Tensor]]:
-    """Make every Alice turn set a valid goal (block 0 moved to a free spot on her last step); log her actions."""
-    game, taken = trainer.game, []
+def teleporting_alice(trainer: Trainer, spots: int = 1) -> list[tuple[int, torch.Tensor]]:
+    """Make every Alice turn set a valid goal (block 0 moved on her last step to a free spot, the first of SPOTS, or
+    one of the first `spots` in turn step by step); log her actions."""
+    game, taken, steps = trainer.game, [], [0]
     step = game.step
 
     def wrapped(action: torch.Tensor):
         alice = (game.role == ALICE).nonzero().flatten().tolist()
         taken.extend((e, action[e].clone()) for e in alice)
         last = ((game.role == ALICE) & (game.turn_step == trainer.cfg.game.alice_steps - 1)).nonzero().flatten()
-        place(trainer.sim, last.tolist(), 0, SPOTS[0])
+        place(trainer.sim, last.tolist(), 0, SPOTS[steps[0] % spots])
+        steps[0] += 1
         return step(action)
 
     game.step = wrapped

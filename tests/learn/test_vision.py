@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 import torch
 
-from asp.learn.vision import CameraFusion, ImpalaEncoder, VisionConfig
+from asp.learn.vision import EMBEDDING_SUFFIX, CameraFusion, ImpalaEncoder, VisionConfig
 
 SMALL = VisionConfig(channels=(4, 8), blocks_per_stage=1, embed_size=6)
 
@@ -73,6 +73,15 @@ def test_fusion_concatenates_cameras_in_its_order_through_one_encoder() -> None:
         CameraFusion(("front", "front"), (12, 10), SMALL)
     with pytest.raises(ValueError, match="tuple"):
         CameraFusion("front", (12, 10), SMALL)
+
+
+def test_fusion_takes_a_cameras_embedding_made_earlier_in_place_of_its_image() -> None:
+    fusion = CameraFusion(("front", "wrist", "goal"), (12, 10), SMALL)
+    obs = {"front": _images(4, seed=1), "wrist": _images(4, seed=2), "goal": _images(4, seed=3)}
+    kept = fusion.encoder(obs["goal"])
+    assert torch.allclose(fusion({**obs, "goal" + EMBEDDING_SUFFIX: kept}), fusion(obs), atol=1e-6)
+    without_image = {"front": obs["front"], "wrist": obs["wrist"], "goal" + EMBEDDING_SUFFIX: torch.ones(4, 6)}
+    assert torch.equal(fusion(without_image)[:, 12:], torch.ones(4, 6))  # taken as it is, not encoded
 
 
 def test_mixed_precision_gives_a_float32_embedding_close_to_the_full_one() -> None:

@@ -15,9 +15,11 @@ from asp.learn.checkpoint import load_checkpoint, save_checkpoint
 from asp.learn.config import EvalConfig, parse_train_args
 from asp.learn.evaluate import eval_command
 from asp.learn.networks import NetworkConfig
+from asp.learn.ppo import PPOConfig
 from asp.learn.trainer import Trainer, train
 from asp.learn.validation import train_config_problems
 from asp.learn.vision import VisionConfig
+from tests.game.helpers import copy_goal
 from tests.learn.test_trainer import teleporting_alice, tiny_config
 
 SIZE = (16, 16)
@@ -164,8 +166,8 @@ def test_selfplay_bench_times_rendering_and_the_cnn_with_vision() -> None:
 
 def test_vision_collection_reads_the_device_only_to_render_new_goals_and_pick_the_acting_rows() -> None:
     """The sync counter of tests/learn/test_no_sync.py, also over the CNN: the reads are the game's check for a new
-    goal to render and the trainer's choice of the rows that act (each documented there), none from the images' way
-    into the networks and buffers."""
+    goal to render, the trainer's choice of the rows that act and of the goals to encode (each documented there),
+    none from the images' way into the networks and buffers."""
     from tests.learn.test_no_sync import ROOT, WATCHED, _helped_trainer, count_syncs
 
     with pytest.MonkeyPatch.context() as mp:
@@ -180,12 +182,13 @@ def test_vision_collection_reads_the_device_only_to_render_new_goals_and_pick_th
     assert trainer.game.metrics()["bob_goals"] > 0
     lines = (ROOT / "game" / "game.py").read_text().splitlines()
     own = (ROOT / "learn" / "trainer.py").read_text().splitlines()
-    documented = {"game.py": (lines, "the one device read"), "trainer.py": (own, "the hybrid's device read")}
+    documented = {"game.py": (lines, ("the one device read",)),
+                  "trainer.py": (own, ("the hybrid's device read", "the cache's device read"))}
 
     def allowed(call: str) -> bool:
         name, line = call.split()[0].split(":")
-        text, mark = documented.get(name, ([], ""))
-        return bool(mark) and mark in text[int(line) - 1]
+        text, marks = documented.get(name, ([], ()))
+        return any(mark in text[int(line) - 1] for mark in marks)
 
     others = [c for c in calls if not allowed(c)]
     assert calls and not others, "\n".join(others)
@@ -209,6 +212,58 @@ def test_a_hybrid_encodes_each_envs_images_for_the_role_that_acts_alone() -> Non
         rows.append(sum(seen))
     steps = 2 * trainers[0].cfg.rollout_steps
     assert rows == [steps * 6, 2 * steps * 6]
+    for role in (ALICE, BOB):
+        a, b = trainers[0].buffers[role], trainers[1].buffers[role]
+        assert torch.equal(a.pos, b.pos) and a.pos.sum() > 0
+        assert torch.equal(a.actions, b.actions)
+        assert torch.allclose(a.logp, b.logp, atol=1e-5) and torch.allclose(a.values, b.values, atol=1e-5)
+
+
+@pytest.mark.parametrize("rollout, perfect_bob", [(16, False), (12, True)],
+                         ids=["a-turn-across-an-update", "two-goals-in-a-rollout"])
+def test_bobs_goal_image_is_encoded_once_a_goal_and_weights_and_acts_as_if_encoded_every_step(
+        rollout: int, perfect_bob: bool) -> None:
+    """Trainer.goal_cache: the goal's embedding is kept for Bob's turn and made again for each new goal and after each
+    update (new weights); Bob's actions, log-probabilities and values are those of encoding it at every step."""
+    trainers, goals = [], []
+    for cache in (True, False):
+        trainer = Trainer(vision_config(num_envs=6, opponent_share=0.5, rollout_steps=rollout, ppo=PPOConfig(lr=1e-2)))
+        trainer.goal_cache = cache
+        teleporting_alice(trainer, spots=3)
+        if perfect_bob:  # every goal solved at once: an episode's two goals both go to Bob, in one rollout
+            def solved(action: torch.Tensor, step: object = trainer.game.step, game: object = trainer.game) -> object:
+                copy_goal(game, (game.role == BOB).nonzero().flatten().tolist())
+                return step(action)
+            trainer.game.step = solved
+        encoded, checked = [0], [0]
+        for agent in (trainer.agents[BOB], trainer.past[BOB]):
+            for name in ("embed_images", "embed_camera"):
+                def counted(*args: object, fn: object = getattr(agent, name), name: str = name,
+                            encoded: list[int] = encoded) -> object:
+                    obs = args[0]
+                    if name == "embed_camera":
+                        encoded[0] += obs.shape[0]
+                    elif "goal_embedding" not in obs and "goal_frame" not in obs and obs["goal"].dim() == 4:
+                        encoded[0] += obs["goal"].shape[0]  # a collection step's (the update's hold frames)
+                    return fn(*args)
+                setattr(agent, name, counted)
+        # with 16-step rollouts the update after Bob's first turn falls inside his second: its goal is encoded again
+        for r in range(2):
+            for _ in range(trainer.cfg.rollout_steps):
+                trainer.collect_step()
+                if cache:  # what the next step acts on: each kept embedding is its env's goal's, under its weights
+                    kept = ((trainer.game.role == BOB) & ~trainer.goal_stale).nonzero().squeeze(-1)
+                    for e in kept.tolist():
+                        agent = trainer.agents[BOB] if trainer.current[BOB][e] else trainer.past[BOB]
+                        want = agent.vision.encoder(trainer.game.goals.image[e : e + 1])[0]
+                        assert torch.allclose(trainer.goal_embedding[e], want, atol=1e-6), e
+                    checked[0] += kept.numel()
+            if not r:
+                trainer.update()
+        trainers.append(trainer)
+        goals.append(encoded[0])
+        assert checked[0] > 0 or not cache or perfect_bob  # a perfect Bob's turns are one step
+    assert 0 < goals[0] <= goals[1] and (goals[0] < goals[1] or perfect_bob), goals  # a perfect Bob's turns: a step
     for role in (ALICE, BOB):
         a, b = trainers[0].buffers[role], trainers[1].buffers[role]
         assert torch.equal(a.pos, b.pos) and a.pos.sum() > 0
