@@ -269,6 +269,7 @@ def _wrap_trainer(clock: PhaseClock, trainer: object) -> None:
     for agent in (*trainer.agents.values(), *trainer.past.values()):
         if getattr(agent, "vision", None) is not None:
             clock.wrap(agent, "embed_images", "vision")
+            clock.wrap(agent, "embed_camera", "vision")
     clock.wrap(trainer.game, "step", "game")
     clock.wrap(trainer.game, "observe", "game")
     if hasattr(trainer, "_infer"):
