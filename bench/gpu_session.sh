@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # One device call for issues 10 and 11: bench/gpu_session.sh LIMIT_S
-# Stage the engine parts with `../shared/gpu/stage numba` (6 parts): the CPU controller's compiled step needs numba,
-# which the machine's image lacks; without it that step runs interpreted (a warning, and gpu.txt says so).
+# Stage the engine parts with `../shared/gpu/stage` (4 parts): warp's training keeps the torch controller on the GPU
+# and needs no numba. MJ_BENCH's CPU controller does: session 26's H200 image had numba 0.68.0 (gpu.txt tells);
+# where one lacks it, `../shared/gpu/stage numba` (6 parts) brings it, or that step runs interpreted (a warning).
 #   TEST_S: seconds for the CUDA-only tests first (0: skip); BENCH_S: seconds for the self-play bench
 #   (0: skip) at BENCH_ENVS worlds (4096,16384; 16-step rollouts as the presets); TAIL_S: seconds kept for the runs' final evaluation and export (170); MJ_BENCH=1: the mujoco backend on 1 and 16 threads; CALLS=1: bench/selfplay_calls.py at 4096 worlds; PROFILE=1: bench/update_profile.py at 16384; OVERLAP=1: bench/overlap_bench.py at 16384 (on OVERLAP_AGENTS, default INIT); SOLO=1: the ABC run alone; SNAP=old: train from the old snapshot; TRAIN_ARGS: overrides for new runs (e.g. --eval-every 0);
 #   B_NAME, B_ARGS: the second run's name and its own overrides (noabc, --no-abc; e.g. bob200 and
