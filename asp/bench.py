@@ -77,9 +77,11 @@ def machine() -> str:
 
 
 def commit() -> str:
-    """The git commit benchmarked (or 'unknown' outside a checkout)."""
+    """The git commit benchmarked, "-dirty" when the tracked files differ from it (a copied tree over an older .git,
+    as on the device machine), or 'unknown' outside a checkout."""
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5)
+        out = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=7"], capture_output=True, text=True,
+                             timeout=5)
         return out.stdout.strip() or "unknown"
     except OSError:
         return "unknown"
