@@ -36,7 +36,10 @@ new_src() {  # new_src SECONDS CMD...: CMD in the new snapshot, on its own modul
 }
 # A kernel cache brought back by an earlier session (bench/gpu_cache.sh save $OUT/cache, in a call of its own, then
 # copied to .gpu/cache and carried): a fresh machine loads MuJoCo Warp's kernels instead of compiling them.
-if [ -d .gpu/cache ] && [ ! -d "$HOME/.cache/warp" ]; then bash bench/gpu_cache.sh load .gpu/cache; fi
+# CACHE_DIR names another folder of parts (a committed one survives the session: session 26's fresh H200 spent about
+# 250 s compiling before and in its first update).
+CACHE_DIR=${CACHE_DIR:-.gpu/cache}
+if [ -d "$CACHE_DIR" ] && [ ! -d "$HOME/.cache/warp" ]; then bash bench/gpu_cache.sh load "$CACHE_DIR"; fi
 if [ -d .gpu/run ]; then bash bench/gpu_stash.sh > /dev/null; fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
 # The host's CPU too: an Adam step is bound by the host (session 18's profile), and session 20's were a fifth slower
