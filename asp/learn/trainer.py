@@ -219,7 +219,8 @@ class Trainer:
         self.goal_cache = "goal" in self.cameras[BOB]
         """Bob's goal image is encoded once a goal (and again when the weights change), its embedding kept per env
         for the rest of his turn, not encoded at every step"""
-        self.goal_embedding = torch.zeros(n, cfg.network.vision.embed_size, device=self.device)
+        self.goal_embedding = (torch.zeros(n, cfg.network.vision.embed_size, device=self.device) if self.goal_cache
+                               else None)
         self.goal_stale = torch.ones(n, dtype=torch.bool, device=self.device)
         """the envs whose goal_embedding is not their goal image's under their Bob's acting weights"""
         self.update_count = 0

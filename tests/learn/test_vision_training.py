@@ -194,6 +194,15 @@ def test_vision_collection_reads_the_device_only_to_render_new_goals_and_pick_th
     assert calls and not others, "\n".join(others)
 
 
+def _assert_same_collection(a: Trainer, b: Trainer) -> None:
+    """Both trainers' buffers hold the same steps and actions, their log-probabilities and values to float rounding."""
+    for role in (ALICE, BOB):
+        x, y = a.buffers[role], b.buffers[role]
+        assert torch.equal(x.pos, y.pos) and x.pos.sum() > 0
+        assert torch.equal(x.actions, y.actions)
+        assert torch.allclose(x.logp, y.logp, atol=1e-5) and torch.allclose(x.values, y.values, atol=1e-5)
+
+
 def test_a_hybrid_encodes_each_envs_images_for_the_role_that_acts_alone() -> None:
     """Trainer.acting_rows_only: each step the CNNs see every env once (Alice's rows or Bob's), not twice, and the
     actions, log-probabilities and values are those of the whole-group pass that masks the idle rows."""
@@ -212,11 +221,7 @@ def test_a_hybrid_encodes_each_envs_images_for_the_role_that_acts_alone() -> Non
         rows.append(sum(seen))
     steps = 2 * trainers[0].cfg.rollout_steps
     assert rows == [steps * 6, 2 * steps * 6]
-    for role in (ALICE, BOB):
-        a, b = trainers[0].buffers[role], trainers[1].buffers[role]
-        assert torch.equal(a.pos, b.pos) and a.pos.sum() > 0
-        assert torch.equal(a.actions, b.actions)
-        assert torch.allclose(a.logp, b.logp, atol=1e-5) and torch.allclose(a.values, b.values, atol=1e-5)
+    _assert_same_collection(*trainers)
 
 
 @pytest.mark.parametrize("rollout, perfect_bob", [(16, False), (12, True)],
@@ -264,8 +269,4 @@ def test_bobs_goal_image_is_encoded_once_a_goal_and_weights_and_acts_as_if_encod
         goals.append(encoded[0])
         assert checked[0] > 0 or not cache or perfect_bob  # a perfect Bob's turns are one step
     assert 0 < goals[0] <= goals[1] and (goals[0] < goals[1] or perfect_bob), goals  # a perfect Bob's turns: a step
-    for role in (ALICE, BOB):
-        a, b = trainers[0].buffers[role], trainers[1].buffers[role]
-        assert torch.equal(a.pos, b.pos) and a.pos.sum() > 0
-        assert torch.equal(a.actions, b.actions)
-        assert torch.allclose(a.logp, b.logp, atol=1e-5) and torch.allclose(a.values, b.values, atol=1e-5)
+    _assert_same_collection(*trainers)
