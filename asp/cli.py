@@ -76,7 +76,7 @@ def _export(argv: list[str]) -> None:
         file for `asp eval` (and with Alice for `asp train --init-from`)."""
 
         checkpoint: str
-        """checkpoint.pt of a run (or the run directory)"""
+        """checkpoint.pt of a run (or the run directory), or an exported file (to drop its Alice)"""
         out: str
         """the policy file to write (e.g. docs/results/bob.pt)"""
         with_alice: bool = False

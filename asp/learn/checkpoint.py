@@ -172,15 +172,22 @@ POLICY_KIND = "asp-bob-policy"
 
 
 def export_bob(checkpoint: Path, out: Path, with_alice: bool = False) -> Path:
-    """Bob's weights and the run's config from a training checkpoint: a small file for `asp eval` and sharing;
-    `with_alice` adds Alice's weights, so that `asp train --init-from` can start a run from the file."""
-    state = load_checkpoint(checkpoint)
+    """Bob's weights and the run's config from a training checkpoint, or from an exported file (to drop its Alice): a
+    small file for `asp eval` and sharing; `with_alice` adds Alice's weights, so that `asp train --init-from` can start
+    a run from the file."""
     from asp.game import ALICE, BOB
 
-    policy = {"kind": POLICY_KIND, "config": state["config"], "bob": state["ppo"][BOB]["agent"],
-              "update_count": state["update_count"], "env_steps": state["env_steps"]}
-    if with_alice:
-        policy["alice"] = state["ppo"][ALICE]["agent"]
+    path, state = _read(checkpoint, "cpu")
+    if state.get("kind") == POLICY_KIND:
+        if with_alice and "alice" not in state:
+            raise ValueError(f"{path} holds Bob's weights only: --with-alice needs the run's checkpoint.pt")
+        policy = {k: v for k, v in state.items() if k != "alice" or with_alice}
+    else:
+        state = _training_state(path, state)
+        policy = {"kind": POLICY_KIND, "config": state["config"], "bob": state["ppo"][BOB]["agent"],
+                  "update_count": state["update_count"], "env_steps": state["env_steps"]}
+        if with_alice:
+            policy["alice"] = state["ppo"][ALICE]["agent"]
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     save_checkpoint(out, policy)

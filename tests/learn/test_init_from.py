@@ -53,6 +53,20 @@ def test_export_with_alice_holds_both_agents_and_without_it_no_alice(source: tup
     assert "alice" not in plain and sorted(plain) == sorted(k for k in both if k != "alice")
 
 
+def test_export_of_an_export_drops_alice_and_keeps_the_rest(source: tuple[Trainer, Path], tmp_path: Path) -> None:
+    _, run = source
+    both = export_bob(run, tmp_path / "both.pt", with_alice=True)
+    main(["export", "--checkpoint", str(both), "--out", str(tmp_path / "bob.pt")])
+    trimmed, direct = (torch.load(p, weights_only=False) for p in (tmp_path / "bob.pt", export_bob(run, tmp_path / "d.pt")))
+    assert sorted(trimmed) == sorted(direct) and "alice" not in trimmed
+    assert trimmed["config"] == direct["config"] and trimmed["update_count"] == direct["update_count"]
+    for name, value in direct["bob"].items():
+        assert torch.equal(trimmed["bob"][name], value), name
+    assert "alice" in torch.load(export_bob(both, tmp_path / "again.pt", with_alice=True), weights_only=False)
+    with pytest.raises(ValueError, match=r"bob\.pt holds Bob's weights only: --with-alice needs"):
+        export_bob(tmp_path / "bob.pt", tmp_path / "x.pt", with_alice=True)
+
+
 def test_a_run_from_an_export_starts_with_its_weights_and_fresh_counters(source: tuple[Trainer, Path],
                                                                          tmp_path: Path) -> None:
     old, run = source
