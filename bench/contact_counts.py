@@ -28,7 +28,7 @@ def main(objects: int, worlds: int, steps: int) -> None:
     faults = random_rollout_faults(sim, steps, torch.device("cpu"))
     # MjData.maxuse_con / maxuse_efc: the most contacts and constraint rows since the world's last mj_resetData
     ncon, nefc = max(d.maxuse_con for d in sim.datas), max(d.maxuse_efc for d in sim.datas)
-    nconmax, njmax = default_buffers(spec.num_objects)
+    nconmax, njmax = default_buffers(spec)
     print(f"{objects} meshes ({sum(len(o.mesh.parts) for o in spec.objects)} convex parts), {worlds} worlds x {steps} "
           f"steps: max ncon {ncon} (warp's nconmax {nconmax}), max nefc {nefc} (njmax {njmax}); "
           f"faults (world-steps, by kind): {faults}")

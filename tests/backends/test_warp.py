@@ -42,6 +42,24 @@ def test_contact_overflow_is_reported_in_faults() -> None:
     assert not roomy.faults().any()
 
 
+def test_the_mesh_buffers_hold_twice_what_mujoco_needs_at_ten_meshes() -> None:
+    """A random rollout of 10 meshes on mujoco (the same model and pair rules): warp's default room a world for
+    contacts is at least 1.5x and for constraint rows 2x the most any world used (maxuse since its last reset)."""
+    skip_unless_backend("warp")
+    from asp.backends.warp.backend import default_buffers
+    from asp.bench import random_rollout_faults
+
+    spec = asp.scene.meshes(10)
+    sim = asp.make_backend("mujoco", spec, num_envs=8, seed=0, num_threads=1)
+    sim.reset()
+    random_rollout_faults(sim, 150, torch.device("cpu"))
+    ncon, nefc = max(d.maxuse_con for d in sim.datas), max(d.maxuse_efc for d in sim.datas)
+    nconmax, njmax = default_buffers(spec)
+    print(f"10 meshes: most contacts {ncon} (room {nconmax}), most constraint rows {nefc} (room {njmax})")
+    assert ncon >= 20, "the objects touch the table and each other: a count this low means the rollout measured nothing"
+    assert 1.5 * ncon <= nconmax and 2 * nefc <= njmax
+
+
 def test_overflow_bits_are_kinds_and_a_solver_limit_is_no_fault() -> None:
     """d.overflow as MuJoCo Warp leaves it: buffers full are faults of their kind, an iteration limit is not."""
     skip_unless_backend("warp")

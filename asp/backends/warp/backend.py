@@ -28,6 +28,7 @@ from asp.backends.base import (
 from asp.backends.mujoco.model import ROBOT_GROUP, build_model, engine_fields, model_index, state_columns
 from asp.quaternions import matrix_to_quat, quat_conj, quat_rotate
 from asp.robot.controller import ControlTargets
+from asp.scene import SceneSpec
 
 _OVERFLOW = mjw.OverflowType
 CONTACT_OVERFLOW = int(_OVERFLOW.BROADPHASE | _OVERFLOW.NARROWPHASE | _OVERFLOW.CCD | _OVERFLOW.HFIELD
@@ -63,11 +64,14 @@ def _gripper_pid(
     ctrl[w, cadr[f]] = kp * err + ki * i
 
 
-def default_buffers(num_objects: int) -> tuple[int, int]:
-    """(nconmax, njmax) a world gets by default: box-box contacts up to 8 a pair, objects against the table, the
-    fingers and each other, and 6 constraint rows a contact (bench/contact_counts.py checks them on meshes)."""
-    k = num_objects
-    nconmax = 16 + 8 * k * (k + 5)
+def default_buffers(spec: SceneSpec) -> tuple[int, int]:
+    """(nconmax, njmax) a world gets by default, and 6 constraint rows a contact. Blocks: box-box contacts up to 8 a
+    pair, each block against the table, the fingers and the others. Meshes: twice the most contacts MuJoCo gave any
+    world (20 at 1 mesh, 64 at 8, 86 at 10: bench/contact_counts.py), since the pool is shared by the worlds and its
+    CCD scratch (~5 kB a contact) scales with it: the block rule's 848 a world at 8 meshes and 16,384 worlds asked
+    30 GB for one of its arrays, and the H100 ran out of memory."""
+    k = spec.num_objects
+    nconmax = 16 + 16 * k if any(o.mesh is not None for o in spec.objects) else 16 + 8 * k * (k + 5)
     return nconmax, 6 * nconmax + 64
 
 
@@ -86,7 +90,7 @@ class WarpBackend(BackendBase):
         self.wp_device = "cpu" if self.device.type == "cpu" else f"cuda:{self.device.index or 0}"
         self.mjm = build_model(spec, native_pid=False)  # MuJoCo Warp has no pid actuator: the kernel below
         self.idx = model_index(self.mjm, spec.num_objects)
-        default_con, default_jac = default_buffers(spec.num_objects)
+        default_con, default_jac = default_buffers(spec)
         self.nconmax = nconmax or default_con
         self.njmax = njmax or default_jac
         with wp.ScopedDevice(self.wp_device):
