@@ -33,13 +33,13 @@ SHIPPED_BOB = Path(__file__).parents[2] / "docs/results/bob.pt"
 
 
 def test_the_shipped_bob_still_solves_push_1_goals_on_mujoco() -> None:
-    """The Bob that make demo renders (trained on warp, push-1 0.891 over these 100 episodes) keeps his skill: a
+    """The Bob that make demo renders (trained on warp, push-1 0.956 over these 100 episodes) keeps his skill: a
     change to the observations, the normalizers or the networks that he no longer fits drops him to a random Bob's
     0.000."""
     res = evaluate_bob(load_bob(str(SHIPPED_BOB), torch.device("cpu")), "push-1", "mujoco", num_envs=50,
                        episodes=100, device=torch.device("cpu"), seed=0)
     print(f"shipped Bob, push-1 on mujoco: {res['success_rate']:.3f} over {res['goals']:.0f} goals")
-    assert res["success_rate"] >= 0.75  # 99% interval of his 100-episode score: [0.844, 0.925]
+    assert res["success_rate"] >= 0.75  # 99% interval of his 100-episode score: [0.924, 0.975]
 
 
 def test_eval_writes_what_it_prints_to_json(tmp_path: Path) -> None:
