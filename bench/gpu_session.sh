@@ -39,7 +39,7 @@ new_src() {  # new_src SECONDS CMD...: CMD in the new snapshot, on its own modul
 # CACHE_DIR names another folder of parts (a committed one survives the session: session 26's fresh H200 spent about
 # 250 s compiling before and in its first update). bench/warpcache holds session 27's (an H100, warp 1.19.0: the
 # engine's kernels and the mesh CCD ones, 43-52 s each to compile): keep it with bench/gpu_aside.sh out ... bench/warpcache/warpcache.part00.
-CACHE_DIR=${CACHE_DIR:-.gpu/cache}
+CACHE_DIR=${CACHE_DIR:-$([ -d .gpu/cache ] && echo .gpu/cache || echo bench/warpcache)}
 if [ -d "$CACHE_DIR" ] && [ ! -d "$HOME/.cache/warp" ]; then bash bench/gpu_cache.sh load "$CACHE_DIR"; fi
 if [ -d .gpu/run ]; then bash bench/gpu_stash.sh > /dev/null; fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
