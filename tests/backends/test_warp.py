@@ -42,7 +42,7 @@ def test_contact_overflow_is_reported_in_faults() -> None:
     assert not roomy.faults().any()
 
 
-def test_the_mesh_buffers_hold_twice_what_mujoco_needs_at_ten_meshes() -> None:
+def test_the_mesh_buffers_hold_what_mujoco_needs_at_ten_meshes_with_room_to_spare() -> None:
     """A random rollout of 10 meshes on mujoco (the same model and pair rules): warp's default room a world for
     contacts is at least 1.5x and for constraint rows 2x the most any world used (maxuse since its last reset)."""
     skip_unless_backend("warp")

@@ -66,8 +66,8 @@ def _gripper_pid(
 
 def default_buffers(spec: SceneSpec) -> tuple[int, int]:
     """(nconmax, njmax) a world gets by default, and 6 constraint rows a contact. Blocks: box-box contacts up to 8 a
-    pair, each block against the table, the fingers and the others. Meshes: twice the most contacts MuJoCo gave any
-    world (20 at 1 mesh, 64 at 8, 86 at 10: bench/contact_counts.py), since the pool is shared by the worlds and its
+    pair, each block against the table, the fingers and the others. Meshes: 1.6-2.3x the most contacts MuJoCo gave
+    any world (20 at 1 mesh, 64 at 8, 86 at 10: bench/contact_counts.py), since the pool is shared by the worlds and its
     CCD scratch (~5 kB a contact) scales with it: the block rule's 848 a world at 8 meshes and 16,384 worlds asked
     30 GB for one of its arrays, and the H100 ran out of memory."""
     k = spec.num_objects
