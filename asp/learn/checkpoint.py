@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import torch
+from torch import Tensor
 
 from asp.files import atomic_open
 from asp.learn.config import TrainConfig, preset
@@ -241,6 +242,24 @@ def load_agents(path: Path, device: torch.device | str = "cpu") -> tuple[TrainCo
     return cfg, weights, origin.update
 
 
+def state_into_hybrid(hybrid: dict[str, Tensor], state: dict[str, Tensor]) -> dict[str, Tensor]:
+    """A hybrid agent's weights from a state agent's (--init-from-state): the state's where the shapes agree, the first
+    MLP layers' state columns followed by zeros for the image features (so the hybrid acts as the state agent did),
+    and the hybrid's own CNN; a ValueError names a weight that fits neither way."""
+    out = dict(hybrid)
+    for key, value in state.items():
+        mine = hybrid.get(key)
+        if mine is None:
+            raise ValueError(f"the state agent's {key} has no place in the hybrid network")
+        if mine.shape == value.shape:
+            out[key] = value
+        elif key.endswith("mlp.0.weight") and mine.shape[0] == value.shape[0] and mine.shape[1] > value.shape[1]:
+            out[key] = torch.cat([value, value.new_zeros(mine.shape[0], mine.shape[1] - value.shape[1])], 1)
+        else:
+            raise ValueError(f"the state agent's {key} {tuple(value.shape)} does not fit the hybrid's {tuple(mine.shape)}")
+    return out
+
+
 def _architecture(cfg: TrainConfig) -> dict[str, Any]:
     """The options that set the agents' parameter shapes: network sizes, cameras (and their image size), Bob's
     time-left feature; the object count does not (objects are pooled)."""
@@ -256,6 +275,10 @@ def load_init_weights(path: Path, cfg: TrainConfig, device: torch.device | str =
     the file where they are missing or were built for other networks than cfg's."""
     source, weights, update = load_agents(path, device)
     theirs, ours = _architecture(source), _architecture(cfg)
+    if cfg.init_from_state:
+        if source.vision:
+            raise ValueError(f"--init-from {path}: --init-from-state takes a state-only run's agents; these have cameras")
+        ours = {k: v for k, v in ours.items() if k not in ("vision", "image_size") and not k.startswith("network.vision.")}
     differ = [f"{_flag(k)} {theirs[k]!r} (this run has {v!r})" for k, v in ours.items() if k in theirs and theirs[k] != v]
     if differ:
         raise ValueError(f"--init-from {path}: its weights are for other networks than this run's: {'; '.join(differ)}")

@@ -86,6 +86,10 @@ class TrainConfig:
     """an export made with --with-alice, or a training checkpoint / run directory, whose Alice and Bob weights
     (policy, value and normalizers) a new run starts from; the optimizer, opponent pool and counters start fresh
     (not with --resume, which continues a run's own checkpoint)"""
+    init_from_state: bool = False
+    """a training aid, not in the paper (off by default): --init-from names a state-only run's agents and this --vision
+    run starts from them. Every state weight is copied; the first MLP layers' columns for the image features are zero,
+    so the hybrid first acts as the state policy did; the CNN starts fresh"""
     force: bool = False
     """start over in a used --run-dir: its earlier run's checkpoint.pt, metrics.jsonl, config.json and tb/ are removed"""
     preset: str = "custom"

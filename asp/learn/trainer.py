@@ -43,6 +43,7 @@ from asp.learn.checkpoint import (
     resume_changes,
     resume_config,
     save_checkpoint,
+    state_into_hybrid,
 )
 from asp.learn.config import TrainConfig, role_cameras, role_dims, train_game, train_scene
 from asp.learn.distributed import Context, probe, processes
@@ -234,8 +235,9 @@ class Trainer:
         weights, update = load_init_weights(Path(path), self.cfg)
         for role, agent in self.agents.items():
             try:
-                agent.load_state_dict(weights[role])
-            except RuntimeError as e:
+                agent.load_state_dict(state_into_hybrid(agent.state_dict(), weights[role]) if self.cfg.init_from_state
+                                      else weights[role])
+            except (RuntimeError, ValueError) as e:
                 detail = " ".join(str(e).split())[:300]
                 raise ValueError(f"--init-from {path}: {('Alice', 'Bob')[role]}'s weights do not fit this run's "
                                  f"networks ({detail})") from e

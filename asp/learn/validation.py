@@ -105,6 +105,8 @@ def train_config_problems(cfg: TrainConfig) -> list[str]:
     if cfg.async_update and cfg.distributed:
         p.append("--async-update runs the update beside the collection in one process: not with --distributed")
     p.choice("--preset", cfg.preset, ("custom", *PRESETS))
+    if cfg.init_from_state and not (cfg.vision and cfg.init_from):
+        p.append("--init-from-state starts a --vision run from the state agents of --init-from: it needs both")
     if cfg.init_from and not cfg.resume:
         _init_from(p, cfg)
     _ppo(p, cfg)

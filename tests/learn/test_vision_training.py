@@ -16,7 +16,7 @@ from asp.learn.config import EvalConfig, parse_train_args
 from asp.learn.evaluate import eval_command
 from asp.learn.networks import NetworkConfig
 from asp.learn.ppo import PPOConfig
-from asp.learn.trainer import Trainer, train
+from asp.learn.trainer import Trainer, _save, train
 from asp.learn.validation import train_config_problems
 from asp.learn.vision import VisionConfig
 from tests.game.helpers import copy_goal
@@ -141,6 +141,51 @@ def test_b_asp_train_vision_runs_end_to_end_and_resumes(tmp_path: Path) -> None:
     # asp eval on the hybrid checkpoint: Bob sees front, wrist and goal images at his own size.
     res = eval_command(EvalConfig(checkpoint=str(run), holdout="push-1", episodes=2, num_envs=2, modes=("sampled",)))
     assert res["push-1/sampled"]["goals"] >= 2
+
+
+def test_init_from_state_starts_a_hybrid_that_acts_as_the_state_agents_did_and_then_learns_to_see(
+        tmp_path: Path) -> None:
+    """--init-from-state (a training aid): a state run's agents, widened into the hybrid's networks with zero image
+    columns, give the same actions, log-probabilities and values; an update then moves the image columns."""
+    state = Trainer(tiny_config())
+    teleporting_alice(state)
+    _run(state, 1)
+    (tmp_path / "source").mkdir()
+    _save(state, tmp_path / "source")
+    hybrid = Trainer(vision_config(init_from=str(tmp_path / "source"), init_from_state=True))
+    obs = hybrid.game.observe()
+    for role, role_obs in ((ALICE, obs.alice), (BOB, obs.bob)):
+        theirs, ours = state.agents[role].state_dict(), hybrid.agents[role].state_dict()
+        assert any(k.startswith("vision.") for k in ours) and not any(k.startswith("vision.") for k in theirs)
+        for key, value in theirs.items():
+            if key.endswith("mlp.0.weight"):
+                width = value.shape[1]
+                assert torch.equal(ours[key][:, :width], value) and not ours[key][:, width:].any(), key
+                assert ours[key].shape[1] == width + len(hybrid.agents[role].cameras) * NETWORK.vision.embed_size
+            else:
+                assert torch.equal(ours[key], value), key
+        start = torch.ones(hybrid.cfg.num_envs, dtype=torch.bool)
+        acted = [agent.act({k: role_obs[k] for k in keys}, agent.initial_state(hybrid.cfg.num_envs, "cpu"), start,
+                           deterministic=True)
+                 for agent, keys in ((state.agents[role], ("robot", "objects", "obj_mask")),
+                                     (hybrid.agents[role], hybrid.obs_keys[role]))]
+        assert torch.equal(acted[0][0], acted[1][0]), f"role {role}: other actions"
+        for a, b in zip(acted[0][1:3], acted[1][1:3], strict=True):
+            assert torch.allclose(a, b, atol=1e-5), f"role {role}: {a} against {b}"
+    column = "policy.mlp.0.weight"
+    width = state.agents[ALICE].state_dict()[column].shape[1]
+    _run(hybrid, 1)  # a random Alice's turns end every update: her image columns get gradients
+    assert hybrid.agents[ALICE].state_dict()[column][:, width:].abs().max() > 0
+
+
+def test_init_from_state_is_refused_without_vision_or_from_a_hybrid(tmp_path: Path) -> None:
+    hybrid = Trainer(vision_config())
+    (tmp_path / "hybrid").mkdir()
+    _save(hybrid, tmp_path / "hybrid")
+    problems = " ".join(train_config_problems(tiny_config(init_from=str(tmp_path / "hybrid"), init_from_state=True)))
+    assert "--init-from-state starts a --vision run from the state agents of --init-from: it needs both" in problems
+    problems = " ".join(train_config_problems(vision_config(init_from=str(tmp_path / "hybrid"), init_from_state=True)))
+    assert "--init-from-state takes a state-only run's agents; these have cameras" in problems
 
 
 def test_asp_train_vision_flags_parse_and_are_checked() -> None:
