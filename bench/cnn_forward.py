@@ -18,6 +18,7 @@ import time
 import torch
 
 from asp.learn.vision import ImpalaEncoder, VisionConfig
+from bench.vision_update import images as random_images
 
 
 def time_ms(fn: object, images: torch.Tensor, repeats: int) -> float:
@@ -38,8 +39,7 @@ def time_ms(fn: object, images: torch.Tensor, repeats: int) -> float:
 def main(device: str, batch: int, size: int, repeats: int, compile_too: bool) -> None:
     """One table: a row a variant."""
     dev = torch.device(device)
-    g = torch.Generator().manual_seed(0)
-    images = torch.randint(0, 256, (batch, size, size, 3), generator=g, dtype=torch.uint8).to(dev)
+    images = random_images((batch,), size, torch.Generator().manual_seed(0), dev)
     reference = ImpalaEncoder((size, size), VisionConfig(channels_last=True)).to(dev).eval()
     weights = reference.state_dict()
     with torch.no_grad():

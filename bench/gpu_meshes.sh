@@ -7,8 +7,7 @@
 #   2. issue 13: warp with 8 random meshes at 4096 and 16,384 worlds, then 10 at 4096 (the fall from 1 to 10);
 #   3. issue 13: faults and buffer overflows by kind in a 1,000-step random rollout of 8 meshes at 4096 worlds;
 #   4. warp's kernel cache into $OUT/cache (bench/gpu_cache.sh), so a later session's machine loads, not compiles.
-# A fresh machine first loads CACHE_DIR's kernels (default bench/warpcache, session 27's: keep it out of
-# bench/gpu_aside.sh's way). MJ_BENCH=0 skips step 1.
+# A fresh machine first loads a kernel cache (bench/gpu_host.sh). MJ_BENCH=0 skips step 1.
 set -uo pipefail
 LIMIT=${1:-560}; T0=$SECONDS
 export PYTHONPATH="$PWD:/tmp/site:$PWD/.gpu/pbd" MUJOCO_GL=disable PYTHONUNBUFFERED=1
@@ -21,10 +20,7 @@ step() {  # step SECONDS FILE CMD...: CMD for at most SECONDS (and what is left)
   timeout "$s" "$@" > "$OUT/$f" 2>&1
   echo "rc $? after $((SECONDS - t)) s of $s" >> "$OUT/$f"
 }
-CACHE_DIR=${CACHE_DIR:-bench/warpcache}
-if [ -d "$CACHE_DIR" ] && [ ! -d "$HOME/.cache/warp" ]; then bash bench/gpu_cache.sh load "$CACHE_DIR" > "$OUT/cache_load.txt" 2>&1; fi
-{ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader; grep -m1 "model name" /proc/cpuinfo; nproc
-  python -c "import numba; print('numba', numba.__version__)" 2>&1; } > "$OUT/gpu.txt"
+source bench/gpu_host.sh > "$OUT/cache_load.txt" 2>&1  # the kernel cache loaded, $OUT/gpu.txt written
 [ "${MJ_BENCH:-1}" = 0 ] || step 100 bench_mujoco.txt python -m asp bench --backend mujoco --num-envs 1024 --threads 1,16 --steps 10
 step 200 mesh8.txt python -m asp bench --backend warp --objects meshes --num-objects 8 --num-envs 4096,16384 --steps 50
 step 150 fault8.txt python bench/fault_count.py warp 4096 1000 --meshes 8 --device cuda

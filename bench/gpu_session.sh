@@ -34,19 +34,8 @@ new_src() {  # new_src SECONDS CMD...: CMD in the new snapshot, on its own modul
   local limit=$1; shift
   ( cd /tmp/src_new && PYTHONPATH="/tmp/src_new:/tmp/site${PBD:+:$PBD}" MUJOCO_GL=disable timeout "$limit" "$@" )
 }
-# A kernel cache brought back by an earlier session (bench/gpu_cache.sh save $OUT/cache, in a call of its own, then
-# copied to .gpu/cache and carried): a fresh machine loads MuJoCo Warp's kernels instead of compiling them.
-# CACHE_DIR names another folder of parts (a committed one survives the session: session 26's fresh H200 spent about
-# 250 s compiling before and in its first update). bench/warpcache holds session 27's (an H100, warp 1.19.0: the
-# engine's kernels and the mesh CCD ones, 43-52 s each to compile): keep it with bench/gpu_aside.sh out ... bench/warpcache/warpcache.part00.
-CACHE_DIR=${CACHE_DIR:-$([ -d .gpu/cache ] && echo .gpu/cache || echo bench/warpcache)}
-if [ -d "$CACHE_DIR" ] && [ ! -d "$HOME/.cache/warp" ]; then bash bench/gpu_cache.sh load "$CACHE_DIR"; fi
+source bench/gpu_host.sh  # the kernel cache loaded, $OUT/gpu.txt written
 if [ -d .gpu/run ]; then bash bench/gpu_stash.sh > /dev/null; fi
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
-# The host's CPU too: an Adam step is bound by the host (session 18's profile), and session 20's were a fifth slower
-# than session 19's on the same card model and code path, with nothing logged to tell the two hosts apart.
-{ grep -m1 "model name" /proc/cpuinfo; nproc; } >> "$OUT/gpu.txt" 2>/dev/null
-python -c "import numba; print('numba', numba.__version__)" >> "$OUT/gpu.txt" 2>&1 || echo "numba missing" >> "$OUT/gpu.txt"
 # The card's clocks, power and temperature every 15 s: session 18's run slowed by a third at one update, collection
 # and learner together, with nothing logged to tell whether the card did.
 nvidia-smi --query-gpu=timestamp,clocks.sm,clocks.mem,power.draw,temperature.gpu,utilization.gpu \
