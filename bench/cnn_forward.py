@@ -50,6 +50,8 @@ def main(device: str, batch: int, size: int, repeats: int, compile_too: bool) ->
     for bf16, channels_last, bench, compiled in itertools.product(
             (False, True), (True, False), (False, True) if dev.type == "cuda" else (False,),
             (False, True) if compile_too else (False,)):
+        if compiled and dev.type == "cuda" and not bench:
+            continue  # compiled rows only with cuDNN's autotuning on: each compile takes tens of seconds
         torch.backends.cudnn.benchmark = bench
         enc = ImpalaEncoder((size, size), VisionConfig(channels_last=channels_last, mixed_precision=bf16)).to(dev)
         enc.load_state_dict(weights)
