@@ -64,6 +64,9 @@ class BenchConfig:
     (--network.vision.checkpoint-images; 0: off)"""
     vision_bf16: bool = False
     """--selfplay --vision: the CNN under bfloat16 autocast (--network.vision.mixed-precision)"""
+    vision_compile: bool = False
+    """--selfplay --vision: the CNN's stages under torch.compile (--network.vision.compile; compiled in the untimed
+    warm-up rollout and update)"""
 
 
 def machine() -> str:
@@ -255,7 +258,7 @@ def _train_config(cfg: BenchConfig, num_envs: int) -> object:
 
     base = preset(cfg.preset)
     vision = dataclasses.replace(base.network.vision, checkpoint_images=cfg.vision_checkpoint_images,
-                                 mixed_precision=cfg.vision_bf16)
+                                 mixed_precision=cfg.vision_bf16, compile=cfg.vision_compile)
     return dataclasses.replace(base, backend=cfg.backend, device=cfg.device, num_envs=num_envs,
                                num_objects=cfg.num_objects, objects=cfg.objects, rollout_steps=cfg.steps, eval_every=0,
                                progress=False, vision=cfg.vision, image_size=(cfg.vision_size, cfg.vision_size),
@@ -380,7 +383,7 @@ def run(cfg: BenchConfig) -> str:
     header = f"{time.strftime('%Y-%m-%d')} · {machine()} · commit {commit()} · torch {torch.__version__}"
     if cfg.selfplay and cfg.vision:
         header += (f" · hybrid {cfg.vision_size}x{cfg.vision_size}, checkpoint-images {cfg.vision_checkpoint_images},"
-                   f" bf16 {cfg.vision_bf16}")
+                   f" bf16 {cfg.vision_bf16}, compile {cfg.vision_compile}")
     if cfg.selfplay:
         rates, phases = bench_selfplay(cfg)
         return "\n\n".join([header, format_rows(rates), format_rows(phases)])

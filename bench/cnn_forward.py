@@ -3,9 +3,11 @@
 `PYTHONPATH=. python bench/cnn_forward.py [--device cuda] [--batch 8192] [--size 64] [--repeats 20]` encodes one
 batch of random uint8 images (a control step's at 4096 worlds: Alice's front and wrist, Bob's front and wrist) with
 no gradients, as collection does, and prints ms a batch for float32 and bf16 autocast, channels-last and
-contiguous NCHW, with `torch.backends.cudnn.benchmark` off and on, and under `torch.compile` (`--compile`). On the
-H200 the forward passes took 88-92 ms a control step in float32 and bf16 alike (session 26): this splits where it
-goes. Each variant's embedding is checked against float32's (bf16 to 5e-2, the others to 1e-4).
+contiguous NCHW, with `torch.backends.cudnn.benchmark` off and on, and with `--compile` compiled two ways: the whole
+encoder for this batch's shape (`torch.compile(encoder)`, "encoder") and as training runs it (`VisionConfig.compile`:
+for any batch size, "training"), each channels-last. On the H200 the forward passes took 88-92 ms a
+control step in float32 and bf16 alike (session 26): this splits where it goes. Each variant's embedding is checked
+against float32's (bf16 to 5e-2, the others to 1e-4).
 """
 
 from __future__ import annotations
@@ -49,14 +51,15 @@ def main(device: str, batch: int, size: int, repeats: int, compile_too: bool) ->
     print("|---|---|---|---|---|---|---|")
     for bf16, channels_last, bench, compiled in itertools.product(
             (False, True), (True, False), (False, True) if dev.type == "cuda" else (False,),
-            (False, True) if compile_too else (False,)):
-        if compiled and dev.type == "cuda" and not bench:
-            continue  # compiled rows only with cuDNN's autotuning on: each compile takes tens of seconds
+            ("no", "encoder", "training") if compile_too else ("no",)):
+        if compiled != "no" and (not channels_last or dev.type == "cuda" and not bench):
+            continue  # compiled rows only channels-last with cuDNN's autotuning on: each compile takes tens of seconds
         torch.backends.cudnn.benchmark = bench
-        enc = ImpalaEncoder((size, size), VisionConfig(channels_last=channels_last, mixed_precision=bf16)).to(dev)
+        config = VisionConfig(channels_last=channels_last, mixed_precision=bf16, compile=compiled == "training")
+        enc = ImpalaEncoder((size, size), config).to(dev)
         enc.load_state_dict(weights)
         enc.eval()
-        fn = torch.compile(enc) if compiled else enc
+        fn = torch.compile(enc) if compiled == "encoder" else enc
         try:
             with torch.no_grad():
                 ms = time_ms(fn, images, repeats)

@@ -7,7 +7,8 @@
 #   2. issue 13: warp with 8 random meshes at 4096 and 16,384 worlds, then 10 at 4096 (the fall from 1 to 10);
 #   3. issue 13: faults and buffer overflows by kind in a 1,000-step random rollout of 8 meshes at 4096 worlds;
 #   4. warp's kernel cache into $OUT/cache (bench/gpu_cache.sh), so a later session's machine loads, not compiles.
-# A fresh machine first loads a kernel cache (bench/gpu_host.sh). MJ_BENCH=0 skips step 1, MESH10=0 the 10-mesh row.
+# A fresh machine first loads a kernel cache (bench/gpu_host.sh). MJ_BENCH=0 skips step 1, MESH10=0 the 10-mesh row;
+# MESH_SWEEP=1 adds 1, 4, 8 and 10 meshes at 4096 worlds on one card (the fall from 1 to 10 under one contact rule).
 set -uo pipefail
 LIMIT=${1:-560}; T0=$SECONDS
 export PYTHONPATH="$PWD:/tmp/site:$PWD/.gpu/pbd" MUJOCO_GL=disable PYTHONUNBUFFERED=1
@@ -24,5 +25,7 @@ source bench/gpu_host.sh > "$OUT/cache_load.txt" 2>&1  # the kernel cache loaded
 [ "${MJ_BENCH:-1}" = 0 ] || step 100 bench_mujoco.txt python -m asp bench --backend mujoco --num-envs 1024 --threads 1,16 --steps 10
 step 200 mesh8.txt python -m asp bench --backend warp --objects meshes --num-objects 8 --num-envs 4096,16384 --steps 50
 step 150 fault8.txt python bench/fault_count.py warp 4096 1000 --meshes 8 --device cuda
+[ "${MESH_SWEEP:-0}" = 0 ] || step 300 sweep.txt bash -c 'for k in 1 4 8 10; do
+  python -m asp bench --backend warp --objects meshes --num-objects $k --num-envs 4096 --steps 50 | grep "^| warp"; done'
 [ "${MESH10:-1}" = 0 ] || step 150 mesh10.txt python -m asp bench --backend warp --objects meshes --num-objects 10 --num-envs 4096 --steps 50
 bash bench/gpu_cache.sh save "$OUT/cache" > "$OUT/cache.txt" 2>&1

@@ -14,6 +14,7 @@ from torch import Tensor
 from asp.files import atomic_open
 from asp.learn.config import TrainConfig, preset
 from asp.learn.rundir import CHECKPOINT
+from asp.learn.vision import RUN_OPTIONS
 
 REQUIRED = ("config", "ppo", "pool", "update_count", "env_steps")
 """keys every training checkpoint has (Trainer.state_dict)"""
@@ -262,9 +263,10 @@ def state_into_hybrid(hybrid: dict[str, Tensor], state: dict[str, Tensor]) -> di
 
 def _architecture(cfg: TrainConfig) -> dict[str, Any]:
     """The options that set the agents' parameter shapes: network sizes, cameras (and their image size), Bob's
-    time-left feature; the object count does not (objects are pooled)."""
+    time-left feature; the object count does not (objects are pooled), nor how the CNN runs (vision.RUN_OPTIONS)."""
     flat = _flat(cfg)
-    keys = [k for k in flat if k.startswith("network.")] + ["vision", "game.bob_time_left"] + \
+    how_it_runs = {f"network.vision.{option}" for option in RUN_OPTIONS}
+    keys = [k for k in flat if k.startswith("network.") and k not in how_it_runs] + ["vision", "game.bob_time_left"] + \
         (["image_size"] if cfg.vision else [])
     return {k: flat[k] for k in keys}
 

@@ -10,6 +10,8 @@ when the convolutions run channels-last.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -36,6 +38,15 @@ class VisionConfig:
     backward pass, which encodes each chunk again (0: keep them all). The update's peak then holds one chunk's
     activations instead of the minibatch's: at 96x96 those are about 2.6 MB an image (bench/vision_memory.py), and
     blocks1's minibatches hold 49,152 of Bob's images"""
+    compile: bool = False
+    """run the encoder under torch.compile (any batch size), which fuses its ReLUs, residual adds, pooling and the
+    uint8 conversion: compiled for one batch shape, its forward ran 1.5x as fast on an H200 (docs/benchmarks.md,
+    session 28). The first batches wait for the compiler (tens of seconds)"""
+
+
+RUN_OPTIONS = ("channels_last", "mixed_precision", "checkpoint_images", "compile")
+"""VisionConfig's fields that set how the encoder runs, not its weights: agents trained with one setting start a run
+with another (--init-from)"""
 
 
 class _Residual(nn.Module):
@@ -119,16 +130,28 @@ class ImpalaEncoder(nn.Module):
         return out.reshape(*lead, self.embed_size)
 
     def _embed(self, images: Tensor) -> Tensor:
-        """(B, H, W, 3) uint8 -> (B, embed) in the weights' dtype."""
-        x = images.permute(0, 3, 1, 2)
-        dtype = self.fc.weight.dtype
-        x = x.to(dtype) * (1.0 / 255.0)
-        x = x.contiguous(memory_format=torch.channels_last if self.config.channels_last
-                         else torch.contiguous_format)
-        with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.config.mixed_precision):
-            x = torch.relu(self.stages(x)).flatten(1)
-            out = torch.relu(self.fc(x))
-        return out.to(dtype)
+        """(B, H, W, 3) uint8 -> (B, embed) in the weights' dtype, compiled where the config asks."""
+        return (_compiled_embed() if self.config.compile else _embed_images)(self, images)
+
+
+def _embed_images(encoder: ImpalaEncoder, images: Tensor) -> Tensor:
+    """(B, H, W, 3) uint8 -> (B, embed) through `encoder`: a function of the encoder, so that one compiled graph
+    serves every encoder (both roles', their copies) and a deep copy of one holds no compiled state."""
+    x = images.permute(0, 3, 1, 2)
+    dtype = encoder.fc.weight.dtype
+    x = x.to(dtype) * (1.0 / 255.0)
+    x = x.contiguous(memory_format=torch.channels_last if encoder.config.channels_last else torch.contiguous_format)
+    with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=encoder.config.mixed_precision):
+        x = torch.relu(encoder.stages(x)).flatten(1)
+        out = torch.relu(encoder.fc(x))
+    return out.to(dtype)
+
+
+@functools.cache
+def _compiled_embed() -> Callable[[ImpalaEncoder, Tensor], Tensor]:
+    """_embed_images under torch.compile, for any batch size (the acting rows change from step to step); made on first
+    use, so that runs without VisionConfig.compile never load the compiler."""
+    return torch.compile(_embed_images, dynamic=True)
 
 
 FRAME_SUFFIX = "_frame"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import shutil
 
 import pytest
 import torch
@@ -108,3 +109,23 @@ def test_checkpointed_chunks_give_the_same_embedding_and_gradients() -> None:
         assert torch.allclose(p.grad, q.grad, rtol=1e-5, atol=1e-6), name
     with pytest.raises(ValueError, match="checkpoint_images"):
         ImpalaEncoder((12, 10), dataclasses.replace(SMALL, checkpoint_images=-1))
+
+
+@pytest.mark.skipif(shutil.which("g++") is None and shutil.which("c++") is None,
+                    reason="torch.compile's CPU code needs a C++ compiler")
+def test_the_compiled_encoder_gives_the_same_embedding_and_gradients_for_each_batch_size() -> None:
+    """VisionConfig.compile: the compiled encoder computes what the plain one does, at a batch size other than the
+    first (the acting rows change), and the weights keep their names (checkpoints load either way)."""
+    plain, compiled = _twin(compile=True)
+    assert plain.state_dict().keys() == compiled.state_dict().keys()
+    frames = torch._dynamo.utils.counters["stats"]["unique_graphs"]
+    for lead in (5, 3):
+        x = _images(lead, seed=lead)
+        out_plain, out_compiled = plain(x), compiled(x)
+        torch.testing.assert_close(out_compiled, out_plain, atol=1e-5, rtol=1e-5)
+        out_plain.sum().backward()
+        out_compiled.sum().backward()
+        for (name, p), q in zip(plain.named_parameters(), compiled.parameters(), strict=True):
+            torch.testing.assert_close(q.grad, p.grad, atol=1e-5, rtol=1e-4, msg=name)
+            p.grad = q.grad = None
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] > frames  # it did compile

@@ -188,6 +188,20 @@ def test_init_from_state_is_refused_without_vision_or_from_a_hybrid(tmp_path: Pa
     assert "--init-from-state takes a state-only run's agents; these have cameras" in problems
 
 
+def test_a_hybrid_run_starts_from_agents_whose_cnn_ran_otherwise(tmp_path: Path) -> None:
+    """How the CNN runs (bf16, chunks, layout, compile) is not its architecture: --init-from takes such agents."""
+    source = Trainer(vision_config())
+    _save(source, tmp_path)
+    vision = dataclasses.replace(NETWORK.vision, mixed_precision=True, checkpoint_images=4, channels_last=False)
+    other = Trainer(dataclasses.replace(vision_config(init_from=str(tmp_path)),
+                                        network=dataclasses.replace(NETWORK, vision=vision)))
+    for role in (ALICE, BOB):
+        theirs, ours = source.agents[role].state_dict(), other.agents[role].state_dict()
+        assert theirs.keys() == ours.keys() and all(torch.equal(ours[k], v) for k, v in theirs.items()), role
+    wider = dataclasses.replace(NETWORK, vision=dataclasses.replace(NETWORK.vision, channels=(4, 16)))
+    with pytest.raises(ValueError, match="other networks"):
+        Trainer(dataclasses.replace(vision_config(init_from=str(tmp_path)), network=wider))
+
 def test_asp_train_vision_flags_parse_and_are_checked() -> None:
     cfg = parse_train_args(["--vision", "--image-size", "32", "24", "--network.vision.channels", "8", "16"])
     assert cfg.vision and cfg.image_size == (32, 24) and cfg.network.vision.channels == (8, 16)
