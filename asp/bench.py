@@ -65,8 +65,8 @@ class BenchConfig:
     vision_bf16: bool = False
     """--selfplay --vision: the CNN under bfloat16 autocast (--network.vision.mixed-precision)"""
     vision_compile: bool = False
-    """--selfplay --vision: the CNN's stages under torch.compile (--network.vision.compile; compiled in the untimed
-    warm-up rollout and update)"""
+    """--selfplay --vision: the CNN under torch.compile (--network.vision.compile; compiled in the untimed warm-up
+    rollout and update)"""
 
 
 def machine() -> str:

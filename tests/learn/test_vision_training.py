@@ -202,6 +202,7 @@ def test_a_hybrid_run_starts_from_agents_whose_cnn_ran_otherwise(tmp_path: Path)
     with pytest.raises(ValueError, match="other networks"):
         Trainer(dataclasses.replace(vision_config(init_from=str(tmp_path)), network=wider))
 
+
 def test_asp_train_vision_flags_parse_and_are_checked() -> None:
     cfg = parse_train_args(["--vision", "--image-size", "32", "24", "--network.vision.channels", "8", "16"])
     assert cfg.vision and cfg.image_size == (32, 24) and cfg.network.vision.channels == (8, 16)
