@@ -67,6 +67,8 @@ class BenchConfig:
     vision_compile: bool = False
     """--selfplay --vision: the CNN under torch.compile (--network.vision.compile; compiled in the untimed warm-up
     rollout and update)"""
+    vision_epochs: int = 0
+    """--selfplay --vision: the epochs of an update in which the CNN trains (--ppo.vision-epochs; 0: all)"""
 
 
 def machine() -> str:
@@ -262,7 +264,8 @@ def _train_config(cfg: BenchConfig, num_envs: int) -> object:
     return dataclasses.replace(base, backend=cfg.backend, device=cfg.device, num_envs=num_envs,
                                num_objects=cfg.num_objects, objects=cfg.objects, rollout_steps=cfg.steps, eval_every=0,
                                progress=False, vision=cfg.vision, image_size=(cfg.vision_size, cfg.vision_size),
-                               network=dataclasses.replace(base.network, vision=vision))
+                               network=dataclasses.replace(base.network, vision=vision),
+                               ppo=dataclasses.replace(base.ppo, vision_epochs=cfg.vision_epochs))
 
 
 def _wrap_trainer(clock: PhaseClock, trainer: object) -> None:
@@ -383,7 +386,7 @@ def run(cfg: BenchConfig) -> str:
     header = f"{time.strftime('%Y-%m-%d')} · {machine()} · commit {commit()} · torch {torch.__version__}"
     if cfg.selfplay and cfg.vision:
         header += (f" · hybrid {cfg.vision_size}x{cfg.vision_size}, checkpoint-images {cfg.vision_checkpoint_images},"
-                   f" bf16 {cfg.vision_bf16}, compile {cfg.vision_compile}")
+                   f" bf16 {cfg.vision_bf16}, compile {cfg.vision_compile}, vision epochs {cfg.vision_epochs or 'all'}")
     if cfg.selfplay:
         rates, phases = bench_selfplay(cfg)
         return "\n\n".join([header, format_rows(rates), format_rows(phases)])

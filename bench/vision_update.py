@@ -1,10 +1,11 @@
 """Bob's hybrid-policy update alone, with his goal image encoded once a turn or at every step: ms an Adam step.
 
 `PYTHONPATH=. python bench/vision_update.py [--device cuda] [--columns 64] [--minibatch-columns 16] [--size 64]
-[--turn 50] [--demos 16] [--updates 2]` builds one rollout storage of (16, columns) steps of Bob's three cameras
-(front, wrist, goal), whose goal image changes with his turn (turns of about --turn steps, at random phases), and
-demos of 50 steps with one goal image each, then times `PPO.update` with the storages' held cameras on (each turn's
-goal image encoded once a minibatch) and off (every step's copy encoded), after one untimed update each.
+[--turn 50] [--demos 16] [--updates 2] [--vision-epochs 0 1]` builds one rollout storage of (16, columns) steps of
+Bob's three cameras (front, wrist, goal), whose goal image changes with his turn (turns of about --turn steps, at
+random phases), and demos of 50 steps with one goal image each, then times `PPO.update` with the storages' held
+cameras on (each turn's goal image encoded once a minibatch) and off (every step's copy encoded), after one untimed
+update each, for each `--vision-epochs` (PPOConfig.vision_epochs: the epochs in which the CNN trains).
 """
 
 from __future__ import annotations
@@ -47,6 +48,8 @@ def main() -> None:
     parser.add_argument("--turn", type=int, default=50)
     parser.add_argument("--demos", type=int, default=16)
     parser.add_argument("--updates", type=int, default=2)
+    parser.add_argument("--vision-epochs", type=int, nargs="+", default=[0],
+                        help="PPOConfig.vision_epochs to time, each (0: the CNN trains in every epoch)")
     args = parser.parse_args()
     device, g, steps = torch.device(args.device), torch.Generator().manual_seed(0), 16
     torch.manual_seed(0)
@@ -70,13 +73,14 @@ def main() -> None:
                         torch.ones(50, args.demos, dtype=torch.bool, device=device))
     print(f"{args.columns} columns of {steps} steps, {args.minibatch_columns} a minibatch, {args.demos} demos, "
           f"{args.size}x{args.size} images, turns of {args.turn} steps, {device}")
-    for held in (("goal",), (), ("goal",), ()):
-        storage.held, demos.held = held, held
-        ppo = PPO(copy.deepcopy(agent), PPOConfig(num_minibatches=args.columns // args.minibatch_columns,
-                                                  update_normalizers=False))
-        ms, _ = adam_step_ms(ppo, storage, demos, args.updates, device)
-        print(f"goal image {'once a turn' if held else 'every step'}: ms an Adam step median "
-              f"{statistics.median(ms):.1f} (of {', '.join(f'{m:.1f}' for m in ms)})", flush=True)
+    for vision_epochs in args.vision_epochs:
+        for held in (("goal",), (), ("goal",), ()):
+            storage.held, demos.held = held, held
+            ppo = PPO(copy.deepcopy(agent), PPOConfig(num_minibatches=args.columns // args.minibatch_columns,
+                                                      update_normalizers=False, vision_epochs=vision_epochs))
+            ms, _ = adam_step_ms(ppo, storage, demos, args.updates, device)
+            print(f"vision epochs {vision_epochs or 'all'}, goal image {'once a turn' if held else 'every step'}: ms an "
+                  f"Adam step median {statistics.median(ms):.1f} (of {', '.join(f'{m:.1f}' for m in ms)})", flush=True)
 
 
 if __name__ == "__main__":

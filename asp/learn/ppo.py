@@ -43,6 +43,10 @@ class PPOConfig:
     """Adam's second-moment decay (torch's default; the paper gives none; the BC gate fits at 0.9)"""
     update_epochs: int = 3
     """sample reuse: passes over each rollout (paper)"""
+    vision_epochs: int = 0
+    """a training aid for the hybrid's rate, not in the paper: the CNN trains in the first this many epochs of an
+    update and encodes without gradients in the rest, which skips its backward pass there (0: every epoch, the
+    paper's). The update is almost all CNN work at 64x64 (docs/benchmarks.md, session 28)"""
     num_minibatches: int = 4
     """minibatches per epoch, split over envs so that whole sequences stay together"""
     minibatch_steps: int = 0
@@ -112,7 +116,8 @@ class PPO:
             self.behaviour_logp(demos)
         sums: dict[str, Tensor] = {}
         steps = 0
-        for _ in range(cfg.update_epochs):
+        for epoch in range(cfg.update_epochs):
+            self.agent.vision_trains = cfg.vision_epochs == 0 or epoch < cfg.vision_epochs
             demo_batches = [] if demos is None else \
                 list(demos.minibatches(batches, self.generator))
             for i, mb in enumerate(storage.minibatches(batches, self.generator)):
@@ -154,6 +159,7 @@ class PPO:
                 for key, val in metrics.items():  # summed on the device: one host read an update, not one a metric
                     sums[key] = sums.get(key, 0.0) + val.detach().double()
                 steps += 1
+        self.agent.vision_trains = True
         if cfg.update_normalizers:
             self.agent.update_normalizers(storage.obs, storage.mask, self.reduce)
         self.num_updates += 1

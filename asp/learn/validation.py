@@ -122,6 +122,10 @@ def _ppo(p: _Problems, cfg: TrainConfig) -> None:
     p.real("--ppo.adam-eps", c.adam_eps, 0.0, open_low=True, open_high=True)
     p.real("--ppo.adam-beta2", c.adam_beta2, 0.0, 1.0, open_high=True)
     p.integer("--ppo.update-epochs", c.update_epochs, 1)
+    p.integer("--ppo.vision-epochs", c.vision_epochs, 0)
+    if c.vision_epochs and cfg.distributed:
+        p.append("--ppo.vision-epochs leaves the CNN without gradients in some epochs, which DDP's reduction does not "
+                 "allow: not with --distributed")
     p.integer("--ppo.num-minibatches", c.num_minibatches, 1)
     p.integer("--ppo.lr-warmup", c.lr_warmup, 0)
     p.real("--ppo.clip-coef", c.clip_coef, 0.0, open_low=True, open_high=True)

@@ -105,6 +105,22 @@ def test_checkpointed_images_train_as_the_plain_pass() -> None:
             assert torch.allclose(value.float(), sb[name].float(), atol=1e-5), f"role {role} {name}"
 
 
+def test_vision_epochs_train_the_cnn_in_the_first_epochs_only() -> None:
+    """--ppo.vision-epochs 1 of 3: the CNN ends the update as after one epoch alone, the rest trains in all three."""
+    agents = {}
+    for name, epochs, vision_epochs in (("first", 3, 1), ("one", 1, 0), ("all", 3, 0)):
+        trainer = Trainer(vision_config(ppo=PPOConfig(update_epochs=epochs, vision_epochs=vision_epochs)))
+        _run(trainer, 1)  # a random Alice's turns end within the first update: her CNN gets gradients
+        agents[name] = trainer.agents[ALICE].state_dict()
+        assert trainer.agents[ALICE].vision_trains
+    first, one, every = agents["first"], agents["one"], agents["all"]
+    cnn = [k for k in first if k.startswith("vision.")]
+    assert cnn and all(torch.equal(first[k], one[k]) for k in cnn)
+    assert any(not torch.equal(first[k], every[k]) for k in cnn)
+    assert any(not torch.equal(first[k], one[k]) for k in first if not k.startswith("vision."))
+    problems = " ".join(train_config_problems(vision_config(ppo=PPOConfig(vision_epochs=1), distributed=True)))
+    assert "--ppo.vision-epochs leaves the CNN without gradients" in problems
+
 def test_a_resumed_vision_trainer_takes_the_same_next_update(tmp_path: Path) -> None:
     cfg = vision_config()
     a = Trainer(cfg)
