@@ -121,6 +121,7 @@ def test_vision_epochs_train_the_cnn_in_the_first_epochs_only() -> None:
     problems = " ".join(train_config_problems(vision_config(ppo=PPOConfig(vision_epochs=1), distributed=True)))
     assert "--ppo.vision-epochs leaves the CNN without gradients" in problems
 
+
 def test_a_resumed_vision_trainer_takes_the_same_next_update(tmp_path: Path) -> None:
     cfg = vision_config()
     a = Trainer(cfg)
