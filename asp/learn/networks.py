@@ -433,7 +433,9 @@ class ActorCritic(nn.Module):
         """The shared vision embedding (..., F) of obs's camera images (any leading dims); None for a state policy."""
         if self.vision is None:
             return None
-        with torch.set_grad_enabled(torch.is_grad_enabled() and self.vision_trains):
+        if self.vision_trains:  # collection and training: no context entered on the step loop's path
+            return self.vision(obs)
+        with torch.no_grad():
             return self.vision(obs)
 
     def embed_camera(self, images: Tensor) -> Tensor:
