@@ -45,8 +45,9 @@ class PPOConfig:
     """sample reuse: passes over each rollout (paper)"""
     vision_epochs: int = 0
     """a training aid for the hybrid's rate, not in the paper: the CNN trains in the first this many epochs of an
-    update and encodes without gradients in the rest, which skips its backward pass there (0: every epoch, the
-    paper's). The update is almost all CNN work at 64x64 (docs/benchmarks.md, session 28)"""
+    update; then every image is encoded once and the rest of the epochs train on those embeddings, with no CNN pass
+    (0: the CNN trains in every epoch, the paper's). The update is almost all CNN work at 64x64 (docs/benchmarks.md,
+    session 28)"""
     num_minibatches: int = 4
     """minibatches per epoch, split over envs so that whole sequences stay together"""
     minibatch_steps: int = 0
@@ -116,11 +117,14 @@ class PPO:
             self.behaviour_logp(demos)
         sums: dict[str, Tensor] = {}
         steps = 0
+        embedded = demo_embedded = None
         for epoch in range(cfg.update_epochs):
             self.agent.vision_trains = cfg.vision_epochs == 0 or epoch < cfg.vision_epochs
+            if not self.agent.vision_trains and self.agent.vision is not None and embedded is None:
+                embedded, demo_embedded = self.frozen_embeddings(storage, demos, batches)
             demo_batches = [] if demos is None else \
-                list(demos.minibatches(batches, self.generator))
-            for i, mb in enumerate(storage.minibatches(batches, self.generator)):
+                list(demos.minibatches(batches, self.generator, demo_embedded))
+            for i, mb in enumerate(storage.minibatches(batches, self.generator, embedded)):
                 db = demo_batches[i % len(demo_batches)] if demo_batches else None
                 logp, entropy, value, demo_logp = self.model(
                     mb.obs, mb.initial_state, mb.starts, mb.actions, None,
@@ -169,6 +173,15 @@ class PPO:
         out["explained_variance"] = _explained_variance(storage)
         out["update_time_s"] = time.perf_counter() - start
         return out
+
+    @torch.no_grad()
+    def frozen_embeddings(self, storage: RolloutStorage, demos: DemoStorage | None,
+                          parts: int) -> tuple[Tensor, Tensor | None]:
+        """Every step's and demo step's fused camera embedding, encoded once when the CNN stops training in an
+        update (--ppo.vision-epochs): its weights no longer change, so the later epochs take these in place of
+        their images and run no CNN at all."""
+        encode = self.agent.vision
+        return storage.embed(encode, parts), None if demos is None else demos.embed(encode, parts)
 
     def _warm_up(self) -> None:
         """Set the rate of the coming Adam step from the steps the optimizer has taken (its own count, resumed with

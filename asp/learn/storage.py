@@ -11,7 +11,7 @@ served GAE by the time a storage exists.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -19,7 +19,7 @@ import torch
 from torch import Tensor
 
 from asp.learn.networks import AgentState, LSTMPlan, LSTMState, Obs, lstm_plan, to_device
-from asp.learn.vision import FRAME_SUFFIX
+from asp.learn.vision import FRAME_SUFFIX, FUSED_EMBEDDING
 
 
 @dataclass
@@ -40,6 +40,10 @@ class Minibatch:
     """the LSTM segments of its sequences (their steps all play: `starts` alone cuts them)"""
 
 
+STATE_KEYS = ("robot", "objects", "obj_mask")
+"""the observations every policy takes; the hybrid's camera images come beside them"""
+
+
 def obs_buffers(num_steps: int, num_envs: int, robot_dim: int, num_objects: int,
                  object_dim: int, device: torch.device, cameras: tuple[str, ...] = (),
                  image_size: tuple[int, int] = (64, 64)) -> Obs:
@@ -53,6 +57,11 @@ def obs_buffers(num_steps: int, num_envs: int, robot_dim: int, num_objects: int,
     for camera in cameras:
         obs[camera] = torch.zeros(num_steps, num_envs, *image_size, 3, dtype=torch.uint8, device=device)
     return obs
+
+
+def _state_rows(obs: Obs, ids: Tensor) -> Obs:
+    """The state observations (T, n, ...) of sequences `ids`, without the camera images."""
+    return {key: obs[key][:, ids] for key in STATE_KEYS}
 
 
 def held_frames(turns: Tensor) -> tuple[Tensor, Tensor]:
@@ -69,14 +78,22 @@ def held_frames(turns: Tensor) -> tuple[Tensor, Tensor]:
 
 
 def _env_splits(num: int, num_minibatches: int, generator: torch.Generator | None,
-                device: torch.device) -> Iterator[tuple[Tensor, Tensor]]:
-    """The sequences' ids of each minibatch on the host (its LSTM plan is made there) and on `device`."""
+                device: torch.device, shuffle: bool = True) -> Iterator[tuple[Tensor, Tensor]]:
+    """The sequences' ids of each minibatch (shuffled by `generator`, else in order) on the host (its LSTM plan is
+    made there) and on `device`."""
     if num_minibatches < 1:
         raise ValueError(f"num_minibatches must be >= 1, got {num_minibatches}")
     if num_minibatches > num:
         raise ValueError(f"cannot split {num} sequences into {num_minibatches} minibatches")
-    for ids in torch.tensor_split(torch.randperm(num, generator=generator), num_minibatches):
+    order = torch.randperm(num, generator=generator) if shuffle else torch.arange(num)
+    for ids in torch.tensor_split(order, num_minibatches):
         yield ids, to_device(ids, device)
+
+
+def _embed_all(splits: Iterator[tuple[Tensor, Tensor]], batch_obs: Callable[[Tensor, Tensor], Obs],
+               encode: Callable[[Obs], Tensor]) -> Tensor:
+    """The fused camera embedding (T, N, F) of every sequence, encoded split by split in order."""
+    return torch.cat([encode(batch_obs(host_ids, ids)) for host_ids, ids in splits], 1)
 
 
 @dataclass
@@ -105,19 +122,15 @@ class RolloutStorage:
         """N, the number of sequences."""
         return self.mask.shape[1]
 
-    def minibatches(self, num_minibatches: int,
-                    generator: torch.Generator | None = None) -> Iterator[Minibatch]:
+    def minibatches(self, num_minibatches: int, generator: torch.Generator | None = None,
+                    embedded: Tensor | None = None) -> Iterator[Minibatch]:
         """Yield ``num_minibatches`` minibatches that split the sequences; each exactly once; each one's LSTM plan
-        is made from the host copy of the resets, so that the Adam steps never wait for the device."""
+        is made from the host copy of the resets, so that the Adam steps never wait for the device. With `embedded`
+        (``embed``'s), they carry its rows in place of the camera images."""
         dev = self.mask.device
         for host_ids, env_ids in _env_splits(self.num_envs, num_minibatches, generator, dev):
-            obs = {key: buf[:, env_ids] for key, buf in self.obs.items() if key not in self.held}
-            if self.held:
-                sel, frame = held_frames(self.host_turns[:, host_ids])
-                rows, cols = to_device(torch.stack([sel // len(host_ids), sel % len(host_ids)]), dev)
-                frame = to_device(frame, dev)
-                for key in self.held:
-                    obs[key], obs[key + FRAME_SUFFIX] = self.obs[key][rows, env_ids[cols]], frame
+            obs = self._obs(host_ids, env_ids) if embedded is None else \
+                {**_state_rows(self.obs, env_ids), FUSED_EMBEDDING: embedded[:, env_ids]}
             yield Minibatch(
                 env_ids=env_ids,
                 obs=obs,
@@ -131,6 +144,23 @@ class RolloutStorage:
                 initial_state=self.initial_state.index(env_ids),
                 plan=lstm_plan(self.host_starts[:, host_ids], device=dev),
             )
+
+    def embed(self, encode: Callable[[Obs], Tensor], parts: int) -> Tensor:
+        """The fused camera embedding (T, N, F) of every step, `encode`d in `parts` env splits as minibatches carry
+        the images (a held camera's frames once each)."""
+        return _embed_all(_env_splits(self.num_envs, parts, None, self.mask.device, shuffle=False), self._obs, encode)
+
+    def _obs(self, host_ids: Tensor, env_ids: Tensor) -> Obs:
+        """The observations (T, n, ...) of sequences `env_ids`, each held camera as its distinct frames."""
+        obs = {key: buf[:, env_ids] for key, buf in self.obs.items() if key not in self.held}
+        if self.held:
+            sel, frame = held_frames(self.host_turns[:, host_ids])
+            dev = self.mask.device
+            rows, cols = to_device(torch.stack([sel // len(host_ids), sel % len(host_ids)]), dev)
+            frame = to_device(frame, dev)
+            for key in self.held:
+                obs[key], obs[key + FRAME_SUFFIX] = self.obs[key][rows, env_ids[cols]], frame
+        return obs
 
     @cached_property
     def host_starts(self) -> Tensor:
@@ -226,20 +256,17 @@ class DemoStorage:
                 logp[:n, i] = tr["logp"]
         return cls(obs, actions, mask, logp)
 
-    def minibatches(self, num_minibatches: int,
-                    generator: torch.Generator | None = None) -> Iterator[DemoBatch]:
-        """Yield up to ``num_minibatches`` minibatches splitting the demos; each demo once."""
+    def minibatches(self, num_minibatches: int, generator: torch.Generator | None = None,
+                    embedded: Tensor | None = None) -> Iterator[DemoBatch]:
+        """Yield up to ``num_minibatches`` minibatches splitting the demos; each demo once; with `embedded`
+        (``embed``'s), its rows in place of the camera images."""
         if self.logp is None:
             raise ValueError("demo logp (Bob's behaviour log-likelihood) is not recorded")
         dev = self.mask.device
         starts, mask = self.host_starts_mask
-        length = self.mask.shape[0]
         for host_ids, ids in _env_splits(self.num_demos, min(num_minibatches, self.num_demos), generator, dev):
-            obs = {key: buf[:, ids] for key, buf in self.obs.items() if key not in self.held}
-            if self.held:
-                frame = to_device(torch.arange(len(host_ids)).repeat(length, 1), dev)
-                for key in self.held:
-                    obs[key], obs[key + FRAME_SUFFIX] = self.obs[key][0, ids], frame
+            obs = self._obs(host_ids, ids) if embedded is None else \
+                {**_state_rows(self.obs, ids), FUSED_EMBEDDING: embedded[:, ids]}
             yield DemoBatch(
                 demo_ids=ids,
                 obs=obs,
@@ -250,6 +277,20 @@ class DemoStorage:
                 memory=None if self.memory is None else (self.memory[0][ids], self.memory[1][ids]),
                 plan=lstm_plan(starts[:, host_ids], mask[:, host_ids], dev),
             )
+
+    def embed(self, encode: Callable[[Obs], Tensor], parts: int) -> Tensor:
+        """The fused camera embedding (L, M, F) of every demo step, `encode`d in `parts` demo splits."""
+        splits = _env_splits(self.num_demos, min(parts, self.num_demos), None, self.mask.device, shuffle=False)
+        return _embed_all(splits, self._obs, encode)
+
+    def _obs(self, host_ids: Tensor, ids: Tensor) -> Obs:
+        """The observations (L, m, ...) of demos `ids`, each held camera as one frame a demo."""
+        obs = {key: buf[:, ids] for key, buf in self.obs.items() if key not in self.held}
+        if self.held:
+            frame = to_device(torch.arange(len(host_ids)).repeat(self.mask.shape[0], 1), self.mask.device)
+            for key in self.held:
+                obs[key], obs[key + FRAME_SUFFIX] = self.obs[key][0, ids], frame
+        return obs
 
     @cached_property
     def host_starts_mask(self) -> Tensor:

@@ -52,11 +52,9 @@ from asp.learn.logger import QuietLogger, RunLogger, truncate_metrics
 from asp.learn.networks import ActorCritic, AgentState, LSTMState
 from asp.learn.ppo import PPO
 from asp.learn.rundir import claim_run_dir_on_main
-from asp.learn.storage import DemoStorage, RolloutStorage
+from asp.learn.storage import STATE_KEYS, DemoStorage, RolloutStorage
 from asp.learn.validation import validate_run_start, validate_train_config
 from asp.learn.vision import EMBEDDING_SUFFIX
-
-OBS_KEYS = ("robot", "objects", "obj_mask")
 
 
 class Demo(NamedTuple):
@@ -177,7 +175,7 @@ class Trainer:
         self.sim, self.game_config = self.game.sim, self.game.config
         n, k = cfg.num_envs, cfg.num_objects
         self.cameras = {r: role_cameras(cfg, r) for r in (ALICE, BOB)}
-        self.obs_keys = {r: OBS_KEYS + cams for r, cams in self.cameras.items()}
+        self.obs_keys = {r: STATE_KEYS + cams for r, cams in self.cameras.items()}
         dims = {r: role_dims(cfg, r) for r in (ALICE, BOB)}  # (robot, object) features
         self.agents = {r: ActorCritic(*dims[r], cfg.network, self.cameras[r], cfg.image_size).to(self.device)
                        for r in (ALICE, BOB)}

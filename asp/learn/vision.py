@@ -159,6 +159,9 @@ FRAME_SUFFIX = "_frame"
 EMBEDDING_SUFFIX = "_embedding"
 """obs[camera + EMBEDDING_SUFFIX]: a camera's embedding made earlier (collection keeps Bob's goal's for his whole
 turn), taken as it is instead of encoding obs[camera] again (CameraFusion)"""
+FUSED_EMBEDDING = "cameras" + EMBEDDING_SUFFIX
+"""obs[FUSED_EMBEDDING]: every camera's embedding fused (..., out_size), made earlier (PPO.update's epochs past the
+CNN's last training one), taken as it is in place of all the images (CameraFusion)"""
 
 
 class CameraFusion(nn.Module):
@@ -190,7 +193,10 @@ class CameraFusion(nn.Module):
         A camera whose image is held over many steps (Bob's goal) may come as its distinct frames (K, H, W, 3) with
         obs[camera + FRAME_SUFFIX] (...) long, the frame of each step: each frame is then encoded once. Or as its
         embedding already made, obs[camera + EMBEDDING_SUFFIX] (..., embed): then it is not encoded here at all.
+        obs[FUSED_EMBEDDING] is returned as it is.
         """
+        if FUSED_EMBEDDING in obs:
+            return obs[FUSED_EMBEDDING]
         missing = [c for c in self.cameras if c not in obs and c + EMBEDDING_SUFFIX not in obs]
         if missing:
             raise ValueError(f"observation lacks camera images {missing}; has {sorted(obs)}")

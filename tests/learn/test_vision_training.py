@@ -15,10 +15,10 @@ from asp.learn.checkpoint import load_checkpoint, save_checkpoint
 from asp.learn.config import EvalConfig, parse_train_args
 from asp.learn.evaluate import eval_command
 from asp.learn.networks import NetworkConfig
-from asp.learn.ppo import PPOConfig
+from asp.learn.ppo import PPO, PPOConfig
 from asp.learn.trainer import Trainer, _save, train
 from asp.learn.validation import train_config_problems
-from asp.learn.vision import VisionConfig
+from asp.learn.vision import ImpalaEncoder, VisionConfig
 from tests.game.helpers import copy_goal
 from tests.learn.test_trainer import teleporting_alice, tiny_config
 
@@ -120,6 +120,45 @@ def test_vision_epochs_train_the_cnn_in_the_first_epochs_only() -> None:
     assert any(not torch.equal(first[k], one[k]) for k in first if not k.startswith("vision."))
     problems = " ".join(train_config_problems(vision_config(ppo=PPOConfig(vision_epochs=1), distributed=True)))
     assert "--ppo.vision-epochs leaves the CNN without gradients" in problems
+
+
+def test_epochs_past_vision_epochs_train_on_embeddings_encoded_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    """--ppo.vision-epochs 1 of 3: once the CNN stops training, every image (the demos' too) is encoded once and the
+    later epochs encode none; the weights end as when those epochs encode their minibatches again."""
+    encoded = {"frozen": 0, "once": 0}
+    trainers: list[Trainer] = []
+    encode, embed_once = ImpalaEncoder.forward, PPO.frozen_embeddings
+
+    def counting(self: ImpalaEncoder, images: torch.Tensor) -> torch.Tensor:
+        if not all(a.vision_trains for t in trainers for a in t.agents.values()):
+            encoded["frozen"] += images.shape[:-3].numel()
+        return encode(self, images)
+
+    def counted_once(self: PPO, *args: object) -> object:
+        before = encoded["frozen"]
+        out = embed_once(self, *args)
+        encoded["once"] += encoded["frozen"] - before
+        return out
+
+    monkeypatch.setattr(ImpalaEncoder, "forward", counting)
+    monkeypatch.setattr(PPO, "frozen_embeddings", counted_once)
+    agents, counts = [], []
+    for once in (True, False):
+        if not once:
+            monkeypatch.setattr(PPO, "frozen_embeddings", lambda *args: (None, None))
+        encoded.update(frozen=0, once=0)
+        trainers[:] = [Trainer(vision_config(ppo=PPOConfig(vision_epochs=1)))]
+        teleporting_alice(trainers[0])
+        rows = _run(trainers[0], 2)
+        agents.append({r: a.state_dict() for r, a in trainers[0].agents.items()})
+        counts.append(dict(encoded))
+    assert sum(row.get("bob/demos", 0.0) for row in rows) > 0
+    (once, again), (kept, recomputed) = counts, agents
+    assert once["frozen"] == once["once"] > 0, once
+    assert again["frozen"] > once["frozen"], (once, again)
+    for role, state in kept.items():
+        for name, value in state.items():
+            assert torch.allclose(value.float(), recomputed[role][name].float(), atol=1e-5), f"role {role} {name}"
 
 
 def test_a_resumed_vision_trainer_takes_the_same_next_update(tmp_path: Path) -> None:
