@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# Issue 14's hybrid rates and issue 11's state rates in one device call, on one card: bench/gpu_hybrid.sh
+# After the engine parts (../shared/gpu/stage); carry bench/warpcache (bench/gpu_aside.sh out
+# bench/warpcache/warpcache.part00). Each row is `asp bench --selfplay` at 64x64 with the CNN in bf16 (session 26's
+# fastest), under its own limit, into $OUT/<row>.txt; $OUT/rows.txt logs each row's exit code and end time. The hybrid
+# rows time UPDATES (8) updates after one: random players' 50-step turns must end for an update to hold them (session
+# 26's 2 updates held few, and timed 14-15 k env steps/s against a run's 8.7 k).
+#   VARIANTS: the rows, each NAME=FLAGS, | for a space (default: plain, compiled with the CNN in one epoch of three,
+#   that epoch alone without compiling, and compiled alone); ROW_S: seconds a row (150); ENVS: worlds (4096; 2048 where 4096 ran out of
+#   memory on this card); STATE_S: seconds for the state bench at 4096 and 16,384 worlds (0: skip); CNN_S: seconds for
+#   bench/cnn_forward.py --compile (0: skip); BACKEND: warp (mujoco tries the script on a CPU).
+set -uo pipefail
+export MUJOCO_GL=${MUJOCO_GL:-disable}
+source bench/gpu_host.sh
+ENVS=${ENVS:-4096}
+row() {  # row NAME LIMIT CMD...
+  local name=$1 limit=$2; shift 2
+  timeout "$limit" "$@" 2>&1 | grep -v "^Module\|^Warp\|^   " > "$OUT/$name.txt"
+  echo "$name rc ${PIPESTATUS[0]} at ${SECONDS}s" >> "$OUT/rows.txt"
+}
+BENCH=(python -m asp bench --selfplay --backend "${BACKEND:-warp}" --num-objects 1 --steps 16)
+VARIANTS=${VARIANTS:-"plain= compiled_e1=--vision-compile|--vision-epochs|1 e1=--vision-epochs|1 compiled=--vision-compile"}
+for v in $VARIANTS; do
+  name=${v%%=*}; flags=${v#*=}
+  row "hybrid_$name" "${ROW_S:-150}" "${BENCH[@]}" --vision --vision-bf16 --num-envs "$ENVS" --updates "${UPDATES:-8}" ${flags//|/ }
+  if grep -q "OutOfMemoryError" "$OUT/hybrid_$name.txt" && [ "$ENVS" -gt 2048 ]; then
+    ENVS=2048
+    row "hybrid_$name" "${ROW_S:-150}" "${BENCH[@]}" --vision --vision-bf16 --num-envs "$ENVS" --updates "${UPDATES:-8}" ${flags//|/ }
+  fi
+done
+if [ "${STATE_S:-150}" -gt 0 ]; then
+  row state "${STATE_S:-150}" "${BENCH[@]}" --num-envs 4096,16384 --updates 3
+fi
+if [ "${CNN_S:-60}" -gt 0 ]; then row cnn_forward "${CNN_S:-60}" python bench/cnn_forward.py --compile; fi
+nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv,noheader >> "$OUT/gpu.txt"
