@@ -7,7 +7,7 @@
 # 26's 2 updates held few, and timed 14-15 k env steps/s against a run's 8.7 k).
 #   VARIANTS: the rows, each NAME=FLAGS, | for a space (default: plain, compiled with the CNN in one epoch of three,
 #   that epoch alone without compiling, and compiled alone); ROW_S: seconds a row (150); ENVS: worlds (4096; 2048 where 4096 ran out of
-#   memory on this card); STATE_S: seconds for the state bench at 4096 and 16,384 worlds (0: skip); CNN_S: seconds for
+#   memory on this card); STATE_S: seconds for the state bench at 4096 and 16,384 worlds (0: skip; default 150 on an H100, else 0); CNN_S: seconds for
 #   bench/cnn_forward.py --compile (0: skip); BACKEND: warp (mujoco tries the script on a CPU).
 set -uo pipefail
 export MUJOCO_GL=${MUJOCO_GL:-disable}
@@ -28,8 +28,8 @@ for v in $VARIANTS; do
     row "hybrid_$name" "${ROW_S:-150}" "${BENCH[@]}" --vision --vision-bf16 --num-envs "$ENVS" --updates "${UPDATES:-8}" ${flags//|/ }
   fi
 done
-if [ "${STATE_S:-150}" -gt 0 ]; then
-  row state "${STATE_S:-150}" "${BENCH[@]}" --num-envs 4096,16384 --updates 3
-fi
+# issue 11 asks for the H100's table: by default the state rows run on an H100 only
+STATE_S=${STATE_S:-$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | grep -q H100 && echo 150 || echo 0)}
+if [ "$STATE_S" -gt 0 ]; then row state "$STATE_S" "${BENCH[@]}" --num-envs 4096,16384 --updates 3; fi
 if [ "${CNN_S:-60}" -gt 0 ]; then row cnn_forward "${CNN_S:-60}" python bench/cnn_forward.py --compile; fi
 nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv,noheader >> "$OUT/gpu.txt"
