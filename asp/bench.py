@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import platform
 import subprocess
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -69,6 +70,9 @@ class BenchConfig:
     rollout and update)"""
     vision_epochs: int = 0
     """--selfplay --vision: the epochs of an update in which the CNN trains (--ppo.vision-epochs; 0: all)"""
+    async_update: bool = False
+    """--selfplay: training with each update beside the next rollout's collection (asp train --async-update); the
+    phases are then the collecting thread's, and update is its wait for the update"""
 
 
 def machine() -> str:
@@ -230,6 +234,8 @@ class PhaseClock:
         fn: Callable[..., object] = getattr(obj, name)
 
         def timed(*args: object, **kwargs: object) -> object:
+            if threading.current_thread() is not threading.main_thread():  # --async-update's update: not marked
+                return fn(*args, **kwargs)
             self.stack.append(phase)
             self._mark()
             try:
@@ -264,6 +270,7 @@ def _train_config(cfg: BenchConfig, num_envs: int) -> object:
     return dataclasses.replace(base, backend=cfg.backend, device=cfg.device, num_envs=num_envs,
                                num_objects=cfg.num_objects, objects=cfg.objects, rollout_steps=cfg.steps, eval_every=0,
                                progress=False, vision=cfg.vision, image_size=(cfg.vision_size, cfg.vision_size),
+                               async_update=cfg.async_update,
                                network=dataclasses.replace(base.network, vision=vision),
                                ppo=dataclasses.replace(base.ppo, vision_epochs=cfg.vision_epochs))
 
@@ -274,7 +281,8 @@ def _wrap_trainer(clock: PhaseClock, trainer: object) -> None:
         clock.wrap(trainer.sim, name, "state_io")
     clock.wrap(trainer.sim, "step", "physics")
     clock.wrap(trainer.sim, "render", "render")
-    for agent in (*trainer.agents.values(), *trainer.past.values()):
+    agents = {id(a): a for a in (*trainer.agents.values(), *trainer.past.values(), *trainer.actors.values())}
+    for agent in agents.values():
         if getattr(agent, "vision", None) is not None:
             clock.wrap(agent, "embed_images", "vision")
             clock.wrap(agent, "embed_camera", "vision")
@@ -283,7 +291,7 @@ def _wrap_trainer(clock: PhaseClock, trainer: object) -> None:
     if hasattr(trainer, "_infer"):
         clock.wrap(trainer, "_infer", "policy")
     else:
-        for agent in (*trainer.agents.values(), *trainer.past.values()):
+        for agent in agents.values():
             clock.wrap(agent, "act", "policy")
     for buf in trainer.buffers.values():
         for name in ("add", "add_where"):
@@ -291,6 +299,7 @@ def _wrap_trainer(clock: PhaseClock, trainer: object) -> None:
                 clock.wrap(buf, name, "storage")
     clock.wrap(trainer, "_record", "storage")
     clock.wrap(trainer, "update", "update")
+    clock.wrap(trainer, "finish_update", "update")
 
 
 def _timed(device: torch.device, fn: Callable[[], None]) -> float:
@@ -336,9 +345,7 @@ def bench_selfplay_one(cfg: BenchConfig, n: int) -> tuple[dict[str, float | int 
 
     def rollouts(count: int) -> None:
         for _ in range(count):
-            for _ in range(cfg.steps):
-                trainer.collect_step()
-            trainer.update()
+            trainer.rollout_and_update()
 
     rollouts(1)
     clock.start()
@@ -387,6 +394,8 @@ def run(cfg: BenchConfig) -> str:
     if cfg.selfplay and cfg.vision:
         header += (f" · hybrid {cfg.vision_size}x{cfg.vision_size}, checkpoint-images {cfg.vision_checkpoint_images},"
                    f" bf16 {cfg.vision_bf16}, compile {cfg.vision_compile}, vision epochs {cfg.vision_epochs or 'all'}")
+    if cfg.selfplay and cfg.async_update:
+        header += " · update beside the collection"
     if cfg.selfplay:
         rates, phases = bench_selfplay(cfg)
         return "\n\n".join([header, format_rows(rates), format_rows(phases)])

@@ -5,8 +5,8 @@
 # fastest), under its own limit, into $OUT/<row>.txt; $OUT/rows.txt logs each row's exit code and end time. The hybrid
 # rows time UPDATES (8) updates after one: random players' 50-step turns must end for an update to hold them (session
 # 26's 2 updates held few, and timed 14-15 k env steps/s against a run's 8.7 k).
-#   VARIANTS: the rows, each NAME=FLAGS, | for a space (default: plain, compiled with the CNN in one epoch of three,
-#   that epoch alone without compiling, and compiled alone); ROW_S: seconds a row (150); ENVS: worlds (4096; 2048 where 4096 ran out of
+#   VARIANTS: the rows, each NAME=FLAGS, | for a space (default: plain, compiled with the CNN in one epoch of three, the
+#   same with the update beside the collection, that epoch alone without compiling, and compiled alone); ROW_S: seconds a row (150); ENVS: worlds (4096; 2048 where 4096 ran out of
 #   memory on this card); STATE_S: seconds for the state bench at 4096 and 16,384 worlds (0: skip; default 150 on an H100, else 0); CNN_S: seconds for
 #   bench/cnn_forward.py --compile (0: skip); BACKEND: warp (mujoco tries the script on a CPU).
 set -uo pipefail
@@ -19,7 +19,7 @@ row() {  # row NAME LIMIT CMD...
   echo "$name rc ${PIPESTATUS[0]} at ${SECONDS}s" >> "$OUT/rows.txt"
 }
 BENCH=(python -m asp bench --selfplay --backend "${BACKEND:-warp}" --num-objects 1 --steps 16)
-VARIANTS=${VARIANTS:-"plain= compiled_e1=--vision-compile|--vision-epochs|1 e1=--vision-epochs|1 compiled=--vision-compile"}
+VARIANTS=${VARIANTS:-"plain= compiled_e1=--vision-compile|--vision-epochs|1 async_e1=--vision-compile|--vision-epochs|1|--async-update e1=--vision-epochs|1 compiled=--vision-compile"}
 for v in $VARIANTS; do
   name=${v%%=*}; flags=${v#*=}
   row "hybrid_$name" "${ROW_S:-150}" "${BENCH[@]}" --vision --vision-bf16 --num-envs "$ENVS" --updates "${UPDATES:-8}" ${flags//|/ }

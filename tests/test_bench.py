@@ -6,6 +6,7 @@ import pytest
 
 from asp.bench import PHASES, BenchConfig, bench_selfplay
 from asp.cli import main
+from asp.learn.trainer import Trainer
 
 
 def test_selfplay_bench_rates_ratios_and_phases() -> None:
@@ -27,3 +28,16 @@ def test_cli_prints_both_tables(capsys: pytest.CaptureFixture[str]) -> None:
           "--updates", "1"])
     out = capsys.readouterr().out
     assert "train/backend" in out and "policy_ms" in out
+
+
+def test_selfplay_bench_times_training_with_the_update_beside_the_collection(monkeypatch: pytest.MonkeyPatch) -> None:
+    """--async-update: the phases are the collecting thread's, whose update is its wait for the update thread."""
+    started = []
+    start = Trainer.start_update
+    monkeypatch.setattr(Trainer, "start_update", lambda self: started.append(1) or start(self))
+    rates, phases = bench_selfplay(BenchConfig(backend="mujoco", num_envs="2", steps=3, selfplay=True,
+                                               preset="smoke", updates=2, async_update=True))
+    assert len(started) == 3  # the warm-up's update and the two timed ones, each beside a collection
+    train = phases[1]
+    assert rates[0]["train_steps_per_s"] > 0 and train["physics_ms"] > 0 and train["update_ms"] >= 0
+    assert sum(train[f"{p}_%"] for p in PHASES) == pytest.approx(100)
