@@ -5,10 +5,11 @@
 # fastest), under its own limit, into $OUT/<row>.txt; $OUT/rows.txt logs each row's exit code and end time. The hybrid
 # rows time UPDATES (8) updates after one: random players' 50-step turns must end for an update to hold them (session
 # 26's 2 updates held few, and timed 14-15 k env steps/s against a run's 8.7 k).
-#   VARIANTS: the rows, each NAME=FLAGS, | for a space (default: plain, compiled with the CNN in one epoch of three, the
-#   same with the update beside the collection, that epoch alone without compiling, and compiled alone); ROW_S: seconds a row (150); ENVS: worlds (4096; 2048 where 4096 ran out of
-#   memory on this card); STATE_S: seconds for the state bench at 4096 and 16,384 worlds (0: skip; default 150 on an H100, else 0); CNN_S: seconds for
-#   bench/cnn_forward.py --compile (0: skip); BACKEND: warp (mujoco tries the script on a CPU).
+#   VARIANTS: the rows, each NAME=FLAGS, | for a space (default: plain; compiled with the CNN in one epoch of three;
+#   the same with the update beside the collection; that epoch alone without compiling; compiled alone).
+#   ROW_S: seconds a row (150). ENVS: worlds (4096; 2048 where 4096 ran out of memory on this card).
+#   STATE_S: seconds for the state bench at 4096 and 16,384 worlds (0: skip; default 150 on an H100, else 0).
+#   CNN_S: seconds for bench/cnn_forward.py --compile (0: skip). BACKEND: warp (mujoco tries the script on a CPU).
 set -uo pipefail
 export MUJOCO_GL=${MUJOCO_GL:-disable}
 source bench/gpu_host.sh
