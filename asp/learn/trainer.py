@@ -303,19 +303,24 @@ class Trainer:
         the rows that act (acting_rows_only).
         """
         obs = self.game.observe()
-        noise = self._noise(obs.role)
+        group = 2 * obs.role + torch.where(obs.role == ALICE, self.past_role[ALICE], self.past_role[BOB])
+        order = torch.sort(group, stable=True).indices
+        noise = self._noise(order)
+        rows, stale = self._acting_rows(group, order) if any(self.acting_rows_only.values()) else ((), ())
         bins = torch.zeros(self.cfg.num_envs, ACTION_DIM, dtype=torch.long, device=self.device)
         for role, role_obs in ((ALICE, obs.alice), (BOB, obs.bob)):
             acting = obs.role == role
-            for current, group in self.groups[role]:
-                ids = group[acting[group]] if self.acting_rows_only[role] else group  # the hybrid's device read
+            for current, members in self.groups[role]:
+                slot = 2 * role + (not current)
+                ids = rows[slot] if self.acting_rows_only[role] else members
                 if not ids.numel():
                     continue
                 agent = self.actors[role] if current else self.past[role]
                 states = self.state[role] if current else self.past_state[role]
                 o, before, starts, mine = (_rows(role_obs, ids, self.obs_keys[role]), states.index(ids),
                                            self.fresh[role][ids], acting[ids])
-                sees = self._with_goal_embedding(agent, o, ids) if role == BOB and self.goal_cache else o
+                sees = o if role != BOB or not self.goal_cache else \
+                    self._with_goal_embedding(agent, o, ids, stale[slot] if self.acting_rows_only[role] else None)
                 a, logp, value, after = self._infer(agent, sees, before, starts, noise[ids])
                 if role == BOB and current and self._demo_at:
                     self._note_memory(ids, mine & (self.game.turn_step[ids] == 0), starts, before)
@@ -331,11 +336,23 @@ class Trainer:
         self.env_steps += self.cfg.num_envs * self.ctx.world_size
         self._record(info)
 
-    def _with_goal_embedding(self, agent: ActorCritic, obs: Obs, ids: Tensor) -> Obs:
+    def _acting_rows(self, group: Tensor, order: Tensor) -> tuple[tuple[Tensor, ...], list[int]]:
+        """The envs (ascending) whose role acts in each group of `group` (N,) (Alice current, Alice past, Bob current,
+        Bob past), from `order`, the envs sorted by group; and how many of each group's envs have a stale goal
+        embedding. The hybrid's one device read a step: its CNNs then encode each env's images for one role alone."""
+        counts = torch.zeros(8, dtype=torch.long, device=self.device)
+        counts.index_add_(0, torch.cat([group, 4 + group]), torch.cat([torch.ones_like(group), self.goal_stale.long()]))
+        host = counts.tolist()  # the hybrid's device read
+        return order.split(host[:4]), host[4:]
+
+    def _with_goal_embedding(self, agent: ActorCritic, obs: Obs, ids: Tensor, stale: int | None) -> Obs:
         """Bob's rows `obs` of envs `ids` with his goal's kept embedding beside its image (so the CNN skips it),
-        encoding the goals of the envs marked stale first."""
-        new = self.goal_stale[ids].nonzero().squeeze(-1)  # the cache's device read
-        if new.numel():
+        encoding first the goals of the envs marked stale: `stale` of them (None: counted here, a device read)."""
+        marked = self.goal_stale[ids]
+        if stale is None:
+            stale = int(marked.sum())  # the cache's device read (whole groups, not the acting rows alone)
+        if stale:
+            new = torch.argsort(marked.logical_not().to(torch.int32), stable=True)[:stale]
             self.goal_embedding[ids[new]] = agent.embed_camera(obs["goal"][new])
             self.goal_stale[ids[new]] = False
         return {**obs, "goal" + EMBEDDING_SUFFIX: self.goal_embedding[ids]}
@@ -347,11 +364,9 @@ class Trainer:
         for memory, now in zip(self.bob_memory, (before.pi_h, before.pi_c), strict=True):
             memory[ids] = torch.where(turn, torch.where(kept, now, 0.0), memory[ids])
 
-    def _noise(self, role: Tensor) -> Tensor:
-        """(N, D, bins) uniform draws, one per env, in the order of the groups (Alice current, Alice past,
+    def _noise(self, order: Tensor) -> Tensor:
+        """(N, D, bins) uniform draws, one per env, in the order of the groups (`order`: Alice current, Alice past,
         Bob current, Bob past; envs ascending): the draws each acting group would have taken in turn."""
-        group = 2 * role + torch.where(role == ALICE, self.past_role[ALICE], self.past_role[BOB])
-        order = torch.sort(group, stable=True).indices
         net = self.cfg.network
         drawn = torch.rand(self.cfg.num_envs, net.action_dims, net.num_bins, generator=self.generator,
                            device=self.device)

@@ -282,8 +282,8 @@ def test_selfplay_bench_times_rendering_and_the_cnn_with_vision() -> None:
 
 def test_vision_collection_reads_the_device_only_to_render_new_goals_and_pick_the_acting_rows() -> None:
     """The sync counter of tests/learn/test_no_sync.py, also over the CNN: the reads are the game's check for a new
-    goal to render, the trainer's choice of the rows that act and of the goals to encode (each documented there),
-    none from the images' way into the networks and buffers."""
+    goal to render and the trainer's one a step for the rows that act and the goals to encode (each documented
+    there), none from the images' way into the networks and buffers."""
     from tests.learn.test_no_sync import ROOT, WATCHED, _helped_trainer, count_syncs
 
     with pytest.MonkeyPatch.context() as mp:
@@ -299,7 +299,7 @@ def test_vision_collection_reads_the_device_only_to_render_new_goals_and_pick_th
     lines = (ROOT / "game" / "game.py").read_text().splitlines()
     own = (ROOT / "learn" / "trainer.py").read_text().splitlines()
     documented = {"game.py": (lines, ("the one device read",)),
-                  "trainer.py": (own, ("the hybrid's device read", "the cache's device read"))}
+                  "trainer.py": (own, ("the hybrid's device read",))}
 
     def allowed(call: str) -> bool:
         name, line = call.split()[0].split(":")
@@ -308,6 +308,7 @@ def test_vision_collection_reads_the_device_only_to_render_new_goals_and_pick_th
 
     others = [c for c in calls if not allowed(c)]
     assert calls and not others, "\n".join(others)
+    assert sum(c.startswith("trainer.py") for c in calls) == 2 * trainer.cfg.rollout_steps
 
 
 def _assert_same_collection(a: Trainer, b: Trainer) -> None:
