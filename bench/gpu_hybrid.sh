@@ -7,7 +7,8 @@
 # 26's 2 updates held few, and timed 14-15 k env steps/s against a run's 8.7 k).
 #   VARIANTS: the rows, each NAME=FLAGS, | for a space (default: plain; compiled with the CNN in one epoch of three;
 #   the same with the update beside the collection; that epoch alone without compiling; compiled alone).
-#   ROW_S: seconds a row (150). ENVS: worlds (4096; 2048 where 4096 ran out of memory on this card).
+#   A NAME starting old_ runs the asp package of OLD_TREE (.gpu/old: e.g. git archive REV asp | tar -x -C .gpu/old),
+#   for an A/B on one card. ROW_S: seconds a row (150). ENVS: worlds (4096; 2048 where 4096 ran out of memory on this card).
 #   STATE_S: seconds for the state bench at 4096 and 16,384 worlds (0: skip; default 150 on an H100, else 0).
 #   CNN_S: seconds for bench/cnn_forward.py --compile (0: skip). BACKEND: warp (mujoco tries the script on a CPU).
 set -uo pipefail
@@ -21,13 +22,16 @@ row() {  # row NAME LIMIT CMD...
 }
 BENCH=(python -m asp bench --selfplay --backend "${BACKEND:-warp}" --num-objects 1 --steps 16)
 VARIANTS=${VARIANTS:-"plain= compiled_e1=--vision-compile|--vision-epochs|1 async_e1=--vision-compile|--vision-epochs|1|--async-update e1=--vision-epochs|1 compiled=--vision-compile"}
+hybrid() {  # hybrid NAME FLAGS: one hybrid row; a NAME starting old_ runs the asp package of OLD_TREE (.gpu/old)
+  local tree=$PWD
+  case $1 in old_*) tree=$(cd "${OLD_TREE:-.gpu/old}" && pwd) ;; esac
+  (cd "$tree" && PYTHONPATH="$tree:${PYTHONPATH:-}" row "hybrid_$1" "${ROW_S:-150}" "${BENCH[@]}" --vision \
+    --vision-bf16 --num-envs "$ENVS" --updates "${UPDATES:-8}" ${2//|/ } && python -c "import asp; print(asp.__file__)" \
+    >> "$OUT/hybrid_$1.txt")
+}
 for v in $VARIANTS; do
-  name=${v%%=*}; flags=${v#*=}
-  row "hybrid_$name" "${ROW_S:-150}" "${BENCH[@]}" --vision --vision-bf16 --num-envs "$ENVS" --updates "${UPDATES:-8}" ${flags//|/ }
-  if grep -q "OutOfMemoryError" "$OUT/hybrid_$name.txt" && [ "$ENVS" -gt 2048 ]; then
-    ENVS=2048
-    row "hybrid_$name" "${ROW_S:-150}" "${BENCH[@]}" --vision --vision-bf16 --num-envs "$ENVS" --updates "${UPDATES:-8}" ${flags//|/ }
-  fi
+  hybrid "${v%%=*}" "${v#*=}"
+  if grep -q "OutOfMemoryError" "$OUT/hybrid_${v%%=*}.txt" && [ "$ENVS" -gt 2048 ]; then ENVS=2048; hybrid "${v%%=*}" "${v#*=}"; fi
 done
 # issue 11 asks for the H100's table: by default the state rows run on an H100 only
 STATE_S=${STATE_S:-$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | grep -q H100 && echo 150 || echo 0)}
