@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import torch
 
-from asp.backends.base import Backend, SimState
+from asp.backends.base import Backend, SimState, host_checks
 from asp.game.goal_tracker import Counters, GoalTracker
 from asp.game.goals import GoalConfig, validate_goal
 from asp.game.observations import Obs, time_left_share
@@ -115,6 +115,10 @@ class SelfPlayGame:
         self.sim = sim
         self.num_envs = sim.num_envs
         self.device = self.world.device
+        self.render_goals_apart = host_checks(self.device)
+        """draw the goal image of the worlds that just got a goal alone, found by a device read (a CPU engine draws
+        each world apart); on a GPU every world's is drawn at once each step (warp's ray tracer draws every world
+        anyway) and kept where a goal was just set, so that collection does not wait on the card"""
         self.initial = self.world.sample_ahead(self.num_envs, lookahead)
         self._fault_kinds = tuple(sorted(sim.fault_kinds()))
         self.counts = Counters(_COUNTERS + tuple(f"faults_{k}" for k in self._fault_kinds), self.device)
@@ -262,10 +266,14 @@ class SelfPlayGame:
         self.goal_out_of_zone = torch.where(goal_set, out_of_zone, self.goal_out_of_zone)
         self.has_goal |= goal_set
         self.goals_set += goal_set.long()
-        if self.goals.image is not None:
-            ids = goal_set.nonzero().squeeze(-1)  # the one device read, with cameras only
+        if self.goals.image is None:
+            return
+        if self.render_goals_apart:
+            ids = goal_set.nonzero().squeeze(-1)  # the one device read, with cameras on a CPU engine only
             if ids.numel():
                 self.goals.image[ids] = self.world.render_goal(ids)
+        else:
+            self.goals.image.copy_(torch.where(goal_set.view(-1, 1, 1, 1), self.world.render_goal(), self.goals.image))
 
     def _alice_reward(self, bob_end: torch.Tensor, skipped: torch.Tensor, timeout: torch.Tensor) -> torch.Tensor:
         """(N,) Alice's reward for her current goal where it is decided (Bob's turn over or skipped)."""

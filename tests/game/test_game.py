@@ -288,6 +288,20 @@ def test_goal_images_come_with_cameras() -> None:
     assert (goal_img[0] != goal_img[1]).any(), "each env sees its own goal"
 
 
+def test_a_goal_image_is_drawn_where_a_goal_is_set_alone_whether_drawn_apart_or_all_at_once() -> None:
+    """SelfPlayGame.render_goals_apart: a CPU engine draws the new goals' worlds found by a read; a GPU's way (no
+    read) draws every world and keeps the image only where a goal was set. Both keep the same images."""
+    images = []
+    for apart in (True, False):
+        game = make_game(cameras=("front",), image_size=(24, 24))
+        game.render_goals_apart = apart
+        info = alice_turn(game, {0: SPOTS[0]})  # env 1's block stays: no goal there
+        assert info.goal_set.tolist() == [True, False]
+        images.append(game.goals.image.clone())
+    assert torch.equal(*images)
+    assert images[0][0].float().std() > 5 and (images[0][1] == 0).all()
+
+
 def test_step_info_shapes_and_devices() -> None:
     game = make_game(num_envs=3, num_objects=1)
     info = game.step(zeros(game))

@@ -280,14 +280,15 @@ def test_selfplay_bench_times_rendering_and_the_cnn_with_vision() -> None:
     assert sum(training[f"{p}_%"] for p in PHASES) == pytest.approx(100)
 
 
-def test_vision_collection_reads_the_device_only_to_render_new_goals_and_pick_the_acting_rows() -> None:
-    """The sync counter of tests/learn/test_no_sync.py, also over the CNN: the reads are the game's check for a new
-    goal to render and the trainer's one a step for the rows that act and the goals to encode (each documented
-    there), none from the images' way into the networks and buffers."""
+def test_vision_collection_reads_the_device_once_a_step_to_pick_the_acting_rows() -> None:
+    """The sync counter of tests/learn/test_no_sync.py, also over the CNN: with the goal images drawn as on a GPU, the
+    one read a step is the trainer's for the rows that act and the goals to encode (documented there), none from the
+    images' way into the networks and buffers."""
     from tests.learn.test_no_sync import ROOT, WATCHED, _helped_trainer, count_syncs
 
     with pytest.MonkeyPatch.context() as mp:
         trainer = _helped_trainer(mp, vision=True, image_size=SIZE, network=NETWORK)
+        trainer.game.render_goals_apart = False  # as on a GPU: no read for the goals to render
         calls = []
         for _ in range(2):
             with count_syncs((*WATCHED, ROOT / "learn" / "vision.py")) as counter:
@@ -296,10 +297,8 @@ def test_vision_collection_reads_the_device_only_to_render_new_goals_and_pick_th
             calls += counter.calls
             trainer.update()
     assert trainer.game.metrics()["bob_goals"] > 0
-    lines = (ROOT / "game" / "game.py").read_text().splitlines()
     own = (ROOT / "learn" / "trainer.py").read_text().splitlines()
-    documented = {"game.py": (lines, ("the one device read",)),
-                  "trainer.py": (own, ("the hybrid's device read",))}
+    documented = {"trainer.py": (own, ("the hybrid's device read",))}
 
     def allowed(call: str) -> bool:
         name, line = call.split()[0].split(":")
