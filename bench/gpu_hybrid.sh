@@ -6,7 +6,7 @@
 # rows time UPDATES (8) updates after one: random players' 50-step turns must end for an update to hold them (session
 # 26's 2 updates held few, and timed 14-15 k env steps/s against a run's 8.7 k).
 #   VARIANTS: the rows, each NAME=FLAGS, | for a space (default: plain; compiled with the CNN in one epoch of three;
-#   the same with the update beside the collection; that epoch alone without compiling; compiled alone).
+#   that epoch alone beside the collection (not compiled: --async-update refuses it); that epoch alone; compiled alone).
 #   A NAME starting old_ runs the asp package of OLD_TREE (.gpu/old: e.g. git archive REV asp | tar -x -C .gpu/old),
 #   for an A/B on one card. ROW_S: seconds a row (150). ENVS: worlds (4096; 2048 where 4096 ran out of memory on this card).
 #   STATE_S: seconds for the state bench at 4096 and 16,384 worlds (0: skip; default 150 on an H100, else 0).
@@ -21,7 +21,7 @@ row() {  # row NAME LIMIT CMD...
   echo "$name rc ${PIPESTATUS[0]} at ${SECONDS}s" >> "$OUT/rows.txt"
 }
 BENCH=(python -m asp bench --selfplay --backend "${BACKEND:-warp}" --num-objects 1 --steps 16)
-VARIANTS=${VARIANTS:-"plain= compiled_e1=--vision-compile|--vision-epochs|1 async_e1=--vision-compile|--vision-epochs|1|--async-update e1=--vision-epochs|1 compiled=--vision-compile"}
+VARIANTS=${VARIANTS:-"plain= compiled_e1=--vision-compile|--vision-epochs|1 async_e1=--vision-epochs|1|--async-update e1=--vision-epochs|1 compiled=--vision-compile"}
 hybrid() {  # hybrid NAME FLAGS: one hybrid row; a NAME starting old_ runs the asp package of OLD_TREE (.gpu/old)
   local tree=$PWD
   case $1 in old_*) tree=$(cd "${OLD_TREE:-.gpu/old}" && pwd) ;; esac

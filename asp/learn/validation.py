@@ -104,6 +104,10 @@ def train_config_problems(cfg: TrainConfig) -> list[str]:
     p.real("--dist-timeout", cfg.dist_timeout, 0.0, open_low=True, open_high=True)
     if cfg.async_update and cfg.distributed:
         p.append("--async-update runs the update beside the collection in one process: not with --distributed")
+    if cfg.async_update and cfg.vision and cfg.network.vision.compile:
+        p.append("--network.vision.compile traces the CNN on one thread while --async-update's other thread runs it, "
+                 "which torch.compile refuses (FX tracing of a dynamo-optimized function, an H200 in session 29): "
+                 "not together")
     p.choice("--preset", cfg.preset, ("custom", *PRESETS))
     if cfg.init_from_state and not (cfg.vision and cfg.init_from):
         p.append("--init-from-state starts a --vision run from the state agents of --init-from: it needs both")

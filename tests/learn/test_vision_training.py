@@ -266,6 +266,9 @@ def test_asp_train_vision_flags_parse_and_are_checked() -> None:
     assert not parse_train_args([]).vision
     problems = " ".join(train_config_problems(dataclasses.replace(cfg, image_size=(0, 24))))
     assert "--image-size" in problems
+    compiled = parse_train_args(["--vision", "--network.vision.compile", "--async-update"])
+    assert "--network.vision.compile traces the CNN" in " ".join(train_config_problems(compiled))
+    assert train_config_problems(dataclasses.replace(compiled, async_update=False)) == []
 
 
 def test_selfplay_bench_times_rendering_and_the_cnn_with_vision() -> None:
