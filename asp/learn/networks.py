@@ -425,18 +425,10 @@ class ActorCritic(nn.Module):
         self.policy = PolicyNet(robot_dim, object_dim, self.config, vision_dim)
         self.value = ValueNet(robot_dim, object_dim, self.config, vision_dim)
         self.vision = CameraFusion(self.cameras, self.image_size, self.config.vision) if self.cameras else None
-        self.vision_trains = True
-        """whether the CNN takes gradients when they are on (PPO.update turns it off in epochs past
-        PPOConfig.vision_epochs)"""
 
     def embed_images(self, obs: Obs) -> Tensor | None:
         """The shared vision embedding (..., F) of obs's camera images (any leading dims); None for a state policy."""
-        if self.vision is None:
-            return None
-        if self.vision_trains:  # collection and training: no context entered on the step loop's path
-            return self.vision(obs)
-        with torch.no_grad():
-            return self.vision(obs)
+        return None if self.vision is None else self.vision(obs)
 
     def embed_camera(self, images: Tensor) -> Tensor:
         """The shared encoder's embedding (..., E) of one camera's uint8 images (..., H, W, 3): what collection keeps

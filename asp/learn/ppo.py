@@ -119,8 +119,7 @@ class PPO:
         steps = 0
         embedded = demo_embedded = None
         for epoch in range(cfg.update_epochs):
-            self.agent.vision_trains = cfg.vision_epochs == 0 or epoch < cfg.vision_epochs
-            if not self.agent.vision_trains and self.agent.vision is not None and embedded is None:
+            if epoch == cfg.vision_epochs > 0 and self.agent.vision is not None:  # the CNN's weights stay from here
                 embedded, demo_embedded = self.frozen_embeddings(storage, demos, batches)
             demo_batches = [] if demos is None else \
                 list(demos.minibatches(batches, self.generator, demo_embedded))
@@ -163,7 +162,6 @@ class PPO:
                 for key, val in metrics.items():  # summed on the device: one host read an update, not one a metric
                     sums[key] = sums.get(key, 0.0) + val.detach().double()
                 steps += 1
-        self.agent.vision_trains = True
         if cfg.update_normalizers:
             self.agent.update_normalizers(storage.obs, storage.mask, self.reduce)
         self.num_updates += 1

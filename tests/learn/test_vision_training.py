@@ -112,7 +112,6 @@ def test_vision_epochs_train_the_cnn_in_the_first_epochs_only() -> None:
         trainer = Trainer(vision_config(ppo=PPOConfig(update_epochs=epochs, vision_epochs=vision_epochs)))
         _run(trainer, 1)  # a random Alice's turns end within the first update: her CNN gets gradients
         agents[name] = trainer.agents[ALICE].state_dict()
-        assert trainer.agents[ALICE].vision_trains
     first, one, every = agents["first"], agents["one"], agents["all"]
     cnn = [k for k in first if k.startswith("vision.")]
     assert cnn and all(torch.equal(first[k], one[k]) for k in cnn)
@@ -124,33 +123,44 @@ def test_vision_epochs_train_the_cnn_in_the_first_epochs_only() -> None:
 
 def test_epochs_past_vision_epochs_train_on_embeddings_encoded_once(monkeypatch: pytest.MonkeyPatch) -> None:
     """--ppo.vision-epochs 1 of 3: once the CNN stops training, every image (the demos' too) is encoded once and the
-    later epochs encode none; the weights end as when those epochs encode their minibatches again."""
+    later epochs encode none; the weights end as when those epochs encode their minibatches again, without
+    gradients."""
     encoded = {"frozen": 0, "once": 0}
-    trainers: list[Trainer] = []
-    encode, embed_once = ImpalaEncoder.forward, PPO.frozen_embeddings
+    frozen = [False]  # from the CNN's last training epoch to the update's end
+    encode, embed_once, update = ImpalaEncoder.forward, PPO.frozen_embeddings, PPO.update
 
     def counting(self: ImpalaEncoder, images: torch.Tensor) -> torch.Tensor:
-        if not all(a.vision_trains for t in trainers for a in t.agents.values()):
-            encoded["frozen"] += images.shape[:-3].numel()
-        return encode(self, images)
+        if not frozen[0]:
+            return encode(self, images)
+        encoded["frozen"] += images.shape[:-3].numel()
+        with torch.no_grad():
+            return encode(self, images)
 
     def counted_once(self: PPO, *args: object) -> object:
+        frozen[0] = True
         before = encoded["frozen"]
         out = embed_once(self, *args)
         encoded["once"] += encoded["frozen"] - before
         return out
 
+    def updating(self: PPO, *args: object, **kwargs: object) -> object:
+        try:
+            return update(self, *args, **kwargs)
+        finally:
+            frozen[0] = False
+
     monkeypatch.setattr(ImpalaEncoder, "forward", counting)
     monkeypatch.setattr(PPO, "frozen_embeddings", counted_once)
+    monkeypatch.setattr(PPO, "update", updating)
     agents, counts = [], []
     for once in (True, False):
-        if not once:
-            monkeypatch.setattr(PPO, "frozen_embeddings", lambda *args: (None, None))
+        if not once:  # the reference: the later epochs encode their minibatches' images again
+            monkeypatch.setattr(PPO, "frozen_embeddings", lambda *args: (frozen.__setitem__(0, True), (None, None))[1])
         encoded.update(frozen=0, once=0)
-        trainers[:] = [Trainer(vision_config(ppo=PPOConfig(vision_epochs=1)))]
-        teleporting_alice(trainers[0])
-        rows = _run(trainers[0], 2)
-        agents.append({r: a.state_dict() for r, a in trainers[0].agents.items()})
+        trainer = Trainer(vision_config(ppo=PPOConfig(vision_epochs=1)))
+        teleporting_alice(trainer)
+        rows = _run(trainer, 2)
+        agents.append({r: a.state_dict() for r, a in trainer.agents.items()})
         counts.append(dict(encoded))
     assert sum(row.get("bob/demos", 0.0) for row in rows) > 0
     (once, again), (kept, recomputed) = counts, agents
