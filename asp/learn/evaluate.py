@@ -22,7 +22,7 @@ from asp.game import (
 from asp.game.observations import BOB_ROBOT_DIM, Obs
 from asp.learn.checkpoint import Origin, load_bob_state
 from asp.learn.config import EvalConfig, TrainConfig, role_cameras, role_dims
-from asp.learn.networks import ActorCritic
+from asp.learn.networks import STATE_KEYS, ActorCritic
 
 Z_99 = 2.5758293035489004
 
@@ -45,7 +45,7 @@ def bob_policy(agent: ActorCritic, num_envs: int, device: torch.device, determin
     state = agent.initial_state(num_envs, device)
     generator = torch.Generator(device=device).manual_seed(seed)
 
-    keys = ("robot", "objects", "obj_mask", *agent.cameras)
+    keys = (*STATE_KEYS, *agent.cameras)
 
     def policy(obs: Obs, start: torch.Tensor) -> torch.Tensor:
         nonlocal state

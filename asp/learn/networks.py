@@ -35,6 +35,9 @@ from asp.game.observations import Obs
 from asp.learn.normalizer import Reduce, RunningNorm
 from asp.learn.vision import CameraFusion, VisionConfig
 
+STATE_KEYS = ("robot", "objects", "obj_mask")
+"""the observations every policy takes; the hybrid's camera images come beside them"""
+
 LSTMState = tuple[Tensor, Tensor]
 """An LSTM state ``(h, c)``, each (B, H) (batch first, no layer axis)."""
 
@@ -144,7 +147,7 @@ class ObjectEncoder(nn.Module):
 
 
 def _check_obs(obs: Obs, lead: int) -> None:
-    for key in ("robot", "objects", "obj_mask"):
+    for key in STATE_KEYS:
         if key not in obs:
             raise ValueError(f"observation dict lacks key {key!r}; has {sorted(obs)}")
     robot, objects, obj_mask = obs["robot"], obs["objects"], obs["obj_mask"]

@@ -18,7 +18,7 @@ from functools import cached_property
 import torch
 from torch import Tensor
 
-from asp.learn.networks import AgentState, LSTMPlan, LSTMState, Obs, lstm_plan, to_device
+from asp.learn.networks import STATE_KEYS, AgentState, LSTMPlan, LSTMState, Obs, lstm_plan, to_device
 from asp.learn.vision import FRAME_SUFFIX, FUSED_EMBEDDING
 
 
@@ -38,10 +38,6 @@ class Minibatch:
     initial_state: AgentState
     plan: LSTMPlan | None = None
     """the LSTM segments of its sequences (their steps all play: `starts` alone cuts them)"""
-
-
-STATE_KEYS = ("robot", "objects", "obj_mask")
-"""the observations every policy takes; the hybrid's camera images come beside them"""
 
 
 def obs_buffers(num_steps: int, num_envs: int, robot_dim: int, num_objects: int,

@@ -49,10 +49,10 @@ from asp.learn.config import TrainConfig, role_cameras, role_dims, train_game, t
 from asp.learn.distributed import Context, probe, processes
 from asp.learn.evaluate import HoldoutEvaluator
 from asp.learn.logger import QuietLogger, RunLogger, truncate_metrics
-from asp.learn.networks import ActorCritic, AgentState, LSTMState
+from asp.learn.networks import STATE_KEYS, ActorCritic, AgentState, LSTMState
 from asp.learn.ppo import PPO
 from asp.learn.rundir import claim_run_dir_on_main
-from asp.learn.storage import STATE_KEYS, DemoStorage, RolloutStorage
+from asp.learn.storage import DemoStorage, RolloutStorage
 from asp.learn.validation import validate_run_start, validate_train_config
 from asp.learn.vision import EMBEDDING_SUFFIX
 
