@@ -70,6 +70,9 @@ class BenchConfig:
     rollout and update)"""
     vision_epochs: int = 0
     """--selfplay --vision: the epochs of an update in which the CNN trains (--ppo.vision-epochs; 0: all)"""
+    vision_channels: str = ""
+    """--selfplay --vision: comma-separated channels of the IMPALA stages (--network.vision.channels; empty: the
+    preset's 16,32,32), to time a smaller encoder"""
     async_update: bool = False
     """--selfplay: training with each update beside the next rollout's collection (asp train --async-update); the
     phases are then the collecting thread's, and update is its wait for the update"""
@@ -265,8 +268,9 @@ def _train_config(cfg: BenchConfig, num_envs: int) -> object:
     from asp.learn.config import preset
 
     base = preset(cfg.preset)
+    channels = tuple(int(c) for c in cfg.vision_channels.split(",") if c) or base.network.vision.channels
     vision = dataclasses.replace(base.network.vision, checkpoint_images=cfg.vision_checkpoint_images,
-                                 mixed_precision=cfg.vision_bf16, compile=cfg.vision_compile)
+                                 mixed_precision=cfg.vision_bf16, compile=cfg.vision_compile, channels=channels)
     return dataclasses.replace(base, backend=cfg.backend, device=cfg.device, num_envs=num_envs,
                                num_objects=cfg.num_objects, objects=cfg.objects, rollout_steps=cfg.steps, eval_every=0,
                                progress=False, vision=cfg.vision, image_size=(cfg.vision_size, cfg.vision_size),
@@ -393,7 +397,8 @@ def run(cfg: BenchConfig) -> str:
     header = f"{time.strftime('%Y-%m-%d')} · {machine()} · commit {commit()} · torch {torch.__version__}"
     if cfg.selfplay and cfg.vision:
         header += (f" · hybrid {cfg.vision_size}x{cfg.vision_size}, checkpoint-images {cfg.vision_checkpoint_images},"
-                   f" bf16 {cfg.vision_bf16}, compile {cfg.vision_compile}, vision epochs {cfg.vision_epochs or 'all'}")
+                   f" bf16 {cfg.vision_bf16}, compile {cfg.vision_compile}, vision epochs {cfg.vision_epochs or 'all'},"
+                   f" channels {cfg.vision_channels or 'preset'}")
     if cfg.selfplay and cfg.async_update:
         header += " · update beside the collection"
     if cfg.selfplay:

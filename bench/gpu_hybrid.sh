@@ -5,8 +5,8 @@
 # fastest), under its own limit, into $OUT/<row>.txt; $OUT/rows.txt logs each row's exit code and end time. The hybrid
 # rows time UPDATES (8) updates after one: random players' 50-step turns must end for an update to hold them (session
 # 26's 2 updates held few, and timed 14-15 k env steps/s against a run's 8.7 k).
-#   VARIANTS: the rows, each NAME=FLAGS, | for a space (default: plain; compiled with the CNN in one epoch of three;
-#   that epoch alone beside the collection (not compiled: --async-update refuses it); that epoch alone; compiled alone).
+#   VARIANTS: the rows, each NAME=FLAGS, | for a space (default: the CNN in one epoch of three, session 30's fastest
+#   on an H100, first as a warm-up and again; then with smaller encoders; then plain).
 #   A NAME starting old_ runs the asp package of OLD_TREE (.gpu/old: e.g. git archive REV asp | tar -x -C .gpu/old),
 #   for an A/B on one card. ROW_S: seconds a row (150). ENVS: worlds (4096; 2048 where 4096 ran out of memory on this card).
 #   STATE_S: seconds for the state bench at 4096 and 16,384 worlds (0: skip; default 150 on an H100, else 0).
@@ -21,7 +21,7 @@ row() {  # row NAME LIMIT CMD...
   echo "$name rc ${PIPESTATUS[0]} at ${SECONDS}s" >> "$OUT/rows.txt"
 }
 BENCH=(python -m asp bench --selfplay --backend "${BACKEND:-warp}" --num-objects 1 --steps 16)
-VARIANTS=${VARIANTS:-"plain= compiled_e1=--vision-compile|--vision-epochs|1 async_e1=--vision-epochs|1|--async-update e1=--vision-epochs|1 compiled=--vision-compile"}
+VARIANTS=${VARIANTS:-"warm_e1=--vision-epochs|1 e1=--vision-epochs|1 e1_c16=--vision-epochs|1|--vision-channels|16,16,16 e1_c8=--vision-epochs|1|--vision-channels|8,16,16 plain="}
 hybrid() {  # hybrid NAME FLAGS: one hybrid row; a NAME starting old_ runs the asp package of OLD_TREE (.gpu/old)
   local tree=$PWD
   case $1 in old_*) tree=$(cd "${OLD_TREE:-.gpu/old}" && pwd) ;; esac
@@ -31,7 +31,8 @@ hybrid() {  # hybrid NAME FLAGS: one hybrid row; a NAME starting old_ runs the a
 }
 for v in $VARIANTS; do
   hybrid "${v%%=*}" "${v#*=}"
-  if grep -q "OutOfMemoryError" "$OUT/hybrid_${v%%=*}.txt" && [ "$ENVS" -gt 2048 ]; then ENVS=2048; hybrid "${v%%=*}" "${v#*=}"; fi
+  # torch's OutOfMemoryError or warp's "out of memory" (its graph launch): the rest at 2048 worlds
+  if grep -qi "out of memory" "$OUT/hybrid_${v%%=*}.txt" && [ "$ENVS" -gt 2048 ]; then ENVS=2048; hybrid "${v%%=*}" "${v#*=}"; fi
 done
 # issue 11 asks for the H100's table: by default the state rows run on an H100 only
 STATE_S=${STATE_S:-$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | grep -q H100 && echo 150 || echo 0)}

@@ -282,10 +282,13 @@ def test_asp_train_vision_flags_parse_and_are_checked() -> None:
 
 
 def test_selfplay_bench_times_rendering_and_the_cnn_with_vision() -> None:
-    from asp.bench import PHASES, BenchConfig, bench_selfplay
+    from asp.bench import PHASES, BenchConfig, _train_config, bench_selfplay
 
-    rates, phases = bench_selfplay(BenchConfig(backend="mujoco", num_envs="2", steps=3, selfplay=True, preset="smoke",
-                                               updates=1, vision=True, vision_size=16))
+    cfg = BenchConfig(backend="mujoco", num_envs="2", steps=3, selfplay=True, preset="smoke", updates=1, vision=True,
+                      vision_size=16, vision_channels="8,16")
+    assert _train_config(cfg, 2).network.vision.channels == (8, 16)
+    assert _train_config(dataclasses.replace(cfg, vision_channels=""), 2).network.vision.channels == (16, 32, 32)
+    rates, phases = bench_selfplay(cfg)
     game, training = phases
     assert rates[0]["train_steps_per_s"] > 0
     assert game["render_ms"] > 0 and game["vision_ms"] == 0
