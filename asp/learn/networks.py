@@ -428,10 +428,15 @@ class ActorCritic(nn.Module):
         self.policy = PolicyNet(robot_dim, object_dim, self.config, vision_dim)
         self.value = ValueNet(robot_dim, object_dim, self.config, vision_dim)
         self.vision = CameraFusion(self.cameras, self.image_size, self.config.vision) if self.cameras else None
+        self.vision_norm = RunningNorm(vision_dim) if self.cameras and self.config.vision.normalize else None
 
     def embed_images(self, obs: Obs) -> Tensor | None:
-        """The shared vision embedding (..., F) of obs's camera images (any leading dims); None for a state policy."""
-        return None if self.vision is None else self.vision(obs)
+        """The shared vision embedding (..., F) of obs's camera images (any leading dims), standardized where the
+        config asks (VisionConfig.normalize); None for a state policy."""
+        if self.vision is None:
+            return None
+        fused = self.vision(obs)
+        return fused if self.vision_norm is None else self.vision_norm(fused)
 
     def embed_camera(self, images: Tensor) -> Tensor:
         """The shared encoder's embedding (..., E) of one camera's uint8 images (..., H, W, 3): what collection keeps
@@ -507,7 +512,13 @@ class ActorCritic(nn.Module):
         return fresh if memory is None else fresh._replace(pi_h=memory[0], pi_c=memory[1])
 
     @torch.no_grad()
-    def update_normalizers(self, obs: Obs, mask: Tensor | None = None, reduce: Reduce | None = None) -> None:
-        """Fold observations into both networks' normalizers (rows with mask False are skipped)."""
+    def update_normalizers(self, obs: Obs, mask: Tensor | None = None, reduce: Reduce | None = None,
+                           embedding: Tensor | None = None) -> None:
+        """Fold observations into both networks' normalizers (rows with mask False are skipped), and `embedding`,
+        the raw fused camera embedding of the same rows, into the vision normalizer where there is one."""
         self.policy.update_normalizers(obs, mask, reduce)
         self.value.update_normalizers(obs, mask, reduce)
+        if self.vision_norm is not None:
+            if embedding is None:
+                raise ValueError("a normalized vision embedding needs the rows' raw embedding to update its statistics")
+            self.vision_norm.update(embedding, mask, reduce)

@@ -163,7 +163,10 @@ class PPO:
                     sums[key] = sums.get(key, 0.0) + val.detach().double()
                 steps += 1
         if cfg.update_normalizers:
-            self.agent.update_normalizers(storage.obs, storage.mask, self.reduce)
+            raw = None
+            if self.agent.vision_norm is not None:  # the final CNN's embedding: the cache's, else one more encoding
+                raw = embedded if embedded is not None else self.frozen_embeddings(storage, None, batches)[0]
+            self.agent.update_normalizers(storage.obs, storage.mask, self.reduce, raw)
         self.num_updates += 1
         totals = torch.stack(list(sums.values())).tolist() if sums else []
         out = {key: val / max(steps, 1) for key, val in zip(sums, totals, strict=True)}

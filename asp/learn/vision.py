@@ -38,6 +38,11 @@ class VisionConfig:
     backward pass, which encodes each chunk again (0: keep them all). The update's peak then holds one chunk's
     activations instead of the minibatch's: at 96x96 those are about 2.6 MB an image (bench/vision_memory.py), and
     blocks1's minibatches hold 49,152 of Bob's images"""
+    normalize: bool = False
+    """standardize the fused embedding feature by feature with running statistics, as the state features are,
+    before the MLPs take it. The raw embedding of the run's scenes varies little from image to image (the block is a
+    few pixels): 0.002 across front images for the paper's IMPALA at its initial weights, against unit variation for
+    the normalized state (bench/hybrid_cnn.py, docs/results.md, session 30)"""
     compile: bool = False
     """run the encoder under torch.compile (any batch size), which fuses its ReLUs, residual adds, pooling and the
     uint8 conversion: compiled for one batch shape, its forward ran 1.5x as fast on an H200 (docs/benchmarks.md,

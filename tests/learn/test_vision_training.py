@@ -171,6 +171,33 @@ def test_epochs_past_vision_epochs_train_on_embeddings_encoded_once(monkeypatch:
             assert torch.allclose(value.float(), recomputed[role][name].float(), atol=1e-5), f"role {role} {name}"
 
 
+@pytest.mark.parametrize("vision_epochs", [0, 1], ids=["cnn-every-epoch", "cnn-first-epoch"])
+def test_a_normalized_embedding_reaches_the_networks_standardized_by_the_final_cnns_statistics(
+        monkeypatch: pytest.MonkeyPatch, vision_epochs: int) -> None:
+    """VisionConfig.normalize: an update folds its rollout's raw embeddings under the CNN's final weights into the
+    vision normalizer, and the networks take the embedding standardized: unit variation over those steps."""
+    network = dataclasses.replace(NETWORK, vision=dataclasses.replace(NETWORK.vision, normalize=True))
+    trainer = Trainer(tiny_config(vision=True, image_size=SIZE, network=network, ppo=PPOConfig(vision_epochs=vision_epochs)))
+    teleporting_alice(trainer)
+    storages, update = {}, PPO.update
+    monkeypatch.setattr(PPO, "update", lambda self, storage, *a, **k: (storages.__setitem__(id(self), storage),
+                                                                       update(self, storage, *a, **k))[1])
+    _run(trainer, 1)
+    for role, agent in trainer.agents.items():
+        storage = storages[id(trainer.ppo[role])]
+        raw = trainer.ppo[role].frozen_embeddings(storage, None, 1)[0][storage.mask].double()
+        norm = agent.vision_norm
+        assert norm.count == len(raw) > 1
+        assert torch.allclose(norm.mean, raw.mean(0), atol=1e-9) and torch.allclose(norm.var, raw.var(0, False), atol=1e-9)
+        varies = raw.std(0) > 1e-6
+        assert varies.any()
+        seen = norm(raw.float())
+        assert torch.allclose(seen.std(0, False)[varies], torch.ones(int(varies.sum())), atol=0.05)
+        obs = storage._obs(torch.arange(2), torch.arange(2))
+        with torch.no_grad():
+            assert torch.equal(agent.embed_images(obs), norm(agent.vision(obs)))
+
+
 def test_a_resumed_vision_trainer_takes_the_same_next_update(tmp_path: Path) -> None:
     cfg = vision_config()
     a = Trainer(cfg)
