@@ -84,6 +84,13 @@ def main() -> None:
             print(f"| {NAMES[role]} | {key} | {tuple(value.shape)} | {n:.3f} | {d:.4f} | {d / n:.4f} |")
         print(f"| {NAMES[role]} | the whole encoder | | {start_sq ** 0.5:.3f} | {moved_sq ** 0.5:.4f} | "
               f"**{(moved_sq / start_sq) ** 0.5:.4f}** |")
+    print("\n| role | first MLP layer | rms of its state columns | rms of its image columns |\n|---|---|---|---|")
+    for role in (ALICE, BOB):
+        for net in ("policy", "value"):
+            w = weights[role][f"{net}.mlp.0.weight"].float()
+            cut = w.shape[1] - start[role].vision.out_size
+            print(f"| {NAMES[role]} | {net} | {w[:, :cut].square().mean().sqrt():.4f} | "
+                  f"{w[:, cut:].square().mean().sqrt():.4f} |")
     train = front_images(cfg, args.train_images, 0, args.backend)
     test = front_images(cfg, args.test_images, 1, args.backend)
     guess = (test[1] - train[1].mean(0)).norm(dim=-1)
