@@ -20,13 +20,19 @@ from torch import Tensor
 from asp.backends import make_backend
 from asp.game import ALICE, BOB
 from asp.learn.checkpoint import load_agents
-from asp.learn.config import role_cameras, role_dims, train_scene
+from asp.learn.config import TrainConfig, role_cameras, role_dims, train_scene
 from asp.learn.networks import ActorCritic
 
 NAMES = {ALICE: "Alice", BOB: "Bob"}
 
 
-def front_images(cfg: object, num_images: int, seed: int, backend: str) -> tuple[Tensor, Tensor]:
+def initial_agents(cfg: TrainConfig, seed: int) -> dict[int, ActorCritic]:
+    """Both roles' networks as Trainer.__init__ first builds them under `seed` (Alice's, then Bob's)."""
+    torch.manual_seed(seed)
+    return {r: ActorCritic(*role_dims(cfg, r), cfg.network, role_cameras(cfg, r), cfg.image_size) for r in (ALICE, BOB)}
+
+
+def front_images(cfg: TrainConfig, num_images: int, seed: int, backend: str) -> tuple[Tensor, Tensor]:
     """Front images uint8 (M, H, W, 3) of the run's scene at random placements, and the first block's xy (M, 2)."""
     sim = make_backend(backend, train_scene(cfg), num_envs=100, device="cpu", seed=seed)
     images, xy = [], []
@@ -68,8 +74,7 @@ def main() -> None:
     if not cfg.vision:
         raise SystemExit(f"{args.agents} is a state-only run's: it has no CNN")
     seed = cfg.seed if args.start_seed is None else args.start_seed
-    torch.manual_seed(seed)  # as Trainer.__init__ seeds before it builds Alice's network, then Bob's
-    start = {r: ActorCritic(*role_dims(cfg, r), cfg.network, role_cameras(cfg, r), cfg.image_size) for r in (ALICE, BOB)}
+    start = initial_agents(cfg, seed)
     print(f"{args.agents}: update {update}, the run's seed {cfg.seed}, the start rebuilt from seed {seed}, image size "
           f"{cfg.image_size}\n")
     print("| role | weight | shape | start norm | moved | moved / start |\n|---|---|---|---|---|---|")
