@@ -1,6 +1,6 @@
 """What a hybrid run's CNN learned: how far each role's encoder moved from its initial weights (rebuilt from the run's
-seed, as the trainer builds them), and how well a linear probe on its front-image embedding locates the block, against
-the same probe on the initial encoder.
+seed, as the trainer builds them), and how well a linear probe on its standardized front-image embedding locates the
+block, against the same probe on the initial encoder.
 
     MUJOCO_GL=egl PYTHONPATH=. python bench/hybrid_cnn.py docs/results/h200-2026-12-24-s28/hybrid-agents-u99.pt
 
@@ -48,9 +48,16 @@ def front_images(cfg: TrainConfig, num_images: int, seed: int, backend: str) -> 
 
 @torch.no_grad()
 def probe_error(agent: ActorCritic, train: tuple[Tensor, Tensor], test: tuple[Tensor, Tensor], ridge: float) -> Tensor:
-    """Held-out xy errors (M,) in metres of a ridge regression on the agent's front embeddings."""
+    """Held-out xy errors (M,) in metres of a ridge regression on the agent's front embeddings, each feature
+    standardized by the training images' statistics (so that the embedding's scale does not set the ridge's)."""
+    def embed(images: Tensor) -> Tensor:
+        return torch.cat([agent.vision.encoder(images[i:i + 250]).float() for i in range(0, len(images), 250)])
+
+    raw = embed(train[0])
+    mean, std = raw.mean(0), raw.std(0).clamp_min(1e-8)
+
     def features(images: Tensor) -> Tensor:
-        emb = torch.cat([agent.vision.encoder(images[i:i + 250]).float() for i in range(0, len(images), 250)])
+        emb = (embed(images) - mean) / std
         return torch.cat([emb, torch.ones(len(emb), 1)], 1)
 
     x, y = features(train[0]), train[1]
@@ -64,7 +71,7 @@ def main() -> None:
     ap.add_argument("agents", help="a hybrid run's agents (asp export --with-alice) or checkpoint")
     ap.add_argument("--train-images", type=int, default=2000)
     ap.add_argument("--test-images", type=int, default=500)
-    ap.add_argument("--ridge", type=float, default=1e-2)
+    ap.add_argument("--ridge", type=float, default=1.0, help="on standardized features")
     ap.add_argument("--start-seed", type=int, default=None, help="rebuild the start from this seed instead of the "
                     "run's (a check: other weights than the run's initial ones read near 1.4)")
     ap.add_argument("--backend", default="mujoco", help="the renderer of the probe's images (warp: its ray tracer on "
