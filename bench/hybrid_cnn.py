@@ -56,13 +56,12 @@ def probe_error(agent: ActorCritic, train: tuple[Tensor, Tensor], test: tuple[Te
     raw = embed(train[0])
     mean, std = raw.mean(0), raw.std(0).clamp_min(1e-8)
 
-    def features(images: Tensor) -> Tensor:
-        emb = (embed(images) - mean) / std
-        return torch.cat([emb, torch.ones(len(emb), 1)], 1)
+    def features(emb: Tensor) -> Tensor:
+        return torch.cat([(emb - mean) / std, torch.ones(len(emb), 1)], 1)
 
-    x, y = features(train[0]), train[1]
+    x, y = features(raw), train[1]
     w = torch.linalg.solve(x.T @ x + ridge * torch.eye(x.shape[1]), x.T @ y)
-    return (features(test[0]) @ w - test[1]).norm(dim=-1)
+    return (features(embed(test[0])) @ w - test[1]).norm(dim=-1)
 
 
 def main() -> None:
@@ -110,10 +109,10 @@ def main() -> None:
           f"{args.backend} images, ridge {args.ridge}); predicting the mean: {100 * guess.mean():.2f} cm\n")
     print("| role | encoder | mean error, cm | median | p90 | embedding: mean | its std across images | units alive |\n"
           "|---|---|---|---|---|---|---|---|")
+    trained = initial_agents(cfg, seed)
     for role in (ALICE, BOB):
-        trained = ActorCritic(*role_dims(cfg, role), cfg.network, role_cameras(cfg, role), cfg.image_size)
-        trained.load_state_dict(weights[role])
-        for name, agent in (("start", start[role]), (f"u{update}", trained)):
+        trained[role].load_state_dict(weights[role])
+        for name, agent in (("start", start[role]), (f"u{update}", trained[role])):
             err = 100 * probe_error(agent.eval(), train, test, args.ridge)
             with torch.no_grad():
                 emb = agent.vision.encoder(test[0]).float()
