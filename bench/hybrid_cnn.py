@@ -7,12 +7,15 @@ block, against the same probe on the initial encoder.
 A `--init-from-state` run starts its image columns at zero, so whether the CNN learns is not in its holdouts. A move
 near 1.4 of the start's norm would mean the rebuilt weights are not the run's initial ones. The probe's images are one
 block at random placements, drawn by --backend (mujoco's OpenGL, or warp's ray tracer as in the run), its fit a ridge
-regression.
+regression. A run under bfloat16 autocast (--network.vision.mixed-precision) gets one more row: its weights in float32,
+since the run's own embedding is rounded to bfloat16 (session 31: with --network.vision.normalize its offset grew
+past what bfloat16 resolves of its variation across images).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import torch
 from torch import Tensor
@@ -30,6 +33,12 @@ def initial_agents(cfg: TrainConfig, seed: int) -> dict[int, ActorCritic]:
     """Both roles' networks as Trainer.__init__ first builds them under `seed` (Alice's, then Bob's)."""
     torch.manual_seed(seed)
     return {r: ActorCritic(*role_dims(cfg, r), cfg.network, role_cameras(cfg, r), cfg.image_size) for r in (ALICE, BOB)}
+
+
+def in_float32(cfg: TrainConfig) -> TrainConfig:
+    """The run's config with its CNN out of bfloat16 autocast (the same weights, read in float32)."""
+    vision = dataclasses.replace(cfg.network.vision, mixed_precision=False)
+    return dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, vision=vision))
 
 
 def front_images(cfg: TrainConfig, num_images: int, seed: int, backend: str) -> tuple[Tensor, Tensor]:
@@ -109,10 +118,15 @@ def main() -> None:
           f"{args.backend} images, ridge {args.ridge}); predicting the mean: {100 * guess.mean():.2f} cm\n")
     print("| role | encoder | mean error, cm | median | p90 | embedding: mean | its std across images | units alive |\n"
           "|---|---|---|---|---|---|---|---|")
-    trained = initial_agents(cfg, seed)
+    versions = {f"u{update}": initial_agents(cfg, seed)}
+    if cfg.network.vision.mixed_precision:
+        versions[f"u{update} in float32"] = initial_agents(in_float32(cfg), seed)
     for role in (ALICE, BOB):
-        trained[role].load_state_dict(weights[role])
-        for name, agent in (("start", start[role]), (f"u{update}", trained[role])):
+        rows = [("start", start[role])]
+        for name, agents in versions.items():
+            agents[role].load_state_dict(weights[role])
+            rows.append((name, agents[role]))
+        for name, agent in rows:
             err = 100 * probe_error(agent.eval(), train, test, args.ridge)
             with torch.no_grad():
                 emb = agent.vision.encoder(test[0]).float()

@@ -42,7 +42,9 @@ class VisionConfig:
     """standardize the fused embedding feature by feature with running statistics, as the state features are,
     before the MLPs take it. The raw embedding of the run's scenes varies little from image to image (the block is a
     few pixels): 0.002 across front images for the paper's IMPALA at its initial weights, against unit variation for
-    the normalized state (bench/hybrid_cnn.py, docs/results.md, session 30)"""
+    the normalized state (bench/hybrid_cnn.py, docs/results.md, session 30). Leave mixed_precision off with it: in
+    an H100 run under both, the CNN's features grew an offset (13.6 against 0.005 of variation across images) that
+    bfloat16 cannot resolve, and the block's place was lost in bfloat16 (14.0 cm) but kept in float32 (2.9 cm)"""
     compile: bool = False
     """run the encoder under torch.compile (any batch size), which fuses its ReLUs, residual adds, pooling and the
     uint8 conversion: compiled for one batch shape, its forward ran 1.5x as fast on an H200 (docs/benchmarks.md,

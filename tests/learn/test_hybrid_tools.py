@@ -4,6 +4,7 @@ what they read of a policy."""
 from __future__ import annotations
 
 import importlib.util
+from dataclasses import replace
 from pathlib import Path
 from types import ModuleType
 
@@ -55,3 +56,21 @@ def test_image_reliance_reads_zero_where_the_image_columns_are_zero_and_more_whe
         agent.policy.head.weight.normal_()  # a head that starts near uniform would hide the images' effect
     own = tool.policy_of(agent, obs)
     assert tool.kl(own, tool.policy_of(agent, tool.swapped(obs, agent.cameras))).min() > 1e-5
+
+
+def test_hybrid_cnn_reads_a_bf16_runs_weights_in_float32_as_well() -> None:
+    """The float32 row must be the run's own weights without autocast, so that the two rows differ by rounding only."""
+    tool = _script("hybrid_cnn")
+    plain = vision_config(seed=3)
+    vision = replace(plain.network.vision, mixed_precision=True)
+    mixed = replace(plain, network=replace(plain.network, vision=vision))
+    run = tool.initial_agents(mixed, 3)[BOB].vision.encoder.eval()
+    read = tool.initial_agents(tool.in_float32(mixed), 3)[BOB].vision.encoder.eval()
+    reference = tool.initial_agents(plain, 3)[BOB].vision.encoder.eval()
+    read.load_state_dict(run.state_dict())
+    assert mixed.network.vision.mixed_precision and torch.equal(read.fc.weight, reference.fc.weight)
+    images = torch.randint(0, 256, (8, *plain.image_size, 3), dtype=torch.uint8)
+    with torch.no_grad():
+        assert torch.equal(read(images), reference(images))
+        assert not torch.equal(run(images), read(images))
+        torch.testing.assert_close(run(images), read(images), atol=0.05, rtol=0.05)
