@@ -111,9 +111,21 @@ class _RoleUpdate(NamedTuple):
     lost_steps: float | None
 
 
-def _learn(work: list[_RoleUpdate]) -> list[dict[str, float]]:
-    """The update's Adam steps, Alice's then Bob's."""
-    return [job.ppo.update(job.storage, job.demos, job.abc_scale, job.batches) for job in work]
+def _learn(work: list[_RoleUpdate], cfg: TrainConfig) -> list[dict[str, float]]:
+    """The update's Adam steps, Alice's then Bob's; a hybrid's out-of-memory error says what to change."""
+    try:
+        return [job.ppo.update(job.storage, job.demos, job.abc_scale, job.batches) for job in work]
+    except torch.OutOfMemoryError as err:
+        if not cfg.vision:
+            raise
+        jobs = [job for job in work if job.steps]
+        images = max((-(-job.steps // job.batches) * len(role_cameras(cfg, job.role)) for job in jobs), default=0)
+        raise torch.OutOfMemoryError(
+            f"the hybrid's update ran out of device memory: a minibatch encodes about {images:,} images of "
+            f"{cfg.image_size[0]}x{cfg.image_size[1]} (and the demos') and keeps their CNN activations. Set "
+            f"--network.vision.checkpoint-images (e.g. 4096: chunks re-encoded instead of kept), or fewer "
+            f"--ppo.minibatch-steps or --num-envs (on an 80 GB H100, blocks1's hybrid at 4096 worlds ran out in its "
+            f"first update and 2048 ran: docs/results.md, session 31).\n{err}") from err
 
 
 class _Background:
@@ -505,7 +517,7 @@ class Trainer:
         a rank with none runs the same steps on an empty storage (zero gradient).
         """
         work, demos = self._prepare_update()
-        return self._finish_update(work, demos, _learn(work))
+        return self._finish_update(work, demos, _learn(work, self.cfg))
 
     def collect_rollout(self) -> None:
         """cfg.rollout_steps steps of every world, with the acting weights."""
@@ -533,7 +545,7 @@ class Trainer:
         """--async-update: this rollout's update, on a thread (and CUDA stream) of its own, while the next rollout
         is collected with the weights it had (finish_update waits for it)."""
         work, demos = self._prepare_update()
-        self._pending = (work, demos, _Background(lambda: _learn(work), self.device))
+        self._pending = (work, demos, _Background(lambda: _learn(work, self.cfg), self.device))
 
     def finish_update(self) -> dict[str, float]:
         """Wait for start_update's update, then act with its weights from the next step on; its metrics."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -429,3 +430,24 @@ def test_bobs_goal_image_is_encoded_once_a_goal_and_weights_and_acts_as_if_encod
         assert checked[0] > 0 or not cache or perfect_bob  # a perfect Bob's turns are one step
     assert 0 < goals[0] <= goals[1] and (goals[0] < goals[1] or perfect_bob), goals  # a perfect Bob's turns: a step
     _assert_same_collection(*trainers)
+
+
+@pytest.mark.parametrize("vision", [True, False], ids=["hybrid", "state"])
+def test_an_update_out_of_memory_says_what_to_change_in_a_hybrid_and_passes_through_otherwise(
+        vision: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    trainer = Trainer(vision_config() if vision else tiny_config())
+    trainer.collect_rollout()
+
+    def out_of_memory(*args: object) -> None:
+        raise torch.OutOfMemoryError("CUDA out of memory. Tried to allocate 574.00 MiB.")
+
+    for role in (ALICE, BOB):
+        monkeypatch.setattr(trainer.ppo[role], "update", out_of_memory)
+    with pytest.raises(torch.OutOfMemoryError) as raised:
+        trainer.update()
+    message = str(raised.value)
+    assert message.endswith("CUDA out of memory. Tried to allocate 574.00 MiB.")
+    assert ("--network.vision.checkpoint-images" in message) == vision
+    if vision:
+        images = re.search(r"about ([\d,]+) images of 16x16", message)
+        assert images and int(images.group(1).replace(",", "")) > 0, message
