@@ -428,8 +428,7 @@ class ActorCritic(nn.Module):
         self.policy = PolicyNet(robot_dim, object_dim, self.config, vision_dim)
         self.value = ValueNet(robot_dim, object_dim, self.config, vision_dim)
         self.vision = CameraFusion(self.cameras, self.image_size, self.config.vision) if self.cameras else None
-        self.vision_norm = RunningNorm(vision_dim, history=False) if self.cameras and self.config.vision.normalize \
-            else None
+        self.vision_norm = RunningNorm(vision_dim) if self.cameras and self.config.vision.normalize else None
 
     def embed_images(self, obs: Obs) -> Tensor | None:
         """The shared vision embedding (..., F) of obs's camera images (any leading dims), standardized where the

@@ -20,17 +20,14 @@ class RunningNorm(nn.Module):
     (up to clipping).
     """
 
-    def __init__(self, dim: int, eps: float = 1e-8, clip: float = 5.0, history: bool = True) -> None:
-        """Make a normalizer for vectors of ``dim`` features; with ``history`` False each update replaces the
-        statistics with its batch's, for features that drift (a training CNN's embedding: merged over a run, the
-        drift of its mean inflates the variance and the variation of the latest features is lost)."""
+    def __init__(self, dim: int, eps: float = 1e-8, clip: float = 5.0) -> None:
+        """Make a normalizer for vectors of ``dim`` features."""
         super().__init__()
         if dim < 0:
             raise ValueError(f"dim must be >= 0, got {dim}")
         self.dim = dim
         self.eps = eps
         self.clip = clip
-        self.history = history
         self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
         self.register_buffer("var", torch.ones(dim, dtype=torch.float64))
         self.register_buffer("count", torch.zeros((), dtype=torch.float64))
@@ -66,8 +63,6 @@ class RunningNorm(nn.Module):
         if reduce is not None:
             squares = reduce(squares)
         batch_var = squares / n
-        if not self.history:
-            self.count.zero_()
         total = self.count + n
         delta = batch_mean - self.mean
         m2 = self.var * self.count + batch_var * n + delta.square() * self.count * n / total

@@ -39,14 +39,12 @@ class VisionConfig:
     activations instead of the minibatch's: at 96x96 those are about 2.6 MB an image (bench/vision_memory.py), and
     blocks1's minibatches hold 49,152 of Bob's images"""
     normalize: bool = False
-    """standardize the fused embedding feature by feature before the MLPs take it, with the statistics of the latest
-    update's rollout under the final CNN. The raw embedding of the run's scenes varies little from image to image
-    (the block is a few pixels): 0.002 across front images for the paper's IMPALA at its initial weights, against
-    unit variation for the normalized state (bench/hybrid_cnn.py, docs/results.md, session 30). Statistics merged
-    over the run, as the state's are, lagged the CNN's drift (session 31: the front features the MLPs took varied by
-    0.001-0.002 across images). Leave mixed_precision off with it: in that H100 run the CNN's features grew an offset
-    (13.6 against 0.005 of variation across images) that bfloat16 cannot resolve, and the block's place was lost in
-    bfloat16 (14.0 cm) but kept in float32 (2.9 cm)"""
+    """standardize the fused embedding feature by feature with running statistics, as the state features are,
+    before the MLPs take it. The raw embedding of the run's scenes varies little from image to image (the block is a
+    few pixels): 0.002 across front images for the paper's IMPALA at its initial weights, against unit variation for
+    the normalized state (bench/hybrid_cnn.py, docs/results.md, session 30). Leave mixed_precision off with it: in
+    an H100 run under both, the CNN's features grew an offset (13.6 against 0.005 of variation across images) that
+    bfloat16 cannot resolve, and the block's place was lost in bfloat16 (14.0 cm) but kept in float32 (2.9 cm)"""
     compile: bool = False
     """run the encoder under torch.compile (any batch size), which fuses its ReLUs, residual adds, pooling and the
     uint8 conversion: compiled for one batch shape, its forward ran 1.5x as fast on an H200 (docs/benchmarks.md,

@@ -22,19 +22,6 @@ def test_chunked_updates_match_full_statistics() -> None:
     assert out.dtype == torch.float32
 
 
-def test_without_history_each_update_takes_its_own_batch_statistics_and_an_empty_batch_keeps_them() -> None:
-    g = torch.Generator().manual_seed(1)
-    first, drifted = torch.randn(200, 3, generator=g), torch.randn(50, 3, generator=g) * 0.01 + 13.6
-    norm = RunningNorm(3, history=False)
-    norm.update(first)
-    norm.update(drifted)
-    norm.update(drifted[:0])
-    torch.testing.assert_close(norm.mean, drifted.double().mean(0))
-    torch.testing.assert_close(norm.var, drifted.double().var(0, unbiased=False))
-    assert norm.count.item() == 50
-    torch.testing.assert_close(norm(drifted).std(0, unbiased=False), torch.ones(3), atol=1e-4, rtol=0)
-
-
 def test_mask_skips_rows_and_leading_dims_flatten() -> None:
     g = torch.Generator().manual_seed(1)
     x = torch.randn(3, 5, 2, generator=g)

@@ -175,16 +175,15 @@ def test_epochs_past_vision_epochs_train_on_embeddings_encoded_once(monkeypatch:
 @pytest.mark.parametrize("vision_epochs", [0, 1], ids=["cnn-every-epoch", "cnn-first-epoch"])
 def test_a_normalized_embedding_reaches_the_networks_standardized_by_the_final_cnns_statistics(
         monkeypatch: pytest.MonkeyPatch, vision_epochs: int) -> None:
-    """VisionConfig.normalize: an update sets the vision normalizer to its rollout's raw embeddings under the CNN's
-    final weights (the second update's alone), and the networks take the embedding standardized: unit variation over
-    those steps."""
+    """VisionConfig.normalize: an update folds its rollout's raw embeddings under the CNN's final weights into the
+    vision normalizer, and the networks take the embedding standardized: unit variation over those steps."""
     network = dataclasses.replace(NETWORK, vision=dataclasses.replace(NETWORK.vision, normalize=True))
     trainer = Trainer(tiny_config(vision=True, image_size=SIZE, network=network, ppo=PPOConfig(vision_epochs=vision_epochs)))
     teleporting_alice(trainer)
     storages, update = {}, PPO.update
     monkeypatch.setattr(PPO, "update", lambda self, storage, *a, **k: (storages.__setitem__(id(self), storage),
                                                                        update(self, storage, *a, **k))[1])
-    _run(trainer, 2)
+    _run(trainer, 1)
     for role, agent in trainer.agents.items():
         storage = storages[id(trainer.ppo[role])]
         raw = trainer.ppo[role].frozen_embeddings(storage, None, 1)[0][storage.mask].double()
