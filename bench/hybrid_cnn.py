@@ -9,7 +9,8 @@ near 1.4 of the start's norm would mean the rebuilt weights are not the run's in
 block at random placements, drawn by --backend (mujoco's OpenGL, or warp's ray tracer as in the run), its fit a ridge
 regression. A run under bfloat16 autocast (--network.vision.mixed-precision) gets one more row: its weights in float32,
 since the run's own embedding is rounded to bfloat16 (session 31: with --network.vision.normalize its offset grew
-past what bfloat16 resolves of its variation across images).
+past what bfloat16 resolves of its variation across images). The last column is the front embedding's variation as
+the MLPs take it, through the run's vision normalizer (--network.vision.normalize) where it has one.
 """
 
 from __future__ import annotations
@@ -73,6 +74,16 @@ def probe_error(agent: ActorCritic, train: tuple[Tensor, Tensor], test: tuple[Te
     return (features(embed(test[0])) @ w - test[1]).norm(dim=-1)
 
 
+def as_taken(agent: ActorCritic, front: Tensor) -> Tensor:
+    """Front embeddings (M, E) as the MLPs take them: through the run's vision normalizer where it has one."""
+    norm = agent.vision_norm
+    if norm is None:
+        return front
+    cut = slice(agent.cameras.index("front") * front.shape[1], (agent.cameras.index("front") + 1) * front.shape[1])
+    std = (norm.var[cut] + norm.eps).sqrt().float()
+    return ((front - norm.mean[cut].float()) / std).clamp(-norm.clip, norm.clip)
+
+
 def main() -> None:
     """Per role: each encoder weight's move, the whole encoder's, then the probe's error at the start and now."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -116,8 +127,8 @@ def main() -> None:
     guess = (test[1] - train[1].mean(0)).norm(dim=-1)
     print(f"\nlinear probe of the block's xy on the front embedding ({args.train_images} / {args.test_images} "
           f"{args.backend} images, ridge {args.ridge}); predicting the mean: {100 * guess.mean():.2f} cm\n")
-    print("| role | encoder | mean error, cm | median | p90 | embedding: mean | its std across images | units alive |\n"
-          "|---|---|---|---|---|---|---|---|")
+    print("| role | encoder | mean error, cm | median | p90 | embedding: mean | its std across images | units alive | "
+          "std across images as the MLPs take it |\n|---|---|---|---|---|---|---|---|---|")
     versions = {f"u{update}": initial_agents(cfg, seed)}
     if cfg.network.vision.mixed_precision:
         versions[f"u{update} in float32"] = initial_agents(in_float32(cfg), seed)
@@ -131,7 +142,8 @@ def main() -> None:
             with torch.no_grad():
                 emb = agent.vision.encoder(test[0]).float()
             print(f"| {NAMES[role]} | {name} | {err.mean():.2f} | {err.median():.2f} | {err.quantile(0.9):.2f} | "
-                  f"{emb.mean():.4f} | {emb.std(0).mean():.5f} | {(emb > 0).any(0).float().mean():.3f} |")
+                  f"{emb.mean():.4f} | {emb.std(0).mean():.5f} | {(emb > 0).any(0).float().mean():.3f} | "
+                  f"{as_taken(agent, emb).std(0).mean():.5f} |")
 
 
 if __name__ == "__main__":

@@ -44,7 +44,8 @@ class VisionConfig:
     few pixels): 0.002 across front images for the paper's IMPALA at its initial weights, against unit variation for
     the normalized state (bench/hybrid_cnn.py, docs/results.md, session 30). Leave mixed_precision off with it: in
     an H100 run under both, the CNN's features grew an offset (13.6 against 0.005 of variation across images) that
-    bfloat16 cannot resolve, and the block's place was lost in bfloat16 (14.0 cm) but kept in float32 (2.9 cm)"""
+    bfloat16 cannot resolve, and the block's place was lost in bfloat16 (14.0 cm) but kept in float32 (2.9 cm).
+    Statistics of each update alone, tried instead, let the CNN's scale run away on the CPU (session 31)"""
     compile: bool = False
     """run the encoder under torch.compile (any batch size), which fuses its ReLUs, residual adds, pooling and the
     uint8 conversion: compiled for one batch shape, its forward ran 1.5x as fast on an H200 (docs/benchmarks.md,

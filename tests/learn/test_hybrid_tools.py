@@ -74,3 +74,17 @@ def test_hybrid_cnn_reads_a_bf16_runs_weights_in_float32_as_well() -> None:
         assert torch.equal(read(images), reference(images))
         assert not torch.equal(run(images), read(images))
         torch.testing.assert_close(run(images), read(images), atol=0.05, rtol=0.05)
+
+
+def test_hybrid_cnn_reads_the_front_embedding_through_the_runs_vision_normalizer() -> None:
+    tool = _script("hybrid_cnn")
+    plain = vision_config(seed=3)
+    normalized = replace(plain, network=replace(plain.network, vision=replace(plain.network.vision, normalize=True)))
+    agent = tool.initial_agents(normalized, 3)[BOB]
+    width = agent.vision.encoder.embed_size
+    width_all = agent.vision.out_size
+    fused = torch.randn(10, width_all) * torch.rand(width_all) * 3 + torch.randn(width_all)
+    agent.vision_norm.update(fused)
+    front = slice(agent.cameras.index("front") * width, (agent.cameras.index("front") + 1) * width)
+    torch.testing.assert_close(tool.as_taken(agent, fused[:, front]), agent.vision_norm(fused)[:, front])
+    assert torch.equal(tool.as_taken(tool.initial_agents(plain, 3)[BOB], fused[:, front]), fused[:, front])
