@@ -79,7 +79,8 @@ def as_taken(agent: ActorCritic, front: Tensor) -> Tensor:
     norm = agent.vision_norm
     if norm is None:
         return front
-    cut = slice(agent.cameras.index("front") * front.shape[1], (agent.cameras.index("front") + 1) * front.shape[1])
+    start = agent.cameras.index("front") * front.shape[1]
+    cut = slice(start, start + front.shape[1])
     std = (norm.var[cut] + norm.eps).sqrt().float()
     return ((front - norm.mean[cut].float()) / std).clamp(-norm.clip, norm.clip)
 

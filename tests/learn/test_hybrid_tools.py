@@ -81,10 +81,10 @@ def test_hybrid_cnn_reads_the_front_embedding_through_the_runs_vision_normalizer
     plain = vision_config(seed=3)
     normalized = replace(plain, network=replace(plain.network, vision=replace(plain.network.vision, normalize=True)))
     agent = tool.initial_agents(normalized, 3)[BOB]
-    width = agent.vision.encoder.embed_size
-    width_all = agent.vision.out_size
-    fused = torch.randn(10, width_all) * torch.rand(width_all) * 3 + torch.randn(width_all)
+    width, fused_width = agent.vision.encoder.embed_size, agent.vision.out_size
+    fused = torch.randn(10, fused_width) * torch.rand(fused_width) * 3 + torch.randn(fused_width)
     agent.vision_norm.update(fused)
-    front = slice(agent.cameras.index("front") * width, (agent.cameras.index("front") + 1) * width)
+    start = agent.cameras.index("front") * width
+    front = slice(start, start + width)
     torch.testing.assert_close(tool.as_taken(agent, fused[:, front]), agent.vision_norm(fused)[:, front])
     assert torch.equal(tool.as_taken(tool.initial_agents(plain, 3)[BOB], fused[:, front]), fused[:, front])
