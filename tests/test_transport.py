@@ -79,3 +79,23 @@ def test_a_missing_part_stops_the_carry_and_the_join(sent_back: tuple[Path, byte
     joined = work / "resumed" / "abc"
     assert _sh("gpu_join.sh", "abc", joined, cwd=work, check=False, CARRIED=str(work / "stash")).returncode == 4
     assert not joined.exists()
+
+
+def test_a_bundle_comes_back_in_parts_of_the_limit_and_lays_out_the_tree_again(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    (out / "run").mkdir(parents=True)
+    agents = os.urandom(2 * MIB + MIB // 2)
+    (out / "run" / "bob-u7.pt").write_bytes(agents)
+    (out / "run" / "bob-u7-alone.pt").write_bytes(os.urandom(MIB))
+    (out / "gpu.txt").write_text("H100\n")
+    _sh("gpu_bundle.sh", "call1", "*-alone.pt", cwd=tmp_path, OUT=str(out), PART_MIB="1")
+    parts = sorted(out.iterdir())
+    assert [p.name for p in parts] == [f"call1.tar.part{i}" for i in range(3)]
+    assert all(p.stat().st_size <= MIB for p in parts)
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    subprocess.run(f"cat {out}/call1.tar.part* | tar -x -C {dest}", shell=True, check=True)
+    assert (dest / "run" / "bob-u7.pt").read_bytes() == agents and (dest / "gpu.txt").read_text() == "H100\n"
+    assert not (dest / "run" / "bob-u7-alone.pt").exists()
+    assert _sh("gpu_bundle.sh", "again", cwd=tmp_path, check=False, OUT=str(out), PART_MIB="1",
+               OUT_FILES="2").returncode == 3
