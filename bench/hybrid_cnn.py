@@ -57,32 +57,35 @@ def front_images(cfg: TrainConfig, num_images: int, seed: int, backend: str) -> 
 
 
 @torch.no_grad()
-def probe_error(agent: ActorCritic, train: tuple[Tensor, Tensor], test: tuple[Tensor, Tensor], ridge: float) -> Tensor:
-    """Held-out xy errors (M,) in metres of a ridge regression on the agent's front embeddings, each feature
-    standardized by the training images' statistics (so that the embedding's scale does not set the ridge's)."""
-    def embed(images: Tensor) -> Tensor:
-        return torch.cat([agent.vision.encoder(images[i:i + 250]).float() for i in range(0, len(images), 250)])
+def embed(agent: ActorCritic, images: Tensor) -> Tensor:
+    """The agent's front embeddings (M, E) of uint8 images, in float32, encoded 250 at a time."""
+    return torch.cat([agent.vision.encoder(images[i:i + 250]).float() for i in range(0, len(images), 250)])
 
-    raw = embed(train[0])
-    mean, std = raw.mean(0), raw.std(0).clamp_min(1e-8)
+
+def probe_error(train: tuple[Tensor, Tensor], test: tuple[Tensor, Tensor], ridge: float) -> Tensor:
+    """Held-out xy errors (M,) in metres of a ridge regression from embeddings (M, E) to xy (M, 2), each feature
+    standardized by the training embeddings' statistics (so that the embedding's scale does not set the ridge's)."""
+    mean, std = train[0].mean(0), train[0].std(0).clamp_min(1e-8)
 
     def features(emb: Tensor) -> Tensor:
         return torch.cat([(emb - mean) / std, torch.ones(len(emb), 1)], 1)
 
-    x, y = features(raw), train[1]
+    x, y = features(train[0]), train[1]
     w = torch.linalg.solve(x.T @ x + ridge * torch.eye(x.shape[1]), x.T @ y)
-    return (features(embed(test[0])) @ w - test[1]).norm(dim=-1)
+    return (features(test[0]) @ w - test[1]).norm(dim=-1)
 
 
 def as_taken(agent: ActorCritic, front: Tensor) -> Tensor:
-    """Front embeddings (M, E) as the MLPs take them: through the run's vision normalizer where it has one."""
+    """Front embeddings (M, E) as the MLPs take them: through the run's vision normalizer where it has one (which
+    standardizes feature by feature, so the other cameras' features may stand at zero)."""
     norm = agent.vision_norm
     if norm is None:
         return front
     start = agent.cameras.index("front") * front.shape[1]
     cut = slice(start, start + front.shape[1])
-    std = (norm.var[cut] + norm.eps).sqrt().float()
-    return ((front - norm.mean[cut].float()) / std).clamp(-norm.clip, norm.clip)
+    fused = front.new_zeros(len(front), norm.dim)
+    fused[:, cut] = front
+    return norm(fused)[:, cut]
 
 
 def main() -> None:
@@ -139,9 +142,8 @@ def main() -> None:
             agents[role].load_state_dict(weights[role])
             rows.append((name, agents[role]))
         for name, agent in rows:
-            err = 100 * probe_error(agent.eval(), train, test, args.ridge)
-            with torch.no_grad():
-                emb = agent.vision.encoder(test[0]).float()
+            emb = embed(agent.eval(), test[0])
+            err = 100 * probe_error((embed(agent, train[0]), train[1]), (emb, test[1]), args.ridge)
             print(f"| {NAMES[role]} | {name} | {err.mean():.2f} | {err.median():.2f} | {err.quantile(0.9):.2f} | "
                   f"{emb.mean():.4f} | {emb.std(0).mean():.5f} | {(emb > 0).any(0).float().mean():.3f} | "
                   f"{as_taken(agent, emb).std(0).mean():.5f} |")
