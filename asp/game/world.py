@@ -17,7 +17,7 @@ def where_rows(dst: SimState, mask: torch.Tensor, src: SimState) -> None:
     for f in fields(dst):
         d = getattr(dst, f.name)
         s = getattr(src, f.name).to(d.device, d.dtype)
-        d.copy_(torch.where(mask.view(-1, *([1] * (d.dim() - 1))), s, d))
+        torch.where(mask.view(-1, *([1] * (d.dim() - 1))), s, d, out=d)
 
 
 def select_rows(mask: torch.Tensor, a: SimState, b: SimState) -> SimState:

@@ -179,3 +179,36 @@ def test_the_graph_of_a_write_s_refresh_matches_its_plain_launches_on_cuda() -> 
         assert torch.equal(c.obj_gripper, c_b.obj_gripper) and torch.equal(c.obj_table, c_b.obj_table), i
         for sim in sims:
             sim.step(torch.zeros(n, 6, device="cuda"))
+
+
+def test_contacts_are_the_pool_s_object_contacts_in_each_world() -> None:
+    """contacts() flags exactly the object-finger and object-table pairs the shared pool lists for each world (its
+    first nacon slots), on a pick that closes both fingers on a block in half the worlds."""
+    skip_unless_backend("warp")
+    from asp.robot import scripted
+    from tests.backends.test_contract import SPEC, place_block
+
+    n = 4
+    sim = asp.make_backend("warp", SPEC, num_envs=n, device="cpu")
+    state = place_block(sim, sim.reset(), 0, (0.55, -0.05))
+    far = state.tcp_target_pos.clone()
+    far[1::2, :2] += torch.tensor([0.0, 0.2], dtype=far.dtype)  # odd worlds close their gripper beside the block
+    acts = scripted.pick_and_lift(SPEC, far, state.obj_pos[:, 0], lift=0.05, hold_steps=2)
+    ix = sim.idx
+    owner, side = sim._owner.numpy(), sim._side.numpy()
+    for t, a in enumerate(acts):
+        sim.step(a)
+        got = sim.contacts()
+        grip = torch.zeros(n, SPEC.num_objects, 2, dtype=torch.bool)
+        table = torch.zeros(n, SPEC.num_objects, dtype=torch.bool)
+        geom, world = sim.d.contact.geom.numpy(), sim.d.contact.worldid.numpy()
+        for i in range(int(sim.d.nacon.numpy()[0])):
+            for x, y in (geom[i], geom[i][::-1]):
+                if x < 0 or y < 0 or owner[x] < 0:
+                    continue
+                if side[y] >= 0:
+                    grip[world[i], owner[x], side[y]] = True
+                table[world[i], owner[x]] |= bool(y == ix.table_geom)
+        assert torch.equal(got.obj_gripper, grip) and torch.equal(got.obj_table, table), t
+    assert got.obj_gripper[0::2, 0].all() and not got.obj_gripper[1::2].any(), "the even worlds hold the block"
+    assert got.obj_table[1::2, 0].all(), "the odd worlds' block stays on the table"

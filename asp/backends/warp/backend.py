@@ -26,6 +26,7 @@ from asp.backends.base import (
     state_fault_kinds,
 )
 from asp.backends.mujoco.model import ROBOT_GROUP, build_model, engine_fields, model_index, state_columns
+from asp.fuse import fused
 from asp.quaternions import matrix_to_quat, quat_conj, quat_rotate
 from asp.robot.controller import ControlTargets
 from asp.scene import SceneSpec
@@ -62,6 +63,44 @@ def _gripper_pid(
         i = i + err * dt
     integral[w, f] = i
     ctrl[w, cadr[f]] = kp * err + ki * i
+
+
+@wp.func
+def _mark_contact(a: int, b: int, w: int, k: int, owner: wp.array(dtype=int), side: wp.array(dtype=int),
+                  table: int, grip: wp.array(dtype=wp.int32), on_table: wp.array(dtype=wp.int32)):
+    """Flag object a's contact with geom b (a finger's side, or the table) in world w."""
+    if a < 0 or b < 0:
+        return
+    obj = owner[a]
+    if obj < 0:
+        return
+    row = w * k + obj
+    if side[b] >= 0:
+        grip[row * 2 + side[b]] = 1
+    if b == table:
+        on_table[row] = 1
+
+
+@wp.kernel
+def _object_contacts(
+    geom: wp.array(dtype=wp.vec2i),
+    worldid: wp.array(dtype=int),
+    nacon: wp.array(dtype=int),
+    owner: wp.array(dtype=int),
+    side: wp.array(dtype=int),
+    table: int,
+    k: int,
+    grip: wp.array(dtype=wp.int32),
+    on_table: wp.array(dtype=wp.int32),
+):
+    """One thread a slot of the shared contact pool: the slots past nacon return at once, so that no atomic adds
+    pile onto one address (torch's index_add_ over the whole pool sent every empty slot to world 0's first flag)."""
+    i = wp.tid()
+    if i >= nacon[0]:
+        return
+    g = geom[i]
+    _mark_contact(g[0], g[1], worldid[i], k, owner, side, table, grip, on_table)
+    _mark_contact(g[1], g[0], worldid[i], k, owner, side, table, grip, on_table)
 
 
 def default_buffers(spec: SceneSpec) -> tuple[int, int]:
@@ -115,15 +154,20 @@ class WarpBackend(BackendBase):
         self._refresh_graph = None
         self._refreshed = False
         self._render_ctx: dict[str, object] = {}
+        self._matrix_to_quat = fused(matrix_to_quat, self.device)
 
     def _lookups(self) -> None:
         dev, ix, k = self.device, self.idx, self.spec.num_objects
-        ng = self.mjm.ngeom
-        self._owner = torch.full((ng,), -1, dtype=torch.long, device=dev)
-        self._owner[torch.as_tensor(ix.obj_geom, device=dev)] = torch.arange(k, device=dev)
-        self._side = torch.full((ng,), -1, dtype=torch.long, device=dev)
-        self._side[torch.as_tensor(ix.finger_geoms[0], device=dev)] = 0
-        self._side[torch.as_tensor(ix.finger_geoms[1], device=dev)] = 1
+        owner = np.full(self.mjm.ngeom, -1, dtype=np.int32)
+        owner[ix.obj_geom] = np.arange(k)
+        side = np.full(self.mjm.ngeom, -1, dtype=np.int32)
+        side[ix.finger_geoms[0]], side[ix.finger_geoms[1]] = 0, 1
+        with wp.ScopedDevice(self.wp_device):
+            self._owner = wp.array(owner, dtype=int)
+            self._side = wp.array(side, dtype=int)
+            self._grip_hits = wp.zeros(self.num_envs * k * 2, dtype=wp.int32)
+            self._table_hits = wp.zeros(self.num_envs * k, dtype=wp.int32)
+        self.grip_hits, self.table_hits = wp.to_torch(self._grip_hits), wp.to_torch(self._table_hits)
         lt = lambda a: torch.as_tensor(a, dtype=torch.long, device=dev)  # noqa: E731
         self.cols = state_columns(ix, lt)
         self._arm_c = lt(ix.arm_ctrl)
@@ -259,29 +303,22 @@ class WarpBackend(BackendBase):
     # -- sensing --------------------------------------------------------------------------
 
     def contacts(self) -> Contacts:
-        """Object-finger and object-table contacts from the whole contact pool: fixed shapes, no host read."""
-        n, k, dev = self.num_envs, self.spec.num_objects, self.device
-        top = self.mjm.ngeom - 1
-        geom = wp.to_torch(self.d.contact.geom).long()
-        world = wp.to_torch(self.d.contact.worldid).long().clamp(0, n - 1)
-        valid = torch.arange(geom.shape[0], device=dev) < wp.to_torch(self.d.nacon)[0]
-        # index_add_ (atomic adds) rather than index_put_(accumulate=True), which sorts the whole pool on CUDA:
-        # 21 ms a call at 4096 worlds on an H200, 87 of a game step's 142 ms (docs/benchmarks.md).
-        grip = torch.zeros(n * k * 2, device=dev)
-        table = torch.zeros(n * k, device=dev)
-        for a, b in ((geom[:, 0], geom[:, 1]), (geom[:, 1], geom[:, 0])):
-            obj = self._owner[a.clamp(0, top)]
-            side = self._side[b.clamp(0, top)]
-            hit = valid & (a >= 0) & (obj >= 0)
-            row = world * k + obj.clamp_min(0)
-            grip.index_add_(0, row * 2 + side.clamp_min(0), (hit & (side >= 0)).to(grip.dtype))
-            table.index_add_(0, row, (hit & (b == self.idx.table_geom)).to(table.dtype))
-        return Contacts(grip.view(n, k, 2) > 0, table.view(n, k) > 0)
+        """Object-finger and object-table contacts from the whole contact pool, in one kernel: fixed shapes, no
+        host read."""
+        n, k = self.num_envs, self.spec.num_objects
+        c = self.d.contact
+        with self._on_warp_stream():
+            self.grip_hits.zero_()
+            self.table_hits.zero_()
+            wp.launch(_object_contacts, dim=c.geom.shape[0],
+                      inputs=[c.geom, c.worldid, self.d.nacon, self._owner, self._side, self.idx.table_geom, k,
+                              self._grip_hits, self._table_hits])
+            return Contacts(self.grip_hits.view(n, k, 2) > 0, self.table_hits.view(n, k) > 0)
 
     def tcp_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
         """TCP position (N, 3) and quaternion (N, 4, wxyz) from the TCP site."""
         sid = self.idx.tcp_site
-        return self.site_xpos[:, sid].clone(), matrix_to_quat(self.site_xmat[:, sid])
+        return self.site_xpos[:, sid].clone(), self._matrix_to_quat(self.site_xmat[:, sid])
 
     def _context(self, goal: bool) -> object:
         key = "goal" if goal else "views"
