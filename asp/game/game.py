@@ -18,9 +18,8 @@ from typing import NamedTuple
 import torch
 
 from asp.backends.base import Backend, SimState, host_checks
-from asp.fuse import fused
 from asp.game.goal_tracker import Counters, GoalTracker
-from asp.game.goals import GoalCheck, GoalConfig, validate_goal
+from asp.game.goals import GoalConfig, validate_goal
 from asp.game.observations import Obs, time_left_share
 from asp.game.rewards import RewardConfig, alice_goal_reward, alice_timestep_reward
 from asp.game.world import World, select_rows, where_rows
@@ -116,14 +115,6 @@ class SelfPlayGame:
         self.sim = sim
         self.num_envs = sim.num_envs
         self.device = self.world.device
-        table, goal = sim.spec.table, self.config.goal
-
-        def check(start_pos: torch.Tensor, start_quat: torch.Tensor, pos: torch.Tensor, quat: torch.Tensor,
-                  mask: torch.Tensor) -> GoalCheck:
-            return validate_goal(start_pos, start_quat, pos, quat, mask, table, goal)
-
-        self._validate_goal = fused(check, self.device)
-        """validate_goal with the scene's table and the goal thresholds as constants of its graph"""
         self.render_goals_apart = host_checks(self.device)
         """draw the goal image of the worlds that just got a goal alone, found by a device read (a CPU engine draws
         each world apart); on a GPU every world's is drawn at once each step (warp's ray tracer draws every world
@@ -231,7 +222,8 @@ class SelfPlayGame:
 
         # Alice: after T steps her object poses are the goal; validate against her turn's start.
         alice_end = alice & (self.turn_step >= cfg.alice_steps)
-        check = self._validate_goal(self.start_pos, self.start_quat, state.obj_pos, state.obj_quat, mask)
+        check = validate_goal(self.start_pos, self.start_quat, state.obj_pos, state.obj_quat, mask,
+                              self.sim.spec.table, cfg.goal)
         goal_set = alice_end & check.valid
         invalid = alice_end & ~check.valid
         skipped = goal_set & self.bob_out

@@ -8,7 +8,6 @@ from collections.abc import Callable
 import torch
 
 from asp.backends.base import SimState
-from asp.fuse import fused
 from asp.game.goals import GoalConfig, all_at_goal, objects_at_goal
 from asp.game.rewards import bob_object_reward, bob_success_reward
 
@@ -32,7 +31,6 @@ class GoalTracker:
         self.ret = torch.zeros(n, dtype=torch.float32, device=device)
         """Bob's return on the current goal so far"""
         self.image = None if image_size is None else torch.zeros(n, *image_size, 3, dtype=torch.uint8, device=device)
-        self._objects_at_goal = fused(objects_at_goal, device)
 
     def timeout_of(self, obj_mask: torch.Tensor) -> torch.Tensor:
         """(...,) Bob's timeout for a goal in each world of these object masks (..., K): steps per object times its objects."""
@@ -40,7 +38,7 @@ class GoalTracker:
 
     def at_goal(self, state: SimState) -> torch.Tensor:
         """(N, K) objects of `state` within the thresholds of their goal."""
-        return self._objects_at_goal(state.obj_pos, state.obj_quat, self.pos, self.quat, state.obj_mask, self.goal)
+        return objects_at_goal(state.obj_pos, state.obj_quat, self.pos, self.quat, state.obj_mask, self.goal)
 
     def set_where(self, mask: torch.Tensor, pos: torch.Tensor, quat: torch.Tensor) -> None:
         """New goals (N, K, .) in the worlds where `mask` (N,) is True."""

@@ -82,10 +82,7 @@ def all_at_goal(at_goal: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 def _constant(values: Sequence[float], like: torch.Tensor) -> torch.Tensor:
-    """A scene constant as a tensor beside `like`, made once per device and dtype (no copy every step); under
-    torch.compile (asp.fuse) a constant of the graph."""
-    if torch.compiler.is_compiling():
-        return torch.as_tensor(values, dtype=like.dtype, device=like.device)
+    """A scene constant as a tensor beside `like`, made once per device and dtype (no copy every step)."""
     return _cached_constant(tuple(float(v) for v in values), like.dtype, like.device)
 
 

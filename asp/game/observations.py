@@ -24,7 +24,6 @@ from __future__ import annotations
 import torch
 
 from asp.backends.base import Contacts, SimState
-from asp.fuse import fused
 from asp.game.rotations import relative_rotation
 from asp.quaternions import quat_canonical
 from asp.robot.kinematics import ArmKinematics
@@ -53,8 +52,6 @@ class ObservationBuilder:
         self.kin = ArmKinematics(spec.arm, spec.gripper, self.device)
         self.half_size = torch.tensor([o.half_size for o in spec.objects], dtype=torch.float32,
                                       device=self.device)
-        self._robot, self._objects = fused(self.robot, self.device), fused(self.objects, self.device)
-        self._goal_features = fused(add_goal_features, self.device)
 
     def robot(self, state: SimState, tcp_pos: torch.Tensor) -> torch.Tensor:
         """(N, ROBOT_DIM) joint sin/cos, TCP position and velocity, finger positions."""
@@ -80,8 +77,8 @@ class ObservationBuilder:
               images: dict[str, torch.Tensor] | None = None) -> Obs:
         """Alice's observation dict (no goal)."""
         obs = {
-            "robot": self._robot(state, tcp_pos),
-            "objects": self._objects(state, tcp_pos, contacts),
+            "robot": self.robot(state, tcp_pos),
+            "objects": self.objects(state, tcp_pos, contacts),
             "obj_mask": state.obj_mask.clone(),
         }
         if images:
@@ -100,7 +97,7 @@ class ObservationBuilder:
         if time_left is not None:
             obs["robot"] = with_time_left(alice["robot"], time_left)
         mask = state.obj_mask if has_goal is None else state.obj_mask & has_goal.unsqueeze(-1)
-        obs["objects"] = self._goal_features(alice["objects"], state.obj_pos, state.obj_quat, goal_pos,
+        obs["objects"] = add_goal_features(alice["objects"], state.obj_pos, state.obj_quat, goal_pos,
                                            goal_quat, mask=mask, symmetric=symmetric)
         if goal_image is not None:
             obs["goal"] = goal_image

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from asp.fuse import fused
 from asp.robot.ik import ClosedFormIK, control_rows, home_qpos
 from asp.scene import SceneSpec
 
@@ -70,7 +69,6 @@ class TCPController:
         self.rot_low = -self.rot_high
         self.max_joint_step = torch.tensor(spec.arm.max_joint_speed, device=self.device) * spec.timing.control_dt
         self.min_joint_step = -self.max_joint_step
-        self._apply_fused = fused(self._apply_tensors, self.device)
         self._limits = np.array([*self.low.tolist(), *self.high.tolist(), *self.rot_step.tolist(),
                                  *self.rot_high.tolist(), *self.max_joint_step.tolist(), c.pos_step, self.grip_step,
                                  self.travel], dtype=np.float64)
@@ -103,7 +101,7 @@ class TCPController:
         targets. A CPU batch is stepped in compiled code, a GPU's in torch (bench/ik_cost.py)."""
         if action.device.type == "cpu":
             return self._apply_compiled(action, prev)
-        return self._apply_fused(action, prev)
+        return self._apply_tensors(action, prev)
 
     def _apply_tensors(self, action: torch.Tensor, prev: ControlTargets) -> ControlTargets:
         """`apply` in a handful of fused torch ops and the batched IK, for any device."""

@@ -26,7 +26,6 @@ from asp.backends.base import (
     state_fault_kinds,
 )
 from asp.backends.mujoco.model import ROBOT_GROUP, build_model, engine_fields, model_index, state_columns
-from asp.fuse import fused
 from asp.quaternions import matrix_to_quat, quat_conj, quat_rotate
 from asp.robot.controller import ControlTargets
 from asp.scene import SceneSpec
@@ -154,7 +153,6 @@ class WarpBackend(BackendBase):
         self._refresh_graph = None
         self._refreshed = False
         self._render_ctx: dict[str, object] = {}
-        self._matrix_to_quat = fused(matrix_to_quat, self.device)
 
     def _lookups(self) -> None:
         dev, ix, k = self.device, self.idx, self.spec.num_objects
@@ -318,7 +316,7 @@ class WarpBackend(BackendBase):
     def tcp_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
         """TCP position (N, 3) and quaternion (N, 4, wxyz) from the TCP site."""
         sid = self.idx.tcp_site
-        return self.site_xpos[:, sid].clone(), self._matrix_to_quat(self.site_xmat[:, sid])
+        return self.site_xpos[:, sid].clone(), matrix_to_quat(self.site_xmat[:, sid])
 
     def _context(self, goal: bool) -> object:
         key = "goal" if goal else "views"
