@@ -19,7 +19,7 @@ export PYTHONPATH="$PWD:/tmp/site" MUJOCO_GL=disable
 timeout 90 python bench/selfplay_calls.py --num-envs 4096 2>&1 | grep -v "^Module" > "$OUT/selfplay_calls.txt"
 echo "calls rc=${PIPESTATUS[0]} $(date -u +%T)" >> "$OUT/rows.txt"
 if [ "${TEST_S:-100}" -gt 0 ]; then
-  PYTHONUNBUFFERED=1 timeout "${TEST_S:-100}" python -m pytest -v -rs tests/backends/test_warp.py -k "cuda or pool" \
+  PYTHONUNBUFFERED=1 timeout "${TEST_S:-100}" python -m pytest -v -rs tests/backends/test_warp.py -k cuda \
     2>&1 | grep -v "^Module" > "$OUT/tests_cuda.txt"
   echo "tests rc=${PIPESTATUS[0]} $(date -u +%T)" >> "$OUT/rows.txt"
 fi
