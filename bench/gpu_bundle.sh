@@ -1,9 +1,15 @@
 #!/usr/bin/env bash
 # What a device call sends back is 8 files of 16 MiB at most, and a hybrid's agents alone are 19.6 MB at 64x64.
-# bench/gpu_bundle.sh NAME [EXCLUDE...]: everything under $OUT (but the tar patterns EXCLUDE, e.g. '*-alone.pt') packed
+# bench/gpu_bundle.sh [--if-large] NAME [EXCLUDE...]: everything under $OUT (but the tar patterns EXCLUDE) packed
 # into one tar, split into $OUT/NAME.tar.partN of PART_MIB (15) each. Here, `cat DIR/NAME.tar.part* | tar -x -C DEST`
 # lays it out again. Exits 3 where the parts are more than OUT_FILES (8): then less must go into one call.
+# --if-large: only where a file under $OUT is over LARGE_MIB (16, what one file that comes back holds); else $OUT
+# stays as it is (bench/gpu_session.sh ends so).
 set -euo pipefail
+if [ "${1:-}" = --if-large ]; then
+  shift
+  [ -n "$(find "$OUT" -type f -size +"$(( ${LARGE_MIB:-16} * 1024 ))"k -print -quit)" ] || exit 0
+fi
 NAME=$1; shift
 STAGE=$(mktemp -d)
 shopt -s dotglob nullglob

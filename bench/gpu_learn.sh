@@ -32,10 +32,6 @@ UPDATE=$(tail -1 "$RUN/metrics.jsonl" | python -c 'import json, sys; print(json.
 # With Alice (11.5 MB) the file can start the next session's run (asp train --init-from); older snapshots lack the flag.
 python -m asp export --checkpoint "$RUN" --out "$DEST/bob-u$UPDATE.pt" --with-alice \
   || python -m asp export --checkpoint "$RUN" --out "$DEST/bob-u$UPDATE.pt"
-# A hybrid's pair is larger than a file that comes back (16 MiB; 19.6 MB at 64x64, session 28): Bob alone beside it.
-if [ "$(stat -c %s "$DEST/bob-u$UPDATE.pt")" -gt $((16 * 1024 * 1024)) ]; then
-  python -m asp export --checkpoint "$DEST/bob-u$UPDATE.pt" --out "$DEST/bob-u$UPDATE-alone.pt"
-fi
 cp "$RUN/metrics.jsonl" "$RUN/config.json" "$DEST/"
 # CKPT_BACK=1: the whole checkpoint in parts of 15 MiB (a file that comes back holds 16 MiB at most), with its
 # digest, so that the next session resumes this run exactly instead of restarting Adam and the pool (--init-from).

@@ -11,8 +11,8 @@
 # source snapshot .gpu/src/$SNAP.tar (a later call on the same machine resumes both runs from /tmp/runs);
 # if a new run dies within its first 150 s it falls back to .gpu/src/old.tar (the last snapshot that
 # ran on a GPU) for the time left. Each run's results land in $OUT/<run>-<snapshot>-<RUN_TAG>.
-# A hybrid's agents (19.6 MB at 64x64) are over what a file that comes back holds (16 MiB): end such a call with
-# bench/gpu_bundle.sh NAME '*-alone.pt' (session 31), which sends all of $OUT back as parts of one tar.
+# A hybrid's agents (19.6 MB at 64x64) are over what a file that comes back holds (16 MiB): where a file is, the
+# script ends with bench/gpu_bundle.sh --if-large, which sends all of $OUT back as parts of one tar ($TAG.tar.partN).
 # Calls that carry an engine part (.gpu/pN) fit in 64 MiB only with the shipped checkpoints set aside: before them
 # bench/gpu_aside.sh out [the INIT file to keep, e.g. docs/results/h100-2026-12-22-s17/agents-u132.pt], after them back.
 # CKPT_BACK=1: each run's whole checkpoint also comes back in parts (bench/gpu_learn.sh; bench/gpu_pack.sh SRC after
@@ -99,3 +99,4 @@ if [ "$SNAP" = new ] && [ -d /tmp/src_old ] && ! ls "$OUT"/abc-new-"$TAG"/bob-u*
 fi
 nvidia-smi --query-gpu=name --format=csv,noheader >> "$OUT/gpu.txt"
 kill $CLOCKS 2>/dev/null
+bash bench/gpu_bundle.sh --if-large "$TAG"

@@ -99,3 +99,19 @@ def test_a_bundle_comes_back_in_parts_of_the_limit_and_lays_out_the_tree_again(t
     assert not (dest / "run" / "bob-u7-alone.pt").exists()
     assert _sh("gpu_bundle.sh", "again", cwd=tmp_path, check=False, OUT=str(out), PART_MIB="1",
                OUT_FILES="2").returncode == 3
+
+
+def test_a_bundle_if_large_leaves_small_files_alone_and_bundles_where_one_is_over_the_limit(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    (out / "run").mkdir(parents=True)
+    (out / "run" / "metrics.jsonl").write_bytes(os.urandom(MIB // 2))
+    _sh("gpu_bundle.sh", "--if-large", "tag", cwd=tmp_path, OUT=str(out), LARGE_MIB="1", PART_MIB="1")
+    assert sorted(p.name for p in out.rglob("*")) == ["metrics.jsonl", "run"], "nothing over the limit: as it was"
+    agents = os.urandom(MIB + MIB // 4)
+    (out / "run" / "agents-u3.pt").write_bytes(agents)
+    _sh("gpu_bundle.sh", "--if-large", "tag", cwd=tmp_path, OUT=str(out), LARGE_MIB="1", PART_MIB="1")
+    assert sorted(p.name for p in out.iterdir()) == ["tag.tar.part0", "tag.tar.part1"]
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    subprocess.run(f"cat {out}/tag.tar.part* | tar -x -C {dest}", shell=True, check=True)
+    assert (dest / "run" / "agents-u3.pt").read_bytes() == agents
