@@ -19,7 +19,7 @@ import torch
 
 from asp.backends.base import Backend, SimState, host_checks
 from asp.game.goal_tracker import Counters, GoalTracker
-from asp.game.goals import GoalConfig, validate_goal
+from asp.game.goals import GoalConfig, objects_at_goal, validate_goal
 from asp.game.observations import Obs, time_left_share
 from asp.game.rewards import RewardConfig, alice_goal_reward, alice_timestep_reward
 from asp.game.world import World, select_rows, where_rows
@@ -213,9 +213,10 @@ class SelfPlayGame:
         alice = (role == ALICE) & ~faulted
         bob = (role == BOB) & ~faulted
         zeros_f = torch.zeros(n, dtype=torch.float32, device=dev)
+        at_goal, unmoved, starts_at_goal = self._success_tests(state)
 
         # Bob: +1/-1 per object entering/leaving its goal, +5 and turn over when all are in.
-        reward, success = self.goals.score(state, bob)
+        reward, success = self.goals.score(state, bob, at_goal)
         timeout = bob & ~success & (self.turn_step >= self.goals.timeout)
         bob_end = success | timeout
         self.bob_out |= timeout
@@ -223,7 +224,7 @@ class SelfPlayGame:
         # Alice: after T steps her object poses are the goal; validate against her turn's start.
         alice_end = alice & (self.turn_step >= cfg.alice_steps)
         check = validate_goal(self.start_pos, self.start_quat, state.obj_pos, state.obj_quat, mask,
-                              self.sim.spec.table, cfg.goal)
+                              self.sim.spec.table, cfg.goal, unmoved)
         goal_set = alice_end & check.valid
         invalid = alice_end & ~check.valid
         skipped = goal_set & self.bob_out
@@ -243,7 +244,7 @@ class SelfPlayGame:
         where_rows(self.alice_state, goal_set, state)
         where_rows(self.bob_state, bob_end, state)
         self._count(alice_end, goal_set, skipped, bob_end, success, episode_end, faulted, alice_reward, ready)
-        self._change_turns(to_bob, to_alice, alice_again, episode_end)
+        self._change_turns(to_bob, to_alice, alice_again, episode_end, starts_at_goal)
 
         return StepInfo(
             role=role,
@@ -259,6 +260,19 @@ class SelfPlayGame:
             bob_success=success,
             faulted=faulted,
         )
+
+    def _success_tests(self, state: SimState) -> tuple[torch.Tensor, ...]:
+        """(N, K) each, from one objects_at_goal call over the three pose pairs a step tests (a third of the kernels
+        of three calls; on a GPU each is a launch: docs/benchmarks.md, session 32): the objects of `state` at Bob's
+        goal; Alice's objects still at her turn's start; and Bob's snapshot's objects at the goal Alice may set now
+        (her objects in `state`), where his next turn starts."""
+        bob, goals = self.bob_state, self.goals
+        pos = torch.cat([state.obj_pos, self.start_pos, bob.obj_pos])
+        quat = torch.cat([state.obj_quat, self.start_quat, bob.obj_quat])
+        goal_pos = torch.cat([goals.pos, state.obj_pos, state.obj_pos])
+        goal_quat = torch.cat([goals.quat, state.obj_quat, state.obj_quat])
+        mask = torch.cat([state.obj_mask, state.obj_mask, bob.obj_mask])
+        return objects_at_goal(pos, quat, goal_pos, goal_quat, mask, self.config.goal).chunk(3)
 
     def _store_goal(self, goal_set: torch.Tensor, state: SimState, out_of_zone: torch.Tensor) -> None:
         """Keep the goals Alice just set (and their images) as the envs' current goals."""
@@ -287,9 +301,10 @@ class SelfPlayGame:
             r = alice_goal_reward(valid, self.goal_out_of_zone, failed)
         return r.float()
 
-    def _change_turns(self, to_bob: torch.Tensor, to_alice: torch.Tensor,
-                      alice_again: torch.Tensor, new_episode: torch.Tensor) -> None:
-        """Swap the next role's snapshot into each env whose turn changed, in one state write."""
+    def _change_turns(self, to_bob: torch.Tensor, to_alice: torch.Tensor, alice_again: torch.Tensor,
+                      new_episode: torch.Tensor, starts_at_goal: torch.Tensor) -> None:
+        """Swap the next role's snapshot into each env whose turn changed, in one state write; `starts_at_goal`: the
+        objects of Bob's snapshot at the goal just set (_success_tests)."""
         s0 = self.initial.take(new_episode)
         bob_rows = self._beside_object(self.bob_state) if self.config.bob_starts_near else self.bob_state
         rows = select_rows(to_bob, bob_rows, select_rows(to_alice, self.alice_state, s0))
@@ -306,7 +321,7 @@ class SelfPlayGame:
         starts = (to_alice | alice_again).view(-1, 1, 1)
         self.start_pos = torch.where(starts, self.alice_state.obj_pos, self.start_pos)
         self.start_quat = torch.where(starts, self.alice_state.obj_quat, self.start_quat)
-        self.goals.start_where(to_bob, self.bob_state)
+        self.goals.start_where(to_bob, self.bob_state, starts_at_goal)
 
     def _beside_object(self, state: SimState) -> SimState:
         """`state` with the robot at rest, its TCP at the table NEAR_GAP behind the object farthest from its

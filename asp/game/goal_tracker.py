@@ -46,16 +46,20 @@ class GoalTracker:
         self.pos = torch.where(m, pos.to(self.pos.dtype), self.pos)
         self.quat = torch.where(m, quat.to(self.quat.dtype), self.quat)
 
-    def start_where(self, mask: torch.Tensor, state: SimState) -> None:
-        """Bob's turn on the current goal starts from `state` where `mask`: timeout, objects already in, return 0."""
+    def start_where(self, mask: torch.Tensor, state: SimState, at_goal: torch.Tensor | None = None) -> None:
+        """Bob's turn on the current goal starts from `state` where `mask`: timeout, objects already in, return 0
+        (`at_goal`: at_goal(state) where the caller tested it already)."""
         self.timeout = torch.where(mask, self.timeout_of(state.obj_mask), self.timeout)
-        self.prev_at_goal = torch.where(mask.unsqueeze(-1), self.at_goal(state), self.prev_at_goal)
+        at_goal = self.at_goal(state) if at_goal is None else at_goal
+        self.prev_at_goal = torch.where(mask.unsqueeze(-1), at_goal, self.prev_at_goal)
         self.ret = torch.where(mask, 0.0, self.ret)
 
-    def score(self, state: SimState, acting: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Bob's reward (N,) float and success (N,) bool for this step where `acting` (else 0 / False)."""
+    def score(self, state: SimState, acting: torch.Tensor, at_goal: torch.Tensor | None = None
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Bob's reward (N,) float and success (N,) bool for this step where `acting` (else 0 / False); `at_goal`:
+        at_goal(state) where the caller tested it already."""
         mask = state.obj_mask
-        at_goal = self.at_goal(state)
+        at_goal = self.at_goal(state) if at_goal is None else at_goal
         success = all_at_goal(at_goal, mask) & acting
         r = bob_object_reward(at_goal, self.prev_at_goal, mask) + bob_success_reward(success)
         reward = torch.where(acting, r.float(), 0.0)

@@ -114,9 +114,12 @@ def validate_goal(
     mask: torch.Tensor,
     table: TableSpec,
     cfg: GoalConfig,
+    unmoved: torch.Tensor | None = None,
 ) -> GoalCheck:
-    """Classify Alice's goals against the poses her turn started from, in the paper's order."""
-    unmoved = objects_at_goal(start_pos, start_quat, goal_pos, goal_quat, mask, cfg)
+    """Classify Alice's goals against the poses her turn started from, in the paper's order; `unmoved`: the
+    objects_at_goal of start against goal, where the caller tested it already."""
+    if unmoved is None:
+        unmoved = objects_at_goal(start_pos, start_quat, goal_pos, goal_quat, mask, cfg)
     moved = (~unmoved & mask).any(-1)
     fell = off_table(goal_pos, mask, table, cfg).any(-1)
     away = outside_area(goal_pos, mask, table, cfg).any(-1)
