@@ -212,3 +212,25 @@ def test_contacts_are_the_pool_s_object_contacts_in_each_world() -> None:
         assert torch.equal(got.obj_gripper, grip) and torch.equal(got.obj_table, table), t
     assert got.obj_gripper[0::2, 0].all() and not got.obj_gripper[1::2].any(), "the even worlds hold the block"
     assert got.obj_table[1::2, 0].all(), "the odd worlds' block stays on the table"
+
+
+def test_tcp_pose_s_quaternion_is_matrix_to_quat_of_the_site_s_rotation() -> None:
+    """The kernel's quaternion against asp.quaternions.matrix_to_quat, on rotations that take each of Shepperd's
+    four branches (half turns about x, y and z among them) and on the arm's own poses."""
+    skip_unless_backend("warp")
+    from asp.quaternions import matrix_to_quat, quat_from_axis_angle, quat_to_matrix
+
+    n = 8
+    sim = asp.make_backend("warp", asp.scene.blocks(1), num_envs=n, device="cpu")
+    for _ in range(3):
+        sim.step(torch.rand(n, 6) * 2 - 1)
+    xmat = sim.site_xmat[:, sim.idx.tcp_site]
+    _, quat = sim.tcp_pose()
+    assert torch.allclose(quat, matrix_to_quat(xmat), atol=1e-6), "the arm's poses"
+    axes = torch.tensor([[1.0, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [0.3, -0.5, 0.8], [1, 0, 0], [0, 1, 1], [1, 1, 1]])
+    angles = torch.tensor([torch.pi, torch.pi, torch.pi, torch.pi, 0.4, 0.0, 2.5, -2.0])
+    want = matrix_to_quat(quat_to_matrix(quat_from_axis_angle(axes, angles)))
+    xmat.copy_(quat_to_matrix(want))
+    _, quat = sim.tcp_pose()
+    assert torch.allclose(quat, want, atol=1e-6), (quat, want)
+    assert (quat[:, 0] >= 0).all()

@@ -26,7 +26,7 @@ from asp.backends.base import (
     state_fault_kinds,
 )
 from asp.backends.mujoco.model import ROBOT_GROUP, build_model, engine_fields, model_index, state_columns
-from asp.quaternions import matrix_to_quat, quat_conj, quat_rotate
+from asp.quaternions import quat_conj, quat_rotate
 from asp.robot.controller import ControlTargets
 from asp.scene import SceneSpec
 
@@ -102,6 +102,30 @@ def _object_contacts(
     _mark_contact(g[1], g[0], worldid[i], k, owner, side, table, grip, on_table)
 
 
+@wp.kernel
+def _site_quat(xmat: wp.array2d(dtype=wp.mat33), site: int, quat: wp.array2d(dtype=float)):
+    """asp.quaternions.matrix_to_quat of one site's rotation a world, in one launch where the torch ops are 35: Shepperd's
+    method from the largest of w, x, y, z, normalised, w >= 0 (wxyz)."""
+    w = wp.tid()
+    m = xmat[w, site]
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    q = wp.vec4(1.0 + m[0, 0] + m[1, 1] + m[2, 2], m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1])
+    best = trace
+    if m[0, 0] > best:
+        best = m[0, 0]
+        q = wp.vec4(m[2, 1] - m[1, 2], 1.0 + m[0, 0] - m[1, 1] - m[2, 2], m[0, 1] + m[1, 0], m[0, 2] + m[2, 0])
+    if m[1, 1] > best:
+        best = m[1, 1]
+        q = wp.vec4(m[0, 2] - m[2, 0], m[0, 1] + m[1, 0], 1.0 - m[0, 0] + m[1, 1] - m[2, 2], m[1, 2] + m[2, 1])
+    if m[2, 2] > best:
+        q = wp.vec4(m[1, 0] - m[0, 1], m[0, 2] + m[2, 0], m[1, 2] + m[2, 1], 1.0 - m[0, 0] - m[1, 1] + m[2, 2])
+    q = q / wp.max(wp.length(q), 1e-12)
+    if q[0] < 0.0:
+        q = -q
+    for i in range(4):
+        quat[w, i] = q[i]
+
+
 def default_buffers(spec: SceneSpec) -> tuple[int, int]:
     """(nconmax, njmax) a world gets by default, and 6 constraint rows a contact. Blocks: box-box contacts up to 8 a
     pair, each block against the table, the fingers and the others. Meshes: 1.6-2.3x the most contacts MuJoCo gave
@@ -165,6 +189,7 @@ class WarpBackend(BackendBase):
             self._side = wp.array(side, dtype=int)
             self._grip_hits = wp.zeros(self.num_envs * k * 2, dtype=wp.int32)
             self._table_hits = wp.zeros(self.num_envs * k, dtype=wp.int32)
+            self._tcp_quat = wp.zeros((self.num_envs, 4), dtype=float)
         self.grip_hits, self.table_hits = wp.to_torch(self._grip_hits), wp.to_torch(self._table_hits)
         lt = lambda a: torch.as_tensor(a, dtype=torch.long, device=dev)  # noqa: E731
         self.cols = state_columns(ix, lt)
@@ -316,7 +341,9 @@ class WarpBackend(BackendBase):
     def tcp_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
         """TCP position (N, 3) and quaternion (N, 4, wxyz) from the TCP site."""
         sid = self.idx.tcp_site
-        return self.site_xpos[:, sid].clone(), matrix_to_quat(self.site_xmat[:, sid])
+        with self._on_warp_stream():
+            wp.launch(_site_quat, dim=self.num_envs, inputs=[self.d.site_xmat, sid, self._tcp_quat])
+            return self.site_xpos[:, sid].clone(), wp.to_torch(self._tcp_quat).clone()
 
     def _context(self, goal: bool) -> object:
         key = "goal" if goal else "views"
