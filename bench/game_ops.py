@@ -5,7 +5,7 @@
 On a GPU at 4096 worlds each such op costs the card about 3.5 us whatever it computes (docs/benchmarks.md, session
 32), so their count is what the game's phase costs there; views and other ops that launch nothing are left out. It
 counts on the CPU (warp's CPU device by default, 8 worlds, random players of preset blocks1's game), where the
-controller's IK runs in numba: on CUDA the backend's step adds its torch IK (218 ops).
+controller's IK runs in numba: on CUDA the backend's step adds its torch IK (185 kernel-launching ops).
 """
 
 from __future__ import annotations
