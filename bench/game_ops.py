@@ -2,7 +2,7 @@
 
     MUJOCO_GL=egl PYTHONPATH=. python bench/game_ops.py [--backend warp] [--steps 8]
 
-On a GPU at 4096 worlds each such op costs the card about 3.5 us whatever it computes (docs/benchmarks.md, session
+On a GPU at 4096 worlds each such op costs the card about 3.6 us whatever it computes (docs/benchmarks.md, session
 32), so their count is what the game's phase costs there; views and other ops that launch nothing are left out. It
 counts on the CPU (warp's CPU device by default, 8 worlds, random players of preset blocks1's game), where the
 controller's IK runs in numba: on CUDA the backend's step adds its torch IK (185 kernel-launching ops).
