@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
-import functools
 
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
@@ -21,6 +20,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 import asp.game.game as game_module
 import asp.game.observations as observations
 from asp.actions import bins_to_actions, random_bins
+from asp.bench import PhaseClock
 from asp.learn.config import preset
 from asp.learn.trainer import Trainer
 
@@ -30,32 +30,28 @@ NO_KERNEL = {"view", "select", "slice", "unsqueeze", "expand", "t", "detach", "a
 """aten ops that only make a view (or a no-op) of their input"""
 
 
+class Labels(PhaseClock):
+    """asp.bench's PhaseClock for its wrapping alone: its phases are the labels, and it keeps no timestamps."""
+
+    def _mark(self) -> None:
+        pass
+
+
 class OpCounter(TorchDispatchMode):
     """Counts each kernel-launching aten op under the innermost labelled function running."""
 
     def __init__(self) -> None:
         super().__init__()
-        self.stack = ["SelfPlayGame.step (its own ops)"]
+        self.labels = Labels(torch.device("cpu"))
+        self.labels.stack = ["SelfPlayGame.step (its own ops)"]
+        self.label = self.labels.wrap
+        """label(owner, name, tag): count owner.name's ops (but those of labelled functions it calls) as tag"""
         self.counts: collections.Counter[str] = collections.Counter()
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):  # noqa: ANN001, ANN204
         if str(func.overloadpacket).split(".")[-1] not in NO_KERNEL:
-            self.counts[self.stack[-1]] += 1
+            self.counts[self.labels.stack[-1]] += 1
         return func(*args, **(kwargs or {}))
-
-    def label(self, owner: object, name: str, tag: str) -> None:
-        """Count owner.name's ops (those of functions it calls and labelled too go to them) as `tag`."""
-        fn = getattr(owner, name)
-
-        @functools.wraps(fn)
-        def labelled(*args: object, **kwargs: object) -> object:
-            self.stack.append(tag)
-            try:
-                return fn(*args, **kwargs)
-            finally:
-                self.stack.pop()
-
-        setattr(owner, name, labelled)
 
 
 def main() -> None:

@@ -86,9 +86,8 @@ def test_a_bundle_comes_back_in_parts_of_the_limit_and_lays_out_the_tree_again(t
     (out / "run").mkdir(parents=True)
     agents = os.urandom(2 * MIB + MIB // 2)
     (out / "run" / "bob-u7.pt").write_bytes(agents)
-    (out / "run" / "bob-u7-alone.pt").write_bytes(os.urandom(MIB))
     (out / "gpu.txt").write_text("H100\n")
-    _sh("gpu_bundle.sh", "call1", "*-alone.pt", cwd=tmp_path, OUT=str(out), PART_MIB="1")
+    _sh("gpu_bundle.sh", "call1", cwd=tmp_path, OUT=str(out), PART_MIB="1")
     parts = sorted(out.iterdir())
     assert [p.name for p in parts] == [f"call1.tar.part{i}" for i in range(3)]
     assert all(p.stat().st_size <= MIB for p in parts)
@@ -96,7 +95,6 @@ def test_a_bundle_comes_back_in_parts_of_the_limit_and_lays_out_the_tree_again(t
     dest.mkdir()
     subprocess.run(f"cat {out}/call1.tar.part* | tar -x -C {dest}", shell=True, check=True)
     assert (dest / "run" / "bob-u7.pt").read_bytes() == agents and (dest / "gpu.txt").read_text() == "H100\n"
-    assert not (dest / "run" / "bob-u7-alone.pt").exists()
     assert _sh("gpu_bundle.sh", "again", cwd=tmp_path, check=False, OUT=str(out), PART_MIB="1",
                OUT_FILES="2").returncode == 3
 

@@ -66,18 +66,18 @@ def _gripper_pid(
 
 @wp.func
 def _mark_contact(a: int, b: int, w: int, k: int, owner: wp.array(dtype=int), side: wp.array(dtype=int),
-                  table: int, grip: wp.array(dtype=wp.int32), on_table: wp.array(dtype=wp.int32)):
-    """Flag object a's contact with geom b (a finger's side, or the table) in world w."""
+                  table: int, hits: wp.array(dtype=wp.int32)):
+    """Flag object a's contact with geom b in world w: hits[3 (w k + obj) + s], s a finger's side or 2 the table."""
     if a < 0 or b < 0:
         return
     obj = owner[a]
     if obj < 0:
         return
-    row = w * k + obj
+    row = 3 * (w * k + obj)
     if side[b] >= 0:
-        grip[row * 2 + side[b]] = 1
+        hits[row + side[b]] = 1
     if b == table:
-        on_table[row] = 1
+        hits[row + 2] = 1
 
 
 @wp.kernel
@@ -89,8 +89,7 @@ def _object_contacts(
     side: wp.array(dtype=int),
     table: int,
     k: int,
-    grip: wp.array(dtype=wp.int32),
-    on_table: wp.array(dtype=wp.int32),
+    hits: wp.array(dtype=wp.int32),
 ):
     """One thread a slot of the shared contact pool: the slots past nacon return at once, so that no atomic adds
     pile onto one address (torch's index_add_ over the whole pool sent every empty slot to world 0's first flag)."""
@@ -98,8 +97,8 @@ def _object_contacts(
     if i >= nacon[0]:
         return
     g = geom[i]
-    _mark_contact(g[0], g[1], worldid[i], k, owner, side, table, grip, on_table)
-    _mark_contact(g[1], g[0], worldid[i], k, owner, side, table, grip, on_table)
+    _mark_contact(g[0], g[1], worldid[i], k, owner, side, table, hits)
+    _mark_contact(g[1], g[0], worldid[i], k, owner, side, table, hits)
 
 
 @wp.kernel
@@ -108,9 +107,8 @@ def _site_quat(xmat: wp.array2d(dtype=wp.mat33), site: int, quat: wp.array2d(dty
     method from the largest of w, x, y, z, normalised, w >= 0 (wxyz)."""
     w = wp.tid()
     m = xmat[w, site]
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
     q = wp.vec4(1.0 + m[0, 0] + m[1, 1] + m[2, 2], m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1])
-    best = trace
+    best = m[0, 0] + m[1, 1] + m[2, 2]
     if m[0, 0] > best:
         best = m[0, 0]
         q = wp.vec4(m[2, 1] - m[1, 2], 1.0 + m[0, 0] - m[1, 1] - m[2, 2], m[0, 1] + m[1, 0], m[0, 2] + m[2, 0])
@@ -187,10 +185,9 @@ class WarpBackend(BackendBase):
         with wp.ScopedDevice(self.wp_device):
             self._owner = wp.array(owner, dtype=int)
             self._side = wp.array(side, dtype=int)
-            self._grip_hits = wp.zeros(self.num_envs * k * 2, dtype=wp.int32)
-            self._table_hits = wp.zeros(self.num_envs * k, dtype=wp.int32)
+            self._hits = wp.zeros(self.num_envs * k * 3, dtype=wp.int32)
             self._tcp_quat = wp.zeros((self.num_envs, 4), dtype=float)
-        self.grip_hits, self.table_hits = wp.to_torch(self._grip_hits), wp.to_torch(self._table_hits)
+        self.hits, self.tcp_quat = wp.to_torch(self._hits).view(self.num_envs, k, 3), wp.to_torch(self._tcp_quat)
         lt = lambda a: torch.as_tensor(a, dtype=torch.long, device=dev)  # noqa: E731
         self.cols = state_columns(ix, lt)
         self._arm_c = lt(ix.arm_ctrl)
@@ -328,22 +325,21 @@ class WarpBackend(BackendBase):
     def contacts(self) -> Contacts:
         """Object-finger and object-table contacts from the whole contact pool, in one kernel: fixed shapes, no
         host read."""
-        n, k = self.num_envs, self.spec.num_objects
         c = self.d.contact
         with self._on_warp_stream():
-            self.grip_hits.zero_()
-            self.table_hits.zero_()
+            self.hits.zero_()
             wp.launch(_object_contacts, dim=c.geom.shape[0],
-                      inputs=[c.geom, c.worldid, self.d.nacon, self._owner, self._side, self.idx.table_geom, k,
-                              self._grip_hits, self._table_hits])
-            return Contacts(self.grip_hits.view(n, k, 2) > 0, self.table_hits.view(n, k) > 0)
+                      inputs=[c.geom, c.worldid, self.d.nacon, self._owner, self._side, self.idx.table_geom,
+                              self.spec.num_objects, self._hits])
+            flags = self.hits > 0
+            return Contacts(flags[..., :2], flags[..., 2])
 
     def tcp_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
         """TCP position (N, 3) and quaternion (N, 4, wxyz) from the TCP site."""
         sid = self.idx.tcp_site
         with self._on_warp_stream():
             wp.launch(_site_quat, dim=self.num_envs, inputs=[self.d.site_xmat, sid, self._tcp_quat])
-            return self.site_xpos[:, sid].clone(), wp.to_torch(self._tcp_quat).clone()
+            return self.site_xpos[:, sid].clone(), self.tcp_quat.clone()
 
     def _context(self, goal: bool) -> object:
         key = "goal" if goal else "views"
