@@ -76,6 +76,8 @@ class BenchConfig:
     async_update: bool = False
     """--selfplay: training with each update beside the next rollout's collection (asp train --async-update); the
     phases are then the collecting thread's, and update is its wait for the update"""
+    cuda_graphs: bool = False
+    """--selfplay: training with the Adam steps replayed as CUDA graphs (asp train --ppo.cuda-graphs)"""
 
 
 def machine() -> str:
@@ -276,7 +278,8 @@ def _train_config(cfg: BenchConfig, num_envs: int) -> object:
                                progress=False, vision=cfg.vision, image_size=(cfg.vision_size, cfg.vision_size),
                                async_update=cfg.async_update,
                                network=dataclasses.replace(base.network, vision=vision),
-                               ppo=dataclasses.replace(base.ppo, vision_epochs=cfg.vision_epochs))
+                               ppo=dataclasses.replace(base.ppo, vision_epochs=cfg.vision_epochs,
+                                                       cuda_graphs=cfg.cuda_graphs))
 
 
 def _wrap_trainer(clock: PhaseClock, trainer: object) -> None:
@@ -401,6 +404,8 @@ def run(cfg: BenchConfig) -> str:
                    f" channels {cfg.vision_channels or 'preset'}")
     if cfg.selfplay and cfg.async_update:
         header += " · update beside the collection"
+    if cfg.selfplay and cfg.cuda_graphs:
+        header += " · Adam steps as CUDA graphs"
     if cfg.selfplay:
         rates, phases = bench_selfplay(cfg)
         return "\n\n".join([header, format_rows(rates), format_rows(phases)])

@@ -53,11 +53,14 @@ def main() -> None:
     parser.add_argument("--minibatch-columns", type=int, default=64)
     parser.add_argument("--demos", type=int, default=128, help="Alice's demos (0: PPO alone)")
     parser.add_argument("--updates", type=int, default=3)
+    parser.add_argument("--cuda-graphs", action="store_true", help="the Adam steps as CUDA graphs' replays")
     args = parser.parse_args()
     device, g, steps = torch.device(args.device), torch.Generator().manual_seed(0), 16
     torch.manual_seed(0)
     agent = ActorCritic(BOB_ROBOT_DIM, BOB_OBJECT_DIM).to(device)
-    ppo = PPO(agent, PPOConfig(num_minibatches=args.columns // args.minibatch_columns, update_normalizers=False))
+    graphs = {"cuda_graphs": True} if args.cuda_graphs else {}  # older libraries have no such field
+    ppo = PPO(agent, PPOConfig(num_minibatches=args.columns // args.minibatch_columns, update_normalizers=False,
+                               **graphs))
     starts = torch.rand(steps, args.columns, generator=g) < 0.02
     starts[0] = True
     zeros = torch.zeros(steps, args.columns, device=device)
@@ -78,7 +81,7 @@ def main() -> None:
                             torch.randint(0, 11, (length, args.demos, 6), generator=g).to(device), mask.to(device))
     ms, row = adam_step_ms(ppo, storage, demos, args.updates, device)
     print(f"{args.columns} columns of {steps} steps, {args.minibatch_columns} a minibatch, {args.demos} demos, "
-          f"{device}: {int(row['adam_steps'])} Adam steps an update, ms an Adam step median "
+          f"{device}{', CUDA graphs' if args.cuda_graphs else ''}: {int(row['adam_steps'])} Adam steps an update, ms an Adam step median "
           f"{statistics.median(ms):.2f} (of {', '.join(f'{m:.2f}' for m in ms)})")
 
 

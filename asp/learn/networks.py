@@ -41,7 +41,10 @@ STATE_KEYS = ("robot", "objects", "obj_mask")
 LSTMState = tuple[Tensor, Tensor]
 """An LSTM state ``(h, c)``, each (B, H) (batch first, no layer axis)."""
 
-Demos = tuple[Obs, Tensor, Tensor, Tensor, "LSTMState | None", "LSTMPlan | None"]
+CELLS = "cells"
+"""run_lstm's plan that runs the sequence a cell at a time (lstm_step_by_step) instead of packed segments"""
+
+Demos = tuple[Obs, Tensor, Tensor, Tensor, "LSTMState | None", "LSTMPlan | str | None"]
 """Demonstrations for ABC: obs (L, M, ...), starts (L, M), actions (L, M, D), mask (L, M), the policy memory
 (h, c) each starts from (None: fresh), and their LSTM plan (None: made in the forward)."""
 
@@ -229,16 +232,19 @@ def lstm_plan(done: Tensor, mask: Tensor | None = None, device: torch.device | N
 
 
 def run_lstm(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
-             mask: Tensor | None = None, plan: LSTMPlan | None = None) -> tuple[Tensor, LSTMState]:
+             mask: Tensor | None = None, plan: LSTMPlan | str | None = None) -> tuple[Tensor, LSTMState]:
     """Run a single-layer LSTM over x (T, B, F) with per-step resets (done) and holds (~mask).
 
     A reset zeroes the state before its step; a held step leaves the state as it was, and its output is zero (no
     loss reads it). Each column's active steps are cut at its resets into segments (`plan`, else lstm_plan's), and
     all segments go through one packed LSTM call (one cuDNN call on the GPU instead of one a step). One step (T = 1,
-    the rollout's) reads nothing on the host and gives held steps the output of a step from the held state.
+    the rollout's) reads nothing on the host and gives held steps the output of a step from the held state. The plan
+    CELLS runs lstm_step_by_step instead.
     """
     if x.shape[0] == 1:
         return _lstm_step(lstm, x, state, done[0], None if mask is None else mask[0])
+    if plan == CELLS:
+        return lstm_step_by_step(lstm, x, state, done, mask)
     p = lstm_plan(done, mask) if plan is None else plan
     t_len, batch = done.shape
     h, c = state
@@ -256,17 +262,24 @@ def run_lstm(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
 
 
 def lstm_step_by_step(lstm: nn.LSTM, x: Tensor, state: LSTMState, done: Tensor,
-                      mask: Tensor) -> tuple[Tensor, LSTMState]:
-    """The recurrence that run_lstm packs, one step at a time: reset before a done step, hold the state where
-    masked (its output is then zero): the reference of its tests and of bench/lstm_paths.py."""
+                      mask: Tensor | None = None) -> tuple[Tensor, LSTMState]:
+    """The recurrence that run_lstm packs, one fused LSTM cell a step: reset before a done step, hold the state where
+    masked (its output is then zero). No shape depends on the data and nothing is read on the host, so a CUDA graph
+    can hold it (run_lstm's plan CELLS, PPOConfig.cuda_graphs); also the reference of the packed path's tests."""
+    weights = (lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0)
     h, c = state
     outs = []
     for t in range(x.shape[0]):
-        reset, active = done[t].unsqueeze(-1), mask[t].unsqueeze(-1)
+        reset = done[t].unsqueeze(-1)
         h, c = torch.where(reset, 0.0, h), torch.where(reset, 0.0, c)
-        out, (h1, c1) = lstm(x[t : t + 1], (h.unsqueeze(0), c.unsqueeze(0)))
-        outs.append(torch.where(active, out[0], 0.0))
-        h, c = torch.where(active, h1[0], h), torch.where(active, c1[0], c)
+        h1, c1 = torch.lstm_cell(x[t], (h, c), *weights)
+        if mask is None:
+            h, c = h1, c1
+            outs.append(h1)
+        else:
+            active = mask[t].unsqueeze(-1)
+            outs.append(torch.where(active, h1, 0.0))
+            h, c = torch.where(active, h1, h), torch.where(active, c1, c)
     return torch.stack(outs), (h, c)
 
 
@@ -319,7 +332,7 @@ class _RecurrentNet(nn.Module):
         self.object_norm.update(objects, obj_rows, reduce)
 
     def _memory(self, obs_seq: Obs, state: LSTMState, done_seq: Tensor, mask_seq: Tensor | None,
-                vision: Tensor | None, plan: LSTMPlan | None = None) -> tuple[Tensor, LSTMState]:
+                vision: Tensor | None, plan: LSTMPlan | str | None = None) -> tuple[Tensor, LSTMState]:
         _check_obs(obs_seq, 2)
         robot = self.robot_norm(obs_seq["robot"])
         objects = self.object_norm(obs_seq["objects"])
@@ -353,7 +366,7 @@ class PolicyNet(_RecurrentNet):
         self.head = _layer(config.lstm_size, config.action_dims * config.num_bins, gain=0.01)
 
     def forward_sequence(self, obs_seq: Obs, state: LSTMState, done_seq: Tensor, mask_seq: Tensor | None = None,
-                         vision: Tensor | None = None, plan: LSTMPlan | None = None) -> tuple[Tensor, LSTMState]:
+                         vision: Tensor | None = None, plan: LSTMPlan | str | None = None) -> tuple[Tensor, LSTMState]:
         """Logits (T, B, D, bins) over a sequence (`vision`: its image embedding (T, B, F); `plan`: its LSTM
         segments, if made), and the last LSTM state."""
         out, state = self._memory(obs_seq, state, done_seq, mask_seq, vision, plan)
@@ -379,7 +392,7 @@ class ValueNet(_RecurrentNet):
         self.head = _layer(config.lstm_size, 1, gain=1.0)
 
     def forward_sequence(self, obs_seq: Obs, state: LSTMState, done_seq: Tensor, mask_seq: Tensor | None = None,
-                         vision: Tensor | None = None, plan: LSTMPlan | None = None) -> tuple[Tensor, LSTMState]:
+                         vision: Tensor | None = None, plan: LSTMPlan | str | None = None) -> tuple[Tensor, LSTMState]:
         """Values (T, B) over a sequence (`vision`: its image embedding (T, B, F); `plan`: its LSTM segments, if
         made), and the last LSTM state."""
         out, state = self._memory(obs_seq, state, done_seq, mask_seq, vision, plan)
@@ -467,7 +480,7 @@ class ActorCritic(nn.Module):
 
     def policy_sequence(self, obs_seq: Obs, state0: AgentState, dones_seq: Tensor,
                         actions: Tensor, mask: Tensor | None = None, vision: Tensor | None = None,
-                        plan: LSTMPlan | None = None) -> tuple[Tensor, Tensor]:
+                        plan: LSTMPlan | str | None = None) -> tuple[Tensor, Tensor]:
         """Log-probability and entropy (T, B) of ``actions`` (T, B, D) along a sequence (`vision`: the
         sequence's image embedding when the caller has it, else computed here; `plan`: its LSTM segments)."""
         if vision is None:
@@ -478,7 +491,7 @@ class ActorCritic(nn.Module):
         return dist.log_prob(actions), dist.entropy()
 
     def evaluate_sequence(self, obs_seq: Obs, state0: AgentState, dones_seq: Tensor,
-                          actions: Tensor, mask: Tensor | None = None, plan: LSTMPlan | None = None
+                          actions: Tensor, mask: Tensor | None = None, plan: LSTMPlan | str | None = None
                           ) -> tuple[Tensor, Tensor, Tensor]:
         """Replay a stored sequence with gradients: logp, entropy and value, each (T, B); the policy's and the
         value's LSTM share one plan of its segments (`plan`, else made here)."""
@@ -491,7 +504,7 @@ class ActorCritic(nn.Module):
         return logp, entropy, value
 
     def forward(self, obs_seq: Obs, state0: AgentState, dones_seq: Tensor, actions: Tensor,
-                mask: Tensor | None = None, demos: Demos | None = None, plan: LSTMPlan | None = None
+                mask: Tensor | None = None, demos: Demos | None = None, plan: LSTMPlan | str | None = None
                 ) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
         """All one PPO (+ ABC) minibatch needs in one call, so that DDP sees one forward per backward.
 

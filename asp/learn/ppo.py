@@ -13,10 +13,15 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from asp.learn.graphs import GraphedSteps
 from asp.learn.losses import abc_loss, masked_mean, ppo_policy_loss, value_loss
 from asp.learn.networks import ActorCritic
 from asp.learn.normalizer import Reduce
-from asp.learn.storage import DemoStorage, RolloutStorage
+from asp.learn.storage import DemoBatch, DemoStorage, Minibatch, RolloutStorage
+
+METRICS = ("policy_loss", "value_loss", "entropy", "abc_loss", "demo_logp", "approx_kl", "clip_fraction", "grad_norm",
+           "loss")
+"""an Adam step's metrics, in the order of its vector (the two ABC ones only with demos)"""
 
 
 @dataclass
@@ -73,6 +78,10 @@ class PPOConfig:
     """fold the rollout's observations into the normalizers after the update"""
     seed: int = 0
     """seed of the minibatch shuffling generator"""
+    cuda_graphs: bool = False
+    """replay each Adam step as a CUDA graph (asp.learn.graphs): the state policy's step is bound by the host's
+    launches on a GPU; the LSTM then runs a cell a step, and each minibatch is padded to one of few shapes (the same
+    arithmetic to float rounding; CUDA only, not with --vision or --distributed)"""
 
 
 class PPO:
@@ -87,11 +96,28 @@ class PPO:
         self.config = config or PPOConfig()
         self.optimizer = torch.optim.Adam(agent.parameters(), lr=self.config.lr,
                                           betas=(0.9, self.config.adam_beta2), eps=self.config.adam_eps)
+        self._configure_optimizer()
         self.generator = torch.Generator()
         self.generator.manual_seed(self.config.seed)
         self.num_updates = 0
         self.model = agent if model is None else model
         self.reduce = reduce
+        on_cuda = next(agent.parameters()).device.type == "cuda"
+        self.graphed = GraphedSteps(self._adam_step, on_cuda) if self.config.cuda_graphs else None
+        """cuda_graphs' steps: replays on CUDA; elsewhere the same padded steps run eagerly (the tests' CPU)"""
+
+    def _configure_optimizer(self) -> None:
+        """Under cuda_graphs, Adam keeps its step counts and rate on the device (capturable, the rate a tensor that
+        the warm-up writes), else on the host; a loaded optimizer takes this run's setting whatever it was saved
+        with."""
+        device = next(self.agent.parameters()).device
+        graphs = self.config.cuda_graphs and device.type == "cuda"
+        for group in self.optimizer.param_groups:
+            group["capturable"] = graphs
+            group["lr"] = torch.tensor(float(group["lr"]), device=device) if graphs else float(group["lr"])
+        for state in self.optimizer.state.values():
+            if "step" in state:
+                state["step"] = state["step"].to(device if graphs else "cpu", torch.float32)
 
     @torch.no_grad()
     def behaviour_logp(self, demos: DemoStorage) -> Tensor:
@@ -115,52 +141,20 @@ class PPO:
         start = time.perf_counter()
         if demos is not None and demos.logp is None:
             self.behaviour_logp(demos)
-        sums: dict[str, Tensor] = {}
+        total: Tensor | None = None
         steps = 0
         embedded = demo_embedded = None
         for epoch in range(cfg.update_epochs):
             if epoch == cfg.vision_epochs > 0 and self.agent.vision is not None:  # the CNN's weights stay from here
                 embedded, demo_embedded = self.frozen_embeddings(storage, demos, batches)
             demo_batches = [] if demos is None else \
-                list(demos.minibatches(batches, self.generator, demo_embedded))
-            for i, mb in enumerate(storage.minibatches(batches, self.generator, embedded)):
+                list(demos.minibatches(batches, self.generator, demo_embedded, plans=self.graphed is None))
+            minibatches = storage.minibatches(batches, self.generator, embedded, plans=self.graphed is None)
+            for i, mb in enumerate(minibatches):
                 db = demo_batches[i % len(demo_batches)] if demo_batches else None
-                logp, entropy, value, demo_logp = self.model(
-                    mb.obs, mb.initial_state, mb.starts, mb.actions, None,
-                    None if db is None else (db.obs, db.starts, db.actions, db.mask, db.memory, db.plan), mb.plan)
-                adv = mb.advantages
-                if cfg.normalize_advantages:
-                    mean = masked_mean(adv, mb.mask)
-                    std = masked_mean((adv - mean).square(), mb.mask).sqrt()
-                    adv = (adv - mean) / (std + 1e-8)
-                pg_loss = ppo_policy_loss(logp, mb.logp, adv, cfg.clip_coef, mb.mask)
-                v_loss = value_loss(value, mb.returns,
-                                    mb.values if cfg.clip_value_loss else None,
-                                    cfg.clip_coef if cfg.clip_value_loss else None, mb.mask)
-                ent = masked_mean(entropy, mb.mask)
-                loss = pg_loss - cfg.ent_coef * ent + cfg.vf_coef * v_loss
-                metrics = {"policy_loss": pg_loss, "value_loss": v_loss, "entropy": ent}
-                if db is not None:
-                    abc = abc_loss(demo_logp, db.logp, cfg.abc_clip, cfg.abc_clipped, db.mask)
-                    loss = loss + cfg.abc_weight * abc_scale * abc
-                    metrics["abc_loss"] = abc
-                    metrics["demo_logp"] = masked_mean(demo_logp, db.mask)
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                grad_norm = nn.utils.clip_grad_norm_(self.agent.parameters(), cfg.max_grad_norm)
-                if cfg.lr_warmup > 0:
-                    self._warm_up()
-                self.optimizer.step()
-                with torch.no_grad():
-                    log_ratio = logp - mb.logp
-                    ratio = log_ratio.exp()
-                    metrics["approx_kl"] = masked_mean((ratio - 1.0) - log_ratio, mb.mask)
-                    metrics["clip_fraction"] = masked_mean(
-                        ((ratio - 1.0).abs() > cfg.clip_coef).to(ratio.dtype), mb.mask)
-                    metrics["grad_norm"] = grad_norm
-                    metrics["loss"] = loss
-                for key, val in metrics.items():  # summed on the device: one host read an update, not one a metric
-                    sums[key] = sums.get(key, 0.0) + val.detach().double()
+                step = self._adam_step if self.graphed is None else self.graphed
+                vector = step(mb, db, abc_scale).double()
+                total = vector if total is None else total + vector  # on the device: one host read an update
                 steps += 1
         if cfg.update_normalizers:
             raw = None
@@ -168,12 +162,46 @@ class PPO:
                 raw = embedded if embedded is not None else self.frozen_embeddings(storage, None, batches)[0]
             self.agent.update_normalizers(storage.obs, storage.mask, self.reduce, raw)
         self.num_updates += 1
-        totals = torch.stack(list(sums.values())).tolist() if sums else []
-        out = {key: val / max(steps, 1) for key, val in zip(sums, totals, strict=True)}
+        names = [k for k in METRICS if demos is not None or k not in ("abc_loss", "demo_logp")]
+        out = {} if total is None else {k: v / steps for k, v in zip(names, total.tolist(), strict=True)}
         out["adam_steps"] = float(steps)
         out["explained_variance"] = _explained_variance(storage)
         out["update_time_s"] = time.perf_counter() - start
         return out
+
+    def _adam_step(self, mb: Minibatch, db: DemoBatch | None, abc_scale: float) -> Tensor:
+        """One Adam step on a minibatch (and its demos); its METRICS as one vector, read by no one on the host."""
+        cfg = self.config
+        logp, entropy, value, demo_logp = self.model(
+            mb.obs, mb.initial_state, mb.starts, mb.actions, None,
+            None if db is None else (db.obs, db.starts, db.actions, db.mask, db.memory, db.plan), mb.plan)
+        adv = mb.advantages
+        if cfg.normalize_advantages:
+            mean = masked_mean(adv, mb.mask)
+            std = masked_mean((adv - mean).square(), mb.mask).sqrt()
+            adv = (adv - mean) / (std + 1e-8)
+        pg_loss = ppo_policy_loss(logp, mb.logp, adv, cfg.clip_coef, mb.mask)
+        v_loss = value_loss(value, mb.returns, mb.values if cfg.clip_value_loss else None,
+                            cfg.clip_coef if cfg.clip_value_loss else None, mb.mask)
+        ent = masked_mean(entropy, mb.mask)
+        loss = pg_loss - cfg.ent_coef * ent + cfg.vf_coef * v_loss
+        metrics = [pg_loss, v_loss, ent]
+        if db is not None:
+            abc = abc_loss(demo_logp, db.logp, cfg.abc_clip, cfg.abc_clipped, db.mask)
+            loss = loss + cfg.abc_weight * abc_scale * abc
+            metrics += [abc, masked_mean(demo_logp, db.mask)]
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = nn.utils.clip_grad_norm_(self.agent.parameters(), cfg.max_grad_norm)
+        if cfg.lr_warmup > 0:
+            self._warm_up()
+        self.optimizer.step()
+        with torch.no_grad():
+            log_ratio = logp - mb.logp
+            ratio = log_ratio.exp()
+            kl = masked_mean((ratio - 1.0) - log_ratio, mb.mask)
+            clipped = masked_mean(((ratio - 1.0).abs() > cfg.clip_coef).to(ratio.dtype), mb.mask)
+            return torch.stack([*metrics, kl, clipped, grad_norm, loss]).detach()
 
     @torch.no_grad()
     def frozen_embeddings(self, storage: RolloutStorage, demos: DemoStorage | None,
@@ -186,11 +214,15 @@ class PPO:
 
     def _warm_up(self) -> None:
         """Set the rate of the coming Adam step from the steps the optimizer has taken (its own count, resumed with
-        it, on the host: no device read)."""
+        it: on the host, no device read; under cuda_graphs on the device, where the graph reads and writes it)."""
         first = self.optimizer.param_groups[0]["params"][0]
-        taken = int(self.optimizer.state[first]["step"]) if first in self.optimizer.state else 0
+        taken = self.optimizer.state[first]["step"] if first in self.optimizer.state else 0
         for group in self.optimizer.param_groups:
-            group["lr"] = self.config.lr * min(1.0, (taken + 1) / self.config.lr_warmup)
+            if isinstance(group["lr"], Tensor):
+                group["lr"].copy_(((taken + 1) / self.config.lr_warmup).clamp(max=1.0) * self.config.lr
+                                  if isinstance(taken, Tensor) else self.config.lr * min(1.0, 1 / self.config.lr_warmup))
+            else:
+                group["lr"] = self.config.lr * min(1.0, (int(taken) + 1) / self.config.lr_warmup)
 
     def state_dict(self) -> dict[str, Any]:
         """All needed to resume: weights and normalizers, optimizer, counters, shuffling RNG."""
@@ -206,6 +238,9 @@ class PPO:
         """Restore what ``state_dict`` saved (the config is kept as constructed)."""
         self.agent.load_state_dict(state["agent"])
         self.optimizer.load_state_dict(state["optimizer"])
+        self._configure_optimizer()
+        if self.graphed is not None:
+            self.graphed.clear()
         self.num_updates = int(state["num_updates"])
         self.generator.set_state(state["generator"])
 

@@ -119,10 +119,11 @@ class RolloutStorage:
         return self.mask.shape[1]
 
     def minibatches(self, num_minibatches: int, generator: torch.Generator | None = None,
-                    embedded: Tensor | None = None) -> Iterator[Minibatch]:
+                    embedded: Tensor | None = None, plans: bool = True) -> Iterator[Minibatch]:
         """Yield ``num_minibatches`` minibatches that split the sequences; each exactly once; each one's LSTM plan
-        is made from the host copy of the resets, so that the Adam steps never wait for the device. With `embedded`
-        (``embed``'s), they carry its rows in place of the camera images."""
+        is made from the host copy of the resets, so that the Adam steps never wait for the device (`plans` False:
+        none, for an LSTM run a cell a step). With `embedded` (``embed``'s), they carry its rows in place of the
+        camera images."""
         dev = self.mask.device
         for host_ids, env_ids in _env_splits(self.num_envs, num_minibatches, generator, dev):
             obs = self._obs(host_ids, env_ids) if embedded is None else \
@@ -138,7 +139,7 @@ class RolloutStorage:
                 starts=self.starts[:, env_ids],
                 mask=self.mask[:, env_ids],
                 initial_state=self.initial_state.index(env_ids),
-                plan=lstm_plan(self.host_starts[:, host_ids], device=dev),
+                plan=lstm_plan(self.host_starts[:, host_ids], device=dev) if plans else None,
             )
 
     def embed(self, encode: Callable[[Obs], Tensor], parts: int) -> Tensor:
@@ -253,13 +254,13 @@ class DemoStorage:
         return cls(obs, actions, mask, logp)
 
     def minibatches(self, num_minibatches: int, generator: torch.Generator | None = None,
-                    embedded: Tensor | None = None) -> Iterator[DemoBatch]:
+                    embedded: Tensor | None = None, plans: bool = True) -> Iterator[DemoBatch]:
         """Yield up to ``num_minibatches`` minibatches splitting the demos; each demo once; with `embedded`
-        (``embed``'s), its rows in place of the camera images."""
+        (``embed``'s), its rows in place of the camera images; `plans` False: without their LSTM plans."""
         if self.logp is None:
             raise ValueError("demo logp (Bob's behaviour log-likelihood) is not recorded")
         dev = self.mask.device
-        starts, mask = self.host_starts_mask
+        starts, mask = self.host_starts_mask if plans else (None, None)
         for host_ids, ids in _env_splits(self.num_demos, min(num_minibatches, self.num_demos), generator, dev):
             obs = self._obs(host_ids, ids) if embedded is None else \
                 {**_state_rows(self.obs, ids), FUSED_EMBEDDING: embedded[:, ids]}
@@ -271,7 +272,7 @@ class DemoStorage:
                 starts=self.starts[:, ids],
                 mask=self.mask[:, ids],
                 memory=None if self.memory is None else (self.memory[0][ids], self.memory[1][ids]),
-                plan=lstm_plan(starts[:, host_ids], mask[:, host_ids], dev),
+                plan=lstm_plan(starts[:, host_ids], mask[:, host_ids], dev) if plans else None,
             )
 
     def embed(self, encode: Callable[[Obs], Tensor], parts: int) -> Tensor:

@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 
 from asp.actions import ACTION_DIM, NUM_BINS
-from asp.backends import BACKENDS, available_backends
+from asp.backends import BACKENDS, available_backends, resolve_device
 from asp.game.goals import GoalConfig
 from asp.learn.config import PRESETS, EvalConfig, TrainConfig
 from asp.scene import BLOCK_COLOURS, MESH_SOURCES
@@ -138,6 +138,13 @@ def _ppo(p: _Problems, cfg: TrainConfig) -> None:
     for option, value in (("--ppo.ent-coef", c.ent_coef), ("--ppo.vf-coef", c.vf_coef),
                           ("--ppo.abc-weight", c.abc_weight)):
         p.real(option, value, 0.0, open_high=True)
+    if c.cuda_graphs:
+        if not resolve_device(cfg.backend, cfg.device).startswith("cuda"):
+            p.append("--ppo.cuda-graphs replays the Adam steps as CUDA graphs: it needs a CUDA device (--device cuda)")
+        if cfg.vision:
+            p.append("--ppo.cuda-graphs graphs the state policy's Adam steps, not the hybrid's: not with --vision")
+        if cfg.distributed:
+            p.append("--ppo.cuda-graphs: not with --distributed (DDP reduces the gradients outside any graph)")
 
 
 def _network(p: _Problems, cfg: TrainConfig) -> None:

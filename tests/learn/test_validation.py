@@ -54,6 +54,7 @@ BAD_TRAIN = [
     (dict(ppo=PPOConfig(update_epochs=0)), "--ppo.update-epochs"),
     (dict(ppo=PPOConfig(num_minibatches=0)), "--ppo.num-minibatches"),
     (dict(ppo=PPOConfig(lr_warmup=-1)), "--ppo.lr-warmup"),
+    (dict(device="cpu", ppo=PPOConfig(cuda_graphs=True)), "--ppo.cuda-graphs replays the Adam steps as CUDA graphs"),
     (dict(ppo=PPOConfig(clip_coef=0.0)), "--ppo.clip-coef"),
     (dict(ppo=PPOConfig(abc_clip=0.0)), "--ppo.abc-clip"),
     (dict(ppo=PPOConfig(max_grad_norm=0.0)), "--ppo.max-grad-norm"),
@@ -120,3 +121,13 @@ def test_eval_command_validates_before_it_loads(tmp_path: Path) -> None:
         eval_command(EvalConfig(checkpoint=str(ckpt), episodes=0))
     with pytest.raises(ValueError, match="cannot load checkpoint .*truncated or corrupt"):
         eval_command(EvalConfig(checkpoint=str(ckpt)))
+
+
+@pytest.mark.parametrize(("changes", "message"), [
+    (dict(vision=True), "--ppo.cuda-graphs graphs the state policy's Adam steps, not the hybrid's"),
+    (dict(distributed=True), "--ppo.cuda-graphs: not with --distributed")])
+def test_cuda_graphs_refuse_the_hybrid_and_ddp(changes: dict, message: str) -> None:
+    """Beside the CUDA device it needs (which this machine may lack: that problem is the first test's)."""
+    cfg = dataclasses.replace(TrainConfig(), ppo=PPOConfig(cuda_graphs=True), **changes)
+    assert any(message in problem for problem in train_config_problems(cfg))
+    assert not any(message in problem for problem in train_config_problems(dataclasses.replace(cfg, ppo=PPOConfig())))
