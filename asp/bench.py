@@ -355,6 +355,8 @@ def bench_selfplay_one(cfg: BenchConfig, n: int) -> tuple[dict[str, float | int 
             trainer.rollout_and_update()
 
     rollouts(1)
+    graphed = [p.graphed for p in trainer.ppo.values() if p.graphed is not None]
+    before = [dict(g.counts) for g in graphed]
     clock.start()
     train_s = _timed(dev, lambda: rollouts(cfg.updates))
     train_phases = clock.totals()
@@ -367,6 +369,9 @@ def bench_selfplay_one(cfg: BenchConfig, n: int) -> tuple[dict[str, float | int 
                                          "game/backend": rate["game"] / rate["backend"],
                                          "collect/backend": rate["collect"] / rate["backend"],
                                          "train/backend": rate["train"] / rate["backend"]}
+    if graphed:  # the timed updates' Adam steps: replayed, and new shapes' eager ones and captures
+        for name in ("replayed", "eager", "captured"):
+            row[f"adam_{name}"] = sum(g.counts[name] - b.get(name, 0) for g, b in zip(graphed, before, strict=True))
     phases = [_phase_row(n, "game+backend", cfg.steps, game_phases), _phase_row(n, "training", steps, train_phases)]
     trainer.sim.close()
     return row, phases

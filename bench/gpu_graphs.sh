@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Issue 11: the Adam steps as CUDA graphs (--ppo.cuda-graphs) on one card, part by part in one call; rows.txt has
 # each part's exit code and end time, each part a fresh process.
-#   PARTS (tests,update,plain,graphs,async,old): the CUDA tests of the graphs, the update's sync and the async update;
+#   PARTS (tests,update,plain,graphs,async,old,compile): the CUDA tests of the graphs, the update's sync and the async update;
 #   bench/update_bench.py plain and graphed, with and without demos; `asp bench --selfplay` of this tree plain, with
 #   --cuda-graphs, with --cuda-graphs --async-update, and of OLD_TREE's asp package (git archive REV asp | tar -x -C
-#   .gpu/old). ENVS (4096,16384), ROW_S (170: seconds a bench row may take), TEST_S (150)
+#   .gpu/old); compile: bench/compile_overhead.py on the card (session 32's compiled game step, 3x slower there).
+#   ENVS (4096,16384), ROW_S (170: seconds a bench row may take), TEST_S (150)
 set -uo pipefail
 source bench/gpu_host.sh
 export MUJOCO_GL=disable PYTHONUNBUFFERED=1
@@ -35,6 +36,10 @@ for part in ${PARTS//,/ }; do
     graphs) selfplay graphs . --cuda-graphs ;;
     async) selfplay graphs_async . --cuda-graphs --async-update ;;
     old) selfplay old "${OLD_TREE:-.gpu/old}" ;;
+    compile)
+      timeout 240 python bench/compile_overhead.py --device cuda --num-envs 4096 2>&1 | grep -v "^Module" \
+        > "$OUT/compile_overhead.txt"
+      log compile "${PIPESTATUS[0]}" ;;
     *) echo "unknown part $part" >> "$OUT/rows.txt" ;;
   esac
 done

@@ -10,6 +10,7 @@ steps of a new shape run eagerly (CUDA graphs want a warm-up), the next one capt
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 from collections.abc import Callable
 from typing import Any
@@ -23,6 +24,9 @@ from asp.learn.storage import DemoBatch, Minibatch
 WARMUP = 2
 """eager steps of a new shape before its capture"""
 
+TRAINS = ("mask", "demo.mask")
+"""the fields that say which steps train: False in the padding"""
+
 Step = Callable[[Minibatch, "DemoBatch | None", float], Tensor]
 """one Adam step on a minibatch (and its demos, their loss scaled by the float), returning its metrics as one
 vector"""
@@ -34,9 +38,12 @@ def padded_columns(n: int) -> int:
     return -(-n // unit) * unit
 
 
-def _column_axis(name: str) -> int:
-    """The sequence fields are (T, n, ...); the LSTM states and demo memories (n, H)."""
-    return 0 if name.startswith(("initial_state", "memory")) else 1
+def _padded_axes(name: str) -> tuple[int, ...]:
+    """The axes a field is padded along: the columns of the (T, n, ...) sequences (T is the BPTT length, fixed), the
+    rows of the LSTM states and demo memories (n, H), and both the steps and columns of the demos (L, m, ...)."""
+    if name.startswith(("initial_state", "demo.memory")):
+        return (0,)
+    return (0, 1) if name.startswith("demo.") else (1,)
 
 
 def _fields(mb: Minibatch, db: DemoBatch | None) -> dict[str, Tensor]:
@@ -51,10 +58,6 @@ def _fields(mb: Minibatch, db: DemoBatch | None) -> dict[str, Tensor]:
                                                                        device=db.mask.device),) * 2
         out.update({"demo.memory.h": memory[0], "demo.memory.c": memory[1]})
     return out
-
-
-def _axis(name: str) -> int:
-    return _column_axis(name.removeprefix("demo."))
 
 
 @dataclasses.dataclass
@@ -96,40 +99,57 @@ class GraphedSteps:
         self.pool = torch.cuda.graph_pool_handle() if capture else None
         """one memory pool for all shapes' graphs: they never run at once, and nothing outlives a replay"""
         self.side = torch.cuda.Stream() if capture else None
+        """where the steps run, eager, captured or replayed, ordered after the caller's stream and before its next
+        work"""
+        self.counts: collections.Counter[str] = collections.Counter()
+        """Adam steps run eagerly, graphs captured, replays"""
 
     def clear(self) -> None:
-        """Forget every graph (the optimizer's state tensors, which they update in place, were replaced)."""
+        """Forget every graph (the optimizer's state tensors, which they update in place, were replaced); their pool
+        goes with the last of them, so later graphs take a new one."""
         self.shapes.clear()
+        if self.capture:
+            self.pool = torch.cuda.graph_pool_handle()
 
     def __call__(self, mb: Minibatch, db: DemoBatch | None, abc_scale: float) -> Tensor:
         """The step's metrics vector for this minibatch: valid until the next call (a graph's output buffer)."""
         fields = _fields(mb, db)
-        n, m = mb.mask.shape[1], None if db is None else db.mask.shape[1]
-        key = (abc_scale, *((k, v.dtype, *(padded_columns(s) if i == _axis(k) else s for i, s in enumerate(v.shape)))
-                    for k, v in fields.items()))
+        key = (abc_scale, *((k, v.dtype, *(padded_columns(s) if i in _padded_axes(k) else s
+                                           for i, s in enumerate(v.shape))) for k, v in fields.items()))
         shape = self.shapes.get(key)
         if shape is None:
             buffers = {k: v.new_zeros(dims) for (k, _, *dims), v in zip(key[1:], fields.values(), strict=True)}
             shape = self.shapes[key] = _Shape(buffers, *_batches(buffers, db is not None))
         for k, v in fields.items():
-            axis, cols = _axis(k), m if k.startswith("demo.") else n
             buf = shape.buffers[k]
-            buf.narrow(axis, 0, cols).copy_(v)
-            if buf.shape[axis] > cols:
-                pad = buf.narrow(axis, cols, buf.shape[axis] - cols)
-                pad.copy_(v.narrow(axis, 0, 1).expand_as(pad)) if k not in ("mask", "demo.mask") else pad.fill_(False)
+            real = buf
+            for axis in _padded_axes(k):
+                real = real.narrow(axis, 0, v.shape[axis])
+            real.copy_(v)
+            for axis in _padded_axes(k):  # the padding: no step that trains, and else a copy of real values
+                if buf.shape[axis] > v.shape[axis]:
+                    pad = buf.narrow(axis, v.shape[axis], buf.shape[axis] - v.shape[axis])
+                    pad.fill_(False) if k in TRAINS else pad.copy_(buf.narrow(axis, 0, 1).expand_as(pad))
         if not self.capture:
+            self.counts["eager"] += 1
             return self.step(shape.mb, shape.db, abc_scale)
-        if shape.eager_steps < WARMUP:
-            shape.eager_steps += 1
-            self.side.wait_stream(torch.cuda.current_stream())
-            with torch.cuda.stream(self.side):
+        self.side.wait_stream(torch.cuda.current_stream())
+        with torch.cuda.stream(self.side):
+            if shape.eager_steps < WARMUP:
+                shape.eager_steps += 1
+                self.counts["eager"] += 1
                 out = self.step(shape.mb, shape.db, abc_scale)
-            torch.cuda.current_stream().wait_stream(self.side)
-            return out
-        if shape.graph is None:
-            shape.graph = torch.cuda.CUDAGraph()
-            with torch.cuda.graph(shape.graph, pool=self.pool, capture_error_mode="thread_local"):
-                shape.out = self.step(shape.mb, shape.db, abc_scale)
-        shape.graph.replay()
-        return shape.out
+            else:
+                if shape.graph is None:  # not torch.cuda.graph's context: its gc, sync and emptied cache cost more
+                    shape.graph = torch.cuda.CUDAGraph()
+                    shape.graph.capture_begin(pool=self.pool, capture_error_mode="thread_local")
+                    try:
+                        shape.out = self.step(shape.mb, shape.db, abc_scale)
+                    finally:
+                        shape.graph.capture_end()
+                    self.counts["captured"] += 1
+                shape.graph.replay()
+                self.counts["replayed"] += 1
+                out = shape.out
+        torch.cuda.current_stream().wait_stream(self.side)
+        return out

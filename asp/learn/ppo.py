@@ -143,6 +143,7 @@ class PPO:
             self.behaviour_logp(demos)
         total: Tensor | None = None
         steps = 0
+        replays = 0 if self.graphed is None else self.graphed.counts["replayed"]
         embedded = demo_embedded = None
         for epoch in range(cfg.update_epochs):
             if epoch == cfg.vision_epochs > 0 and self.agent.vision is not None:  # the CNN's weights stay from here
@@ -165,6 +166,8 @@ class PPO:
         names = [k for k in METRICS if demos is not None or k not in ("abc_loss", "demo_logp")]
         out = {} if total is None else {k: v / steps for k, v in zip(names, total.tolist(), strict=True)}
         out["adam_steps"] = float(steps)
+        if self.graphed is not None:
+            out["graph_replays"] = float(self.graphed.counts["replayed"] - replays)
         out["explained_variance"] = _explained_variance(storage)
         out["update_time_s"] = time.perf_counter() - start
         return out

@@ -58,7 +58,7 @@ def _same(plain: PPO, graphed: PPO, rows: tuple[list, list], atol: float) -> Non
     for a, b in zip(plain.agent.state_dict().values(), graphed.agent.state_dict().values(), strict=True):
         torch.testing.assert_close(a, b, atol=atol, rtol=1e-4)
     for row_a, row_b in zip(*rows, strict=True):
-        assert row_a.keys() == row_b.keys()
+        assert row_a.keys() | {"graph_replays"} == row_b.keys()
         for k in row_a:
             if k != "update_time_s":
                 assert row_a[k] == pytest.approx(row_b[k], rel=1e-3, abs=atol), k
@@ -74,13 +74,16 @@ def test_padded_columns_add_at_most_an_eighth() -> None:
 
 def test_padded_cell_steps_train_as_the_packed_ones(make_obs, tiny: NetworkConfig) -> None:
     """On the CPU the cuda_graphs path runs eagerly: 37 sequences in two minibatches (19 padded to 20, 18) and 38
-    demos (19 each, padded to 20) give the packed update's weights and metrics over two updates, warm-up included."""
+    demos of 19 steps (19 each, padded to 20 demos of 20 steps) give the packed update's weights and metrics over two
+    updates, the rate's warm-up included."""
     cpu = torch.device("cpu")
     plain, graphed = _pair(make_obs, tiny, cpu, lr_warmup=4)
     storage = _storage(make_obs, plain.agent, 37, 7, cpu)
-    demos = _demos(make_obs, 38, 6, tiny.lstm_size, cpu)
+    demos = _demos(make_obs, 38, 19, tiny.lstm_size, cpu)
     rows = _train(plain, storage, demos, 2), _train(graphed, storage, demos, 2)
     assert len(graphed.graphed.shapes) == 2 and not any(s.graph for s in graphed.graphed.shapes.values())
+    assert {tuple(b.shape[:2]) for s in graphed.graphed.shapes.values() for k, b in s.buffers.items()
+            if k == "demo.mask"} == {(20, 20)}
     _same(plain, graphed, rows, atol=2e-5)
 
 
@@ -91,11 +94,12 @@ def test_graph_replays_train_as_the_packed_steps_on_cuda(make_obs, tiny: Network
     cuda = torch.device("cuda")
     plain, graphed = _pair(make_obs, tiny, cuda, lr_warmup=8)
     storage = _storage(make_obs, plain.agent, 37, 7, cuda)
-    demos = _demos(make_obs, 38, 6, tiny.lstm_size, cuda)
+    demos = _demos(make_obs, 38, 19, tiny.lstm_size, cuda)
     rows = _train(plain, storage, demos, 3), _train(graphed, storage, demos, 3)
-    assert all(s.graph is not None for s in graphed.graphed.shapes.values())
+    assert [row["graph_replays"] for row in rows[1]] == [2, 6, 6]  # each shape: two eager steps, then replays
     _same(plain, graphed, rows, atol=1e-4)
     graphed.load_state_dict(graphed.state_dict())
     assert not graphed.graphed.shapes
     rows = _train(plain, storage, demos, 2), _train(graphed, storage, demos, 2)
+    assert [row["graph_replays"] for row in rows[1]] == [2, 6]
     _same(plain, graphed, rows, atol=1e-4)
