@@ -54,7 +54,9 @@ class BenchConfig:
     preset: str = "blocks1"
     """--selfplay: the training preset whose settings (network, PPO, turns) are timed"""
     updates: int = 2
-    """--selfplay: timed rollouts with their update (after one untimed warm-up rollout and update)"""
+    """--selfplay: timed rollouts with their update (after --warmup-updates untimed ones)"""
+    warmup_updates: int = 1
+    """--selfplay: untimed rollouts and updates first (with --cuda-graphs, the ones that capture the common shapes)"""
     vision: bool = False
     """--selfplay: the hybrid policy (asp train --vision): front and wrist rendered every step, the goal image per
     new goal, the IMPALA CNN in both roles' networks"""
@@ -354,7 +356,7 @@ def bench_selfplay_one(cfg: BenchConfig, n: int) -> tuple[dict[str, float | int 
         for _ in range(count):
             trainer.rollout_and_update()
 
-    rollouts(1)
+    rollouts(cfg.warmup_updates)
     graphed = [p.graphed for p in trainer.ppo.values() if p.graphed is not None]
     before = [dict(g.counts) for g in graphed]
     clock.start()
@@ -369,9 +371,10 @@ def bench_selfplay_one(cfg: BenchConfig, n: int) -> tuple[dict[str, float | int 
                                          "game/backend": rate["game"] / rate["backend"],
                                          "collect/backend": rate["collect"] / rate["backend"],
                                          "train/backend": rate["train"] / rate["backend"]}
-    if graphed:  # the timed updates' Adam steps: replayed, and new shapes' eager ones and captures
+    if graphed:  # the timed updates' Adam steps (replayed, new shapes' eager ones, captures); the shapes seen in all
         for name in ("replayed", "eager", "captured"):
             row[f"adam_{name}"] = sum(g.counts[name] - b.get(name, 0) for g, b in zip(graphed, before, strict=True))
+        row["graph_shapes"] = sum(len(g.shapes) for g in graphed)
     phases = [_phase_row(n, "game+backend", cfg.steps, game_phases), _phase_row(n, "training", steps, train_phases)]
     trainer.sim.close()
     return row, phases
@@ -379,6 +382,8 @@ def bench_selfplay_one(cfg: BenchConfig, n: int) -> tuple[dict[str, float | int 
 
 def bench_selfplay(cfg: BenchConfig) -> tuple[list[dict], list[dict]]:
     """Rates and their ratios per batch size, and ms per control step of each phase (issue 11's table)."""
+    if cfg.updates < 1 or cfg.warmup_updates < 0:
+        raise ValueError(f"--updates must be >= 1 and --warmup-updates >= 0, got {cfg.updates}, {cfg.warmup_updates}")
     rates, phases = [], []
     for n in [int(x) for x in cfg.num_envs.split(",") if x]:
         row, rows = bench_selfplay_one(cfg, n)

@@ -36,8 +36,14 @@ def test_selfplay_bench_times_training_with_the_update_beside_the_collection(mon
     start = Trainer.start_update
     monkeypatch.setattr(Trainer, "start_update", lambda self: started.append(1) or start(self))
     rates, phases = bench_selfplay(BenchConfig(backend="mujoco", num_envs="2", steps=3, selfplay=True,
-                                               preset="smoke", updates=2, async_update=True))
-    assert len(started) == 3  # the warm-up's update and the two timed ones, each beside a collection
+                                               preset="smoke", updates=2, warmup_updates=2,
+                                               async_update=True))
+    assert len(started) == 4  # the two warm-up updates and the two timed ones, each beside a collection
     train = phases[1]
     assert rates[0]["train_steps_per_s"] > 0 and train["physics_ms"] > 0 and train["update_ms"] >= 0
     assert sum(train[f"{p}_%"] for p in PHASES) == pytest.approx(100)
+
+
+def test_selfplay_bench_refuses_no_timed_update() -> None:
+    with pytest.raises(ValueError, match="--updates must be >= 1"):
+        bench_selfplay(BenchConfig(backend="mujoco", num_envs="2", selfplay=True, preset="smoke", updates=0))
