@@ -6,22 +6,34 @@ and the game's rotation distances all use these.
 
 from __future__ import annotations
 
+import functools
+
 import torch
 
+_PRODUCT_TERMS = (((0, 0, 1), (1, 1, -1), (2, 2, -1), (3, 3, -1)),
+                  ((0, 1, 1), (1, 0, 1), (2, 3, 1), (3, 2, -1)),
+                  ((0, 2, 1), (1, 3, -1), (2, 0, 1), (3, 1, 1)),
+                  ((0, 3, 1), (1, 2, 1), (2, 1, -1), (3, 0, 1)))
+"""the Hamilton product's terms: component k of a * b sums sign * a_i * b_j over its four (i, j, sign)"""
 
-def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Hamilton product a * b of quaternions (..., 4); broadcasts over leading axes."""
-    aw, ax, ay, az = a.unbind(-1)
-    bw, bx, by, bz = b.unbind(-1)
-    return torch.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        -1,
-    )
+
+@functools.cache
+def _product_terms(conj_a: bool, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where each term's a_i * b_j lies in the flattened outer product (4, 4), and its sign (conj_a: a's vector
+    part negated), made once per device and dtype."""
+    flat = torch.tensor([[4 * i + j for i, j, _ in terms] for terms in _PRODUCT_TERMS], device=device)
+    sign = torch.tensor([[s * (-1 if conj_a and i else 1) for i, _, s in terms] for terms in _PRODUCT_TERMS],
+                        dtype=dtype, device=device)
+    return flat, sign
+
+
+def quat_mul(a: torch.Tensor, b: torch.Tensor, conj_a: bool = False) -> torch.Tensor:
+    """Hamilton product a * b (conj_a: a's conjugate * b) of quaternions (..., 4); broadcasts over leading axes.
+    Four kernels from the outer product, where the sum written out component by component launches 29: the game
+    takes several products a step (its rotation distances), and on a GPU each kernel costs about 3.6 us."""
+    outer = (a.unsqueeze(-1) * b.unsqueeze(-2)).flatten(-2)
+    flat, sign = _product_terms(conj_a, outer.dtype, outer.device)
+    return (outer[..., flat] * sign).sum(-1)
 
 
 def quat_conj(q: torch.Tensor) -> torch.Tensor:

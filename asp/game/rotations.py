@@ -15,7 +15,6 @@ import torch
 from asp.quaternions import (
     matrix_to_quat,
     quat_canonical,
-    quat_conj,
     quat_mul,
     quat_normalize,
     quat_to_matrix,
@@ -40,9 +39,9 @@ CUBE_ROTATIONS: torch.Tensor = matrix_to_quat(_cube_rotation_matrices())
 
 
 @functools.cache
-def _cube_rotations_inverse(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    """The conjugates of CUBE_ROTATIONS on a device, made once instead of copied at every step."""
-    return quat_conj(CUBE_ROTATIONS.to(device, dtype))
+def _cube_rotations(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """CUBE_ROTATIONS on a device, made once instead of copied at every step."""
+    return CUBE_ROTATIONS.to(device, dtype)
 
 
 def quat_angle(q: torch.Tensor) -> torch.Tensor:
@@ -55,9 +54,9 @@ def relative_rotation(q_a: torch.Tensor, q_b: torch.Tensor, symmetric: bool = Fa
 
     q_a' is q_a itself, or with `symmetric` the cube symmetry of q_a (q_a * s) closest to q_b.
     """
-    rel = quat_mul(quat_conj(q_a), q_b)
+    rel = quat_mul(q_a, q_b, conj_a=True)
     if symmetric:
-        cands = quat_mul(_cube_rotations_inverse(rel.dtype, rel.device), rel.unsqueeze(-2))
+        cands = quat_mul(_cube_rotations(rel.dtype, rel.device), rel.unsqueeze(-2), conj_a=True)
         best = cands[..., 0].abs().argmax(-1)
         rel = torch.gather(cands, -2, best[..., None, None].expand(*best.shape, 1, 4)).squeeze(-2)
     return quat_canonical(rel)

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from asp.game.rotations import CUBE_ROTATIONS, quat_angle, rotation_distance
 from asp.quaternions import (
     matrix_to_quat,
+    quat_conj,
     quat_from_axis_angle,
     quat_from_yaw,
     quat_mul,
@@ -28,6 +29,21 @@ axes = st.tuples(finite, finite, finite).filter(lambda a: sum(x * x for x in a) 
 
 def q(values: tuple[float, ...]) -> torch.Tensor:
     return quat_normalize(torch.tensor(values, dtype=F64))
+
+
+def test_quat_mul_composes_rotations_and_broadcasts() -> None:
+    """The product of the outer-product terms is the rotation of R(a) R(b), in both dtypes and under broadcasting;
+    conj_a is the conjugate's product."""
+    gen = torch.Generator().manual_seed(3)
+    a, b = quat_normalize(torch.randn(2, 5, 1, 4, generator=gen, dtype=F64)).unbind(0)
+    ab = quat_mul(CUBE_ROTATIONS, b)
+    assert ab.shape == (5, 24, 4)
+    assert torch.allclose(quat_to_matrix(ab), quat_to_matrix(CUBE_ROTATIONS) @ quat_to_matrix(b), atol=1e-12)
+    assert torch.allclose(quat_mul(a, b, conj_a=True), quat_mul(quat_conj(a), b), atol=1e-15)
+    assert torch.allclose(quat_to_matrix(quat_mul(a, b, conj_a=True)),
+                          quat_to_matrix(a).transpose(-1, -2) @ quat_to_matrix(b), atol=1e-12)
+    single = quat_mul(a.float(), b.float())
+    assert single.dtype == torch.float32 and torch.allclose(single.double(), quat_mul(a, b), atol=1e-6)
 
 
 def test_cube_rotations_are_24_distinct_proper_rotations() -> None:
