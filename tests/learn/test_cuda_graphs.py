@@ -87,6 +87,12 @@ def test_padded_cell_steps_train_as_the_packed_ones(make_obs, tiny: NetworkConfi
     _same(plain, graphed, rows, atol=2e-5)
 
 
+CUDA_ATOL = 5e-4
+"""cuDNN's packed LSTM against the graphs' fused cells: after 18 Adam steps at lr 3e-3, 1 weight of 144 differed by
+1.2e-4 on an H200 (docs/results/h200-2026-12-25-s34/tests.txt); padding that trains (its mask copied, not False)
+moved a weight by 0.015 in the CPU test's 12 steps"""
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a CUDA device")
 def test_graph_replays_train_as_the_packed_steps_on_cuda(make_obs, tiny: NetworkConfig) -> None:
     """Three updates of six Adam steps: each of the two shapes warms up eagerly, is captured, then replays; a
@@ -97,9 +103,9 @@ def test_graph_replays_train_as_the_packed_steps_on_cuda(make_obs, tiny: Network
     demos = _demos(make_obs, 38, 19, tiny.lstm_size, cuda)
     rows = _train(plain, storage, demos, 3), _train(graphed, storage, demos, 3)
     assert [row["graph_replays"] for row in rows[1]] == [2, 6, 6]  # each shape: two eager steps, then replays
-    _same(plain, graphed, rows, atol=1e-4)
+    _same(plain, graphed, rows, atol=CUDA_ATOL)
     graphed.load_state_dict(graphed.state_dict())
     assert not graphed.graphed.shapes
     rows = _train(plain, storage, demos, 2), _train(graphed, storage, demos, 2)
     assert [row["graph_replays"] for row in rows[1]] == [2, 6]
-    _same(plain, graphed, rows, atol=1e-4)
+    _same(plain, graphed, rows, atol=CUDA_ATOL)
