@@ -21,8 +21,9 @@ from asp.backends.base import Backend, SimState, host_checks
 from asp.game.goal_tracker import Counters, GoalTracker
 from asp.game.goals import GoalConfig, objects_at_goal, validate_goal
 from asp.game.observations import Obs, time_left_share
+from asp.game.packed import Layout, PackedState
 from asp.game.rewards import RewardConfig, alice_goal_reward, alice_timestep_reward
-from asp.game.world import World, select_rows, where_rows
+from asp.game.world import World
 
 ALICE = 0
 BOB = 1
@@ -131,12 +132,14 @@ class SelfPlayGame:
         n, dev = self.num_envs, self.device
         self.initial.fill(n)
         s0 = self.initial.take(torch.ones(n, dtype=torch.bool, device=dev))
-        self.sim.set_state(s0)
+        self.sim.set_state(s0.state)
         state = self.sim.get_state()
         k = state.obj_pos.shape[1]
         dt = state.obj_pos.dtype
-        self.alice_state = state.clone()
-        self.bob_state = state.clone()
+        self.layout = Layout.of(state)
+        self.snapshots = PackedState.pack(state, self.layout).repeat(2)
+        """Alice's and Bob's snapshots (2, N rows): where each next turn starts"""
+        self.alice_state, self.bob_state = self.snapshots[ALICE].state, self.snapshots[BOB].state
         self.role = torch.zeros(n, dtype=torch.long, device=dev)
         self.turn_step = torch.zeros(n, dtype=torch.long, device=dev)
         self.goals_set = torch.zeros(n, dtype=torch.long, device=dev)
@@ -174,8 +177,7 @@ class SelfPlayGame:
     def _take_fresh(self, state: SimState) -> None:
         """New episodes start from the state the backend holds after their set_state: both snapshots and
         the validation start take it (as get_state gives it back, e.g. quaternions renormalised)."""
-        where_rows(self.alice_state, self.fresh, state)
-        where_rows(self.bob_state, self.fresh, state)
+        self.snapshots.where_(self.fresh, PackedState.pack(state, self.layout))
         m = self.fresh.view(-1, 1, 1)
         self.start_pos = torch.where(m, state.obj_pos.to(self.start_pos.dtype), self.start_pos)
         self.start_quat = torch.where(m, state.obj_quat.to(self.start_quat.dtype), self.start_quat)
@@ -241,8 +243,7 @@ class SelfPlayGame:
         episode_end = faulted | invalid | ((skipped | bob_end) & full)
         to_alice = bob_end & ~full
         alice_again = skipped & ~full
-        where_rows(self.alice_state, goal_set, state)
-        where_rows(self.bob_state, bob_end, state)
+        self.snapshots.where_(torch.stack([goal_set, bob_end]), PackedState.pack(state, self.layout))
         self._count(alice_end, goal_set, skipped, bob_end, success, episode_end, faulted, alice_reward, ready)
         self._change_turns(to_bob, to_alice, alice_again, episode_end, starts_at_goal)
 
@@ -306,9 +307,10 @@ class SelfPlayGame:
         """Swap the next role's snapshot into each env whose turn changed, in one state write; `starts_at_goal`: the
         objects of Bob's snapshot at the goal just set (_success_tests)."""
         s0 = self.initial.take(new_episode)
-        bob_rows = self._beside_object(self.bob_state) if self.config.bob_starts_near else self.bob_state
-        rows = select_rows(to_bob, bob_rows, select_rows(to_alice, self.alice_state, s0))
-        self.sim.set_state_where(rows, to_bob | to_alice | new_episode)
+        bob_rows = PackedState.pack(self._beside_object(self.bob_state), self.layout) if self.config.bob_starts_near \
+            else self.snapshots[BOB]
+        rows = PackedState.where(to_bob, bob_rows, PackedState.where(to_alice, self.snapshots[ALICE], s0))
+        self.sim.set_state_where(rows.state, to_bob | to_alice | new_episode)
         self.fresh = self.fresh | new_episode
         self._fresh_pending = True
         self.goals_set = torch.where(new_episode, 0, self.goals_set)

@@ -1,32 +1,14 @@
-"""What both games need from the worlds: seeded initial states, row-wise snapshots, observations."""
+"""What both games need from the worlds: seeded initial states and observations."""
 
 from __future__ import annotations
-
-from dataclasses import fields
 
 import numpy as np
 import torch
 
 from asp.backends.base import Backend, SimState, initial_state
 from asp.game.observations import Obs, ObservationBuilder
+from asp.game.packed import PackedState
 from asp.robot.controller import TCPController
-
-
-def where_rows(dst: SimState, mask: torch.Tensor, src: SimState) -> None:
-    """In place: dst's rows where mask (N,) bool take src's rows (a full batch); no host sync, fixed shapes."""
-    for f in fields(dst):
-        d = getattr(dst, f.name)
-        s = getattr(src, f.name).to(d.device, d.dtype)
-        torch.where(mask.view(-1, *([1] * (d.dim() - 1))), s, d, out=d)
-
-
-def select_rows(mask: torch.Tensor, a: SimState, b: SimState) -> SimState:
-    """Rows of a where mask (N,) bool, of b elsewhere (both full batches; b cast to a's dtypes)."""
-    out = {}
-    for f in fields(SimState):
-        x, y = getattr(a, f.name), getattr(b, f.name)
-        out[f.name] = torch.where(mask.view(-1, *([1] * (x.dim() - 1))), x, y.to(x.device, x.dtype))
-    return SimState(**out)
 
 
 class World:
@@ -93,7 +75,7 @@ class InitialStates:
         self.world = world
         self.num_envs = num_envs
         self.capacity = num_envs * (lookahead + 1)
-        self.rows: SimState | None = None
+        self.rows: PackedState | None = None
         self.head = torch.zeros((), dtype=torch.long, device=world.device)
         self.sampled = 0
         """stream index one past the last state sampled (host)"""
@@ -113,16 +95,16 @@ class InitialStates:
         if count <= 0:
             return
         self.batches.append((self.sampled, self.world.rng.bit_generator.state))
-        new = self.world.sample_initial(count)
+        new = PackedState.pack(self.world.sample_initial(count))
         slots = torch.arange(self.sampled, self.sampled + count, device=self.world.device) % self.capacity
         if self.rows is None:
-            self.rows = SimState(**{f.name: getattr(new, f.name).new_zeros(self.capacity, *getattr(new, f.name).shape[1:])
-                                    for f in fields(new)})
-        for f in fields(new):
-            getattr(self.rows, f.name).index_copy_(0, slots, getattr(new, f.name))
+            self.rows = PackedState(new.values.new_zeros(self.capacity, new.values.shape[1]),
+                                    {k: v.new_zeros(self.capacity, *v.shape[1:]) for k, v in new.others.items()},
+                                    new.layout)
+        self.rows.index_copy_(slots, new)
         self.sampled += count
 
-    def take(self, mask: torch.Tensor) -> SimState:
+    def take(self, mask: torch.Tensor) -> PackedState:
         """(N rows) the next initial states for the envs where mask (N,) bool, in env order; others: any row."""
         if self.rows is None or self.sampled - self.known - self.unread < self.num_envs:
             self.fill()
