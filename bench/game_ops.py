@@ -78,6 +78,9 @@ def main() -> None:
     for name in ("validate_goal", "objects_at_goal", "where_rows", "select_rows"):
         if hasattr(game_module, name):
             counter.label(game_module, name, name)
+    packed = getattr(game_module, "PackedState", None)  # the snapshots in one buffer (5584b0a on)
+    for name in ("pack", "where_", "where", "index") if packed else ():
+        counter.label(packed, name, f"PackedState.{name}")
     counter.label(game.world.builder.kin, "jacobian", "ArmKinematics.jacobian")
     counter.label(observations, "add_goal_features", "add_goal_features")
     bins = random_bins((4 + args.steps, n), torch.Generator().manual_seed(0))

@@ -101,9 +101,11 @@ class StepInfo(NamedTuple):
     """bool: the world went unstable; the episode was dropped (no reward for that turn) and reset"""
 
 
-_COUNTERS = ("alice_turns", "valid_goals", "out_of_zone", "bob_turns", "bob_successes", "skipped",
-             "episodes", "episode_goals", "faults", "alice_reward_sum", "alice_rewards", "bob_return_sum",
-             "bob_turn_steps")
+_PLAIN_COUNTS = ("alice_turns", "valid_goals", "out_of_zone", "bob_turns", "bob_successes", "skipped", "episodes",
+                 "faults", "alice_rewards")
+"""the game's counters that count worlds; then each fault kind's (faults_<kind>), then _WEIGHTED_COUNTS"""
+_WEIGHTED_COUNTS = ("episode_goals", "alice_reward_sum", "bob_return_sum", "bob_turn_steps")
+"""the counters that sum a value over some worlds"""
 
 
 class SelfPlayGame:
@@ -122,7 +124,8 @@ class SelfPlayGame:
         anyway) and kept where a goal was just set, so that collection does not wait on the card"""
         self.initial = self.world.sample_ahead(self.num_envs, lookahead)
         self._fault_kinds = tuple(sorted(sim.fault_kinds()))
-        self.counts = Counters(_COUNTERS + tuple(f"faults_{k}" for k in self._fault_kinds), self.device)
+        self.counts = Counters((*_PLAIN_COUNTS, *(f"faults_{k}" for k in self._fault_kinds), *_WEIGHTED_COUNTS),
+                               self.device)
         self.reset()
 
     # -- episodes -------------------------------------------------------------------------
@@ -357,16 +360,16 @@ class SelfPlayGame:
     def _count(self, alice_end: torch.Tensor, goal_set: torch.Tensor, skipped: torch.Tensor,
                bob_end: torch.Tensor, success: torch.Tensor, episode_end: torch.Tensor, faulted: torch.Tensor,
                alice_reward: torch.Tensor, ready: torch.Tensor) -> None:
+        """The step's counts in two sums: the worlds each mask holds, and the values summed where a mask holds (a
+        kernel a count took 32 a step; on a GPU each costs about 4 us)."""
         ended = episode_end & ~faulted
-        f = torch.float64
-        zero = torch.zeros((), dtype=f, device=self.device)
         kinds = self.sim.fault_kinds()  # each kind the backend reports lies within faults()
-        self.counts.add(
-            alice_end.sum(), goal_set.sum(), (goal_set & self.goal_out_of_zone).sum(), bob_end.sum(),
-            success.sum(), skipped.sum(), ended.sum(), (self.goals_set * ended).sum(), faulted.sum(),
-            torch.where(ready, alice_reward.to(f), zero).sum(), ready.sum(),
-            torch.where(bob_end, self.goals.ret.to(f), zero).sum(), (self.turn_step * bob_end).sum(),
-            *(kinds[k].sum() for k in self._fault_kinds))
+        worlds = torch.stack([alice_end, goal_set, goal_set & self.goal_out_of_zone, bob_end, success, skipped, ended,
+                              faulted, ready, *(kinds[k] for k in self._fault_kinds)]).sum(-1, dtype=torch.float64)
+        values = torch.stack([self.goals_set.to(torch.float64), alice_reward.to(torch.float64),
+                              self.goals.ret.to(torch.float64), self.turn_step.to(torch.float64)])
+        summed = torch.where(torch.stack([ended, ready, bob_end, bob_end]), values, 0.0).sum(-1)
+        self.counts.add_sums(torch.cat([worlds, summed]))
 
     def metrics(self, reduce: Callable[[torch.Tensor], torch.Tensor] | None = None) -> dict[str, float]:
         """Rates since the last call (then cleared); a rate with nothing counted yet is 0.

@@ -79,6 +79,10 @@ class Counters:
         """Add one count per name, in the order of `names` (tensors of any dtype, no device read)."""
         self.values += torch.stack(counts).to(torch.float64)
 
+    def add_sums(self, sums: torch.Tensor) -> None:
+        """Add the counts (len(names),) of one vector (any dtype): one kernel where add's stack takes one a count."""
+        self.values += sums
+
     def take(self, reduce: Callable[[torch.Tensor], torch.Tensor] | None = None) -> dict[str, float]:
         """The counts since the last call (one device read), then zero; `reduce` sums them over processes."""
         values = self.values if reduce is None else reduce(self.values.clone())
