@@ -360,8 +360,8 @@ class SelfPlayGame:
     def _count(self, alice_end: torch.Tensor, goal_set: torch.Tensor, skipped: torch.Tensor,
                bob_end: torch.Tensor, success: torch.Tensor, episode_end: torch.Tensor, faulted: torch.Tensor,
                alice_reward: torch.Tensor, ready: torch.Tensor) -> None:
-        """The step's counts in two sums: the worlds each mask holds, and the values summed where a mask holds (a
-        kernel a count took 32 a step; on a GPU each costs about 4 us)."""
+        """The step's counts in two sums, the worlds each mask holds and the values where a mask holds: 16 kernels
+        where a sum a count made 32 (on a GPU each costs the step about 4 us)."""
         ended = episode_end & ~faulted
         kinds = self.sim.fault_kinds()  # each kind the backend reports lies within faults()
         worlds = torch.stack([alice_end, goal_set, goal_set & self.goal_out_of_zone, bob_end, success, skipped, ended,

@@ -220,12 +220,13 @@ class PPO:
         it: on the host, no device read; under cuda_graphs on the device, where the graph reads and writes it)."""
         first = self.optimizer.param_groups[0]["params"][0]
         taken = self.optimizer.state[first]["step"] if first in self.optimizer.state else 0
+        warmup = self.config.lr_warmup
         for group in self.optimizer.param_groups:
-            if isinstance(group["lr"], Tensor):
-                group["lr"].copy_(((taken + 1) / self.config.lr_warmup).clamp(max=1.0) * self.config.lr
-                                  if isinstance(taken, Tensor) else self.config.lr * min(1.0, 1 / self.config.lr_warmup))
+            if isinstance(group["lr"], Tensor):  # the count is a device tensor once Adam has stepped
+                share = ((taken + 1) / warmup).clamp(max=1.0) if isinstance(taken, Tensor) else min(1.0, 1 / warmup)
+                group["lr"].copy_(share * self.config.lr)
             else:
-                group["lr"] = self.config.lr * min(1.0, (int(taken) + 1) / self.config.lr_warmup)
+                group["lr"] = self.config.lr * min(1.0, (int(taken) + 1) / warmup)
 
     def state_dict(self) -> dict[str, Any]:
         """All needed to resume: weights and normalizers, optimizer, counters, shuffling RNG."""
