@@ -76,21 +76,21 @@ def gae(rewards: Tensor, values: Tensor, dones: Tensor, last_value: Tensor,
     if last_value.shape != rewards.shape[1:]:
         raise ValueError(f"last_value shape {tuple(last_value.shape)} != (N,) {rewards.shape[1:]}")
     nonterminal = 1.0 - dones.to(values.dtype)
-    valid = None if mask is None else mask.to(torch.bool)
-    advantages = torch.zeros_like(values)
-    next_value = last_value.to(values.dtype)
-    next_adv = torch.zeros_like(next_value)
-    for t in reversed(range(rewards.shape[0])):
-        delta = rewards[t] + gamma * next_value * nonterminal[t] - values[t]
-        adv = delta + gamma * lam * nonterminal[t] * next_adv
-        if valid is None:
-            advantages[t] = adv
-            next_value, next_adv = values[t], adv
-        else:
-            advantages[t] = torch.where(valid[t], adv, torch.zeros_like(adv))
-            next_value = torch.where(valid[t], values[t], next_value)
-            next_adv = torch.where(valid[t], adv, next_adv)
-    returns = advantages + values
-    if valid is not None:
-        returns = torch.where(valid, returns, torch.zeros_like(returns))
+    t_len = rewards.shape[0]
+    valid = torch.ones_like(dones, dtype=torch.bool) if mask is None else mask.to(torch.bool)
+    # each step's successor: the next valid step's value (last_value past the last); then the TD errors and the
+    # advantage's discount for all steps at once, so that the recurrence left is three kernels a step, not twelve
+    steps = torch.arange(t_len, device=values.device).unsqueeze(-1).expand_as(valid)
+    at = torch.where(valid, steps, t_len).flip(0).cummin(0).values.flip(0)
+    after = torch.cat([at[1:], torch.full_like(at[:1], t_len)])
+    next_value = torch.cat([values, last_value.to(values.dtype).unsqueeze(0)]).gather(0, after)
+    delta = rewards + gamma * next_value * nonterminal - values
+    discount = gamma * lam * nonterminal
+    advantages = torch.empty_like(values)
+    next_adv = torch.zeros_like(values[0])
+    for t in reversed(range(t_len)):
+        torch.add(delta[t], discount[t] * next_adv, out=advantages[t])
+        next_adv = torch.where(valid[t], advantages[t], next_adv)
+    advantages = torch.where(valid, advantages, 0.0)
+    returns = torch.where(valid, advantages + values, 0.0)
     return advantages, returns

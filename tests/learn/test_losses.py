@@ -145,3 +145,32 @@ def test_gae_with_mask_equals_gae_on_compacted_chains() -> None:
     dones2[~mask] = ~dones2[~mask]
     adv2, _ = gae(rewards2, values, dones2, last_value, 0.95, 0.9, mask=mask)
     torch.testing.assert_close(adv2, adv)
+
+
+def _gae_step_by_step(rewards, values, dones, last_value, gamma, lam, mask):  # noqa: ANN001, ANN202
+    """The recurrence a step at a time, each step's successor carried along the chain (gae's form before its TD
+    errors were vectorized)."""
+    nonterminal = 1.0 - dones.to(values.dtype)
+    advantages = torch.zeros_like(values)
+    next_value, next_adv = last_value, torch.zeros_like(last_value)
+    for t in reversed(range(rewards.shape[0])):
+        delta = rewards[t] + gamma * next_value * nonterminal[t] - values[t]
+        adv = delta + gamma * lam * nonterminal[t] * next_adv
+        advantages[t] = torch.where(mask[t], adv, torch.zeros_like(adv))
+        next_value = torch.where(mask[t], values[t], next_value)
+        next_adv = torch.where(mask[t], adv, next_adv)
+    return advantages, torch.where(mask, advantages + values, torch.zeros_like(values))
+
+
+def test_gae_is_the_step_by_step_recurrence_to_the_bit() -> None:
+    """float32 over 160 steps, a masked step's reward NaN: the same-metrics fixture needs the same bits."""
+    g = torch.Generator().manual_seed(5)
+    t_len, n = 160, 32
+    rewards, values = torch.randn(t_len, n, generator=g), torch.randn(t_len, n, generator=g)
+    dones, mask = torch.rand(t_len, n, generator=g) < 0.05, torch.rand(t_len, n, generator=g) < 0.7
+    mask[:, 0] = False
+    rewards[~mask] = float("nan")
+    last_value = torch.randn(n, generator=g)
+    got = gae(rewards, values, dones, last_value, 0.998, 0.95, mask=mask)
+    want = _gae_step_by_step(rewards, values, dones, last_value, 0.998, 0.95, mask)
+    assert torch.equal(got[0], want[0]) and torch.equal(got[1], want[1])
