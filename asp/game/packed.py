@@ -51,7 +51,8 @@ class PackedState:
 
     @staticmethod
     def pack(state: SimState, layout: Layout | None = None) -> PackedState:
-        """A copy of `state`'s rows (N, ...) in one buffer (its float fields share a dtype, as a backend's do)."""
+        """`state`'s rows (N, ...): its float fields copied into one buffer (they share a dtype, as a backend's do),
+        the others as they are."""
         layout = layout or Layout.of(state)
         n = state.num_envs
         values = torch.cat([getattr(state, name).reshape(n, -1) for name, _, _ in layout.floats], -1)
