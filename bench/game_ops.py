@@ -53,6 +53,12 @@ class OpCounter(TorchDispatchMode):
             self.counts[self.labels.stack[-1]] += 1
         return func(*args, **(kwargs or {}))
 
+    def report(self, title: str, per: float = 1.0) -> None:
+        """Print the counts by label, most first, each divided by `per` (the steps counted), then their total."""
+        print(title)
+        for tag, count in [*self.counts.most_common(), ("all", sum(self.counts.values()))]:
+            print(f"  {tag:38s} {count / per:9.1f}")
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -91,10 +97,7 @@ def main() -> None:
         for b in bins[4:]:
             game.observe()
             game.step(bins_to_actions(b))
-    print(f"{args.backend}, {n} worlds, {args.steps} steps: kernel-launching torch ops a game step")
-    for tag, c in counter.counts.most_common():
-        print(f"  {tag:36s} {c / args.steps:7.1f}")
-    print(f"  {'all':36s} {sum(counter.counts.values()) / args.steps:7.1f}")
+    counter.report(f"{args.backend}, {n} worlds, {args.steps} steps: kernel-launching torch ops a game step", args.steps)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # What a device call sends back is 8 files of 16 MiB at most, and a hybrid's agents alone are 19.6 MB at 64x64.
-# bench/gpu_bundle.sh [--if-large] NAME: everything under $OUT packed into one tar, split into $OUT/NAME.tar.partN of PART_MIB (15) each. Here, `cat DIR/NAME.tar.part* | tar -x -C DEST`
-# lays it out again. Exits 3 where the parts are more than OUT_FILES (8): then less must go into one call.
+# bench/gpu_bundle.sh [--if-large] NAME: everything under $OUT packed into one tar, split into $OUT/NAME.tar.partN
+# of PART_MIB (15) each. Here, `cat DIR/NAME.tar.part* | tar -x -C DEST` lays it out again. Exits 3 where the parts
+# are more than OUT_FILES (8): then less must go into one call.
 # --if-large: only where a file under $OUT is over LARGE_MIB (16, what one file that comes back holds); else $OUT
 # stays as it is (bench/gpu_session.sh ends so).
 set -euo pipefail

@@ -81,7 +81,8 @@ def main() -> None:
                             torch.randint(0, 11, (length, args.demos, 6), generator=g).to(device), mask.to(device))
     ms, row = adam_step_ms(ppo, storage, demos, args.updates, device)
     print(f"{args.columns} columns of {steps} steps, {args.minibatch_columns} a minibatch, {args.demos} demos, "
-          f"{device}{', CUDA graphs' if args.cuda_graphs else ''}: {int(row['adam_steps'])} Adam steps an update, ms an Adam step median "
+          f"{device}{', CUDA graphs' if args.cuda_graphs else ''}: {int(row['adam_steps'])} Adam steps an update, "
+          f"ms an Adam step median "
           f"{statistics.median(ms):.2f} (of {', '.join(f'{m:.2f}' for m in ms)})")
 
 

@@ -42,10 +42,8 @@ def main() -> None:
     with counter:
         metrics = trainer.update()
     steps = {k: v for k, v in metrics.items() if k.endswith("adam_steps")}
-    print(f"mujoco, {args.num_envs} worlds, update {args.warmup + 1}, Adam steps {steps}: kernel-launching torch ops")
-    for label, count in counter.counts.most_common():
-        print(f"  {label:38s} {count:8d}")
-    print(f"  {'all':38s} {sum(counter.counts.values()):8d}")
+    counter.report(f"mujoco, {args.num_envs} worlds, update {args.warmup + 1}, Adam steps {steps}: kernel-launching "
+                   "torch ops")
 
 
 if __name__ == "__main__":

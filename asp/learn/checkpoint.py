@@ -23,8 +23,8 @@ RESUME_FROM_CLI = ("time_limit", "progress", "distributed", "dist_timeout", "for
 RESUME_OPTIONS = ("total_env_steps", "eval_every", "eval_episodes", "eval_envs", "checkpoint_every",
                   "game.bob_steps_per_object", "async_update", "ppo.cuda_graphs")
 """options (dotted names) a resume may change where given: Bob's turn length (a schedule: session 17's 200-step turns
-after blocks1's 50), the update beside the collection and the Adam steps as CUDA graphs among them; any other that differs from the run's own is
-refused"""
+after blocks1's 50), the update beside the collection and the Adam steps as CUDA graphs among them; any other that
+differs from the run's own is refused"""
 RESUME_IGNORED = ("resume", "run_dir", "preset", "init_from")
 """options that say where a run came from, not how it trains: kept as saved (train refuses --init-from with --resume)"""
 
